@@ -1,0 +1,101 @@
+"""The ``safeplan`` command line: a thin layer over the library.
+
+Errors in what the user typed (an unknown scenario, a bad field value) print one
+line naming the problem and exit with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+
+from safeplan.errors import ConfigError
+
+
+def parse_field(text: str) -> tuple[str, object]:
+    """``FIELD=VALUE`` where VALUE is a number, ``low,high`` or a word."""
+    if "=" not in text:
+        raise ConfigError(f"--set: expected FIELD=VALUE, got {text!r}")
+    key, raw = (part.strip() for part in text.split("=", 1))
+    parts = [p.strip() for p in raw.split(",")]
+    try:
+        numbers = [float(p) for p in parts]
+    except ValueError:
+        return key, raw
+    numbers = [
+        int(n) if n.is_integer() and "." not in p else n
+        for n, p in zip(numbers, parts, strict=True)
+    ]
+    if len(numbers) == 1:
+        return key, numbers[0]
+    if len(numbers) == 2:
+        return key, (numbers[0], numbers[1])
+    raise ConfigError(f"--set {key}: a value is a number or low,high; got {raw!r}")
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from safeplan.experiments.simulate import format_table, run_episodes, summary_row
+    from safeplan.sim import SCENARIO_NAMES
+
+    fields = dict(parse_field(item) for item in args.set)
+    scenarios = SCENARIO_NAMES if args.scenario == ["all"] else args.scenario
+    rows = []
+    for scenario in scenarios:
+        for behaviour in args.av:
+            outcomes = run_episodes(scenario, args.episodes, args.seed, behaviour, **fields)
+            rows.append((scenario, behaviour, summary_row(outcomes)))
+    if args.json:
+        print(json.dumps([{"scenario": s, "av": b, **m} for s, b, m in rows], indent=2))
+    else:
+        print(
+            f"{args.episodes} episodes per row, seed {args.seed}; AV behaviours are reflexes, not policies"
+        )
+        print(format_table(rows))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="safeplan",
+        description="Safety planning for autonomous vehicles in highway emergencies.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    sim = sub.add_parser(
+        "simulate",
+        help="run emergency scenarios with scripted AVs and print the outcome table",
+        description="Run batched episodes of emergency scenarios and print their outcomes.",
+    )
+    sim.add_argument(
+        "--scenario", nargs="+", default=["all"],
+        help="scenario names (sudden-slowdown, sudden-lane-change, stalled-vehicle, mixed) or all",
+    )  # fmt: skip
+    sim.add_argument("--episodes", type=int, default=200, help="episodes per scenario (batched)")
+    sim.add_argument("--seed", type=int, default=0, help="episode e uses seed SEED + e")
+    sim.add_argument(
+        "--av", nargs="+", default=["no-op", "cw-brake"], help="AV behaviours: no-op, cw-brake"
+    )
+    sim.add_argument(
+        "--set", action="append", default=[], metavar="FIELD=VALUE",
+        help="override a scenario field: a number or low,high (repeatable)",
+    )  # fmt: skip
+    sim.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    sim.set_defaults(func=cmd_simulate)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        if getattr(args, "episodes", 1) < 1:
+            raise ConfigError(f"--episodes: must be >= 1, got {args.episodes}")
+        return args.func(args)
+    except ConfigError as err:
+        print(f"safeplan: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

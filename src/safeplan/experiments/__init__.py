@@ -1,0 +1,1 @@
+"""Experiments: running batches of episodes and summarizing their outcomes."""

@@ -1,0 +1,243 @@
+"""Collision detection over all pairs of each env, and plastic impacts.
+
+Swept test: a step moves cars by up to a few metres, so overlap is tested not only
+at the end of the step but at enough intermediate points (positions and headings
+interpolated linearly) that the relative motion between two samples is at most
+half the narrower car's width: a crash cannot hide between samples, whatever the
+closing speed (60 m/s head-on included).
+
+Broad phase: vehicles are sorted by x per env; a pair can only touch if their x
+distance is within the sum of their bounding radii plus how far they moved, so only
+pairs up to a small offset in sorted order are looked at (the offset grows until no
+pair at that offset is close enough: exact, and cheap on a road where cars spread
+out along x). Narrow phase: the separating-axis test of
+:mod:`safeplan.sim.geometry` on the remaining candidates only.
+
+Impacts: a new contact (a pair that touches during this step and did not at the
+end of the previous one) is a perfectly plastic impact: both cars take their common
+velocity ``(m_i v_i + m_j v_j) / (m_i + m_j)``, which conserves momentum exactly,
+and each car's delta-v is ``m_other / (m_i + m_j) * |v_i - v_j|``. Both are then
+crashed: they brake to a stop and stay on the road as obstacles.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from safeplan.sim.geometry import boxes_overlap
+from safeplan.sim.metrics import injury_risk_mais3
+from safeplan.sim.state import SimState
+
+MAX_SWEEP_SAMPLES = 64  # per step; more than any closing speed below 500 m/s needs
+
+
+@dataclass
+class ImpactEvents:
+    """Impacts, one entry each (1-D arrays of equal length)."""
+
+    env: np.ndarray  # int
+    time_s: np.ndarray  # end of the step in which it happened
+    vehicle_a: np.ndarray  # int, the lower index of the pair
+    vehicle_b: np.ndarray  # int
+    closing_speed_mps: np.ndarray  # |v_a - v_b| just before the impact
+    delta_v_a_mps: np.ndarray
+    delta_v_b_mps: np.ndarray
+
+    @staticmethod
+    def empty() -> ImpactEvents:
+        i = np.zeros(0, dtype=np.int64)
+        f = np.zeros(0)
+        return ImpactEvents(i, f, i.copy(), i.copy(), f.copy(), f.copy(), f.copy())
+
+    @staticmethod
+    def concatenate(parts: list[ImpactEvents]) -> ImpactEvents:
+        if len(parts) == 1:
+            return parts[0]
+        return ImpactEvents(
+            **{
+                f.name: np.concatenate([getattr(p, f.name) for p in parts])
+                for f in fields(ImpactEvents)
+            }
+        )
+
+    def __len__(self) -> int:
+        return int(self.env.size)
+
+
+@dataclass
+class Pose:
+    """Where the boxes were at the start of the move being tested, (E, V) each."""
+
+    x_m: np.ndarray
+    y_m: np.ndarray
+    heading_rad: np.ndarray
+
+    @staticmethod
+    def of(state: SimState) -> Pose:
+        return Pose(state.x_m.copy(), state.y_m.copy(), state.heading_rad.copy())
+
+
+def candidate_pairs(state: SimState, before: Pose | None = None):
+    """Pairs (env, i, j) of present vehicles, i < j, whose swept bounding circles
+    (from ``before`` to now) come within reach of each other."""
+    present = state.present
+    num_vehicles = state.num_vehicles
+    radius = 0.5 * np.sqrt(state.length_m**2 + state.width_m**2)
+    moved = np.zeros_like(radius) if before is None else np.abs(state.x_m - before.x_m)
+    moved_y = np.zeros_like(radius) if before is None else np.abs(state.y_m - before.y_m)
+    reach_of = radius + moved + moved_y
+    # absent vehicles go far beyond the road, each to its own spot, so they pair with none
+    far = 1e12 + 1e4 * np.arange(num_vehicles)
+    x_key = np.where(present, state.x_m, far)
+    order = np.argsort(x_key, axis=1)
+    flat_order = order + num_vehicles * np.arange(state.num_envs)[:, None]
+    xs = x_key.ravel()[flat_order]
+    rs = reach_of.ravel()[flat_order]
+    reach = 2.0 * float(reach_of.max()) if reach_of.size else 0.0
+    envs, firsts, seconds = [], [], []
+    for offset in range(1, num_vehicles):
+        dx = xs[:, offset:] - xs[:, :-offset]
+        if not (dx <= reach).any():
+            break  # sorted: larger offsets are farther still
+        e, k = np.nonzero(dx <= rs[:, offset:] + rs[:, :-offset])
+        if e.size:
+            envs.append(e)
+            firsts.append(order[e, k])
+            seconds.append(order[e, k + offset])
+    if not envs:
+        empty = np.zeros(0, dtype=np.int64)
+        return empty, empty, empty
+    e = np.concatenate(envs)
+    a = np.concatenate(firsts)
+    b = np.concatenate(seconds)
+    i, j = np.minimum(a, b), np.maximum(a, b)
+    dx = state.x_m[e, j] - state.x_m[e, i]
+    dy = state.y_m[e, j] - state.y_m[e, i]
+    near = dx * dx + dy * dy <= (reach_of[e, i] + reach_of[e, j]) ** 2
+    keep = near & present[e, i] & present[e, j]
+    return e[keep], i[keep], j[keep]
+
+
+def _overlap_at(state: SimState, before: Pose | None, e, i, j, frac: np.ndarray) -> np.ndarray:
+    """SAT for pairs at fraction ``frac`` of the move from ``before`` to now."""
+
+    def pose(idx):
+        x1, y1, h1 = state.x_m[e, idx], state.y_m[e, idx], state.heading_rad[e, idx]
+        if before is None:
+            return x1, y1, h1
+        x0, y0, h0 = before.x_m[e, idx], before.y_m[e, idx], before.heading_rad[e, idx]
+        return x0 + frac * (x1 - x0), y0 + frac * (y1 - y0), h0 + frac * (h1 - h0)
+
+    xi, yi, hi = pose(i)
+    xj, yj, hj = pose(j)
+    return boxes_overlap(
+        xi, yi, hi, state.length_m[e, i], state.width_m[e, i],
+        xj, yj, hj, state.length_m[e, j], state.width_m[e, j],
+    )  # fmt: skip
+
+
+def overlapping_pairs(state: SimState, before: Pose | None = None):
+    """Pairs (env, i, j), i < j, of present vehicles whose boxes touch at the end of
+    the move or at any sample of the swept move from ``before``; also returns
+    whether each still touches at the end."""
+    e, i, j = candidate_pairs(state, before)
+    if e.size == 0:
+        return e, i, j, np.zeros(0, dtype=bool)
+    at_end = _overlap_at(state, before, e, i, j, np.ones(e.size))
+    hit = at_end.copy()
+    if before is not None:
+        # relative displacement of the pair over the move, against the narrower width
+        rel_x = (state.x_m[e, j] - before.x_m[e, j]) - (state.x_m[e, i] - before.x_m[e, i])
+        rel_y = (state.y_m[e, j] - before.y_m[e, j]) - (state.y_m[e, i] - before.y_m[e, i])
+        narrow = 0.5 * np.minimum(state.width_m[e, i], state.width_m[e, j])
+        samples = np.ceil(np.sqrt(rel_x**2 + rel_y**2) / narrow).astype(np.int64)
+        samples = np.clip(samples, 1, MAX_SWEEP_SAMPLES)
+        for k in range(1, int(samples.max())):
+            todo = ~hit & (k < samples)
+            if todo.any():
+                hit[todo] = _overlap_at(state, before, e[todo], i[todo], j[todo], k / samples[todo])
+    return e[hit], i[hit], j[hit], at_end[hit]
+
+
+def resolve_collisions(
+    state: SimState, time_s: np.ndarray, before: Pose | None = None
+) -> ImpactEvents:
+    """Detect contacts during the move from ``before`` (or at the current positions),
+    apply plastic impacts to new contacts and record them. ``time_s`` (E,) is the
+    time at the end of the move."""
+    e, i, j, at_end = overlapping_pairs(state, before)
+    new = ~state.in_contact[e, i, j]
+    if state.in_contact.any():
+        state.in_contact[:] = False
+    state.in_contact[e[at_end], i[at_end], j[at_end]] = True
+    state.in_contact[e[at_end], j[at_end], i[at_end]] = True
+    e, i, j = e[new], i[new], j[new]
+    if e.size == 0:
+        return ImpactEvents.empty()
+    return _apply_impacts(state, e, i, j, time_s)
+
+
+def _apply_impacts(state: SimState, e, i, j, time_s) -> ImpactEvents:
+    """Plastic impacts for new contacts, in rounds so that each vehicle meets at most
+    one partner per round (a three-car pile-up in one step resolves pair by pair,
+    each pair conserving momentum)."""
+    parts = []
+    pending = np.ones(e.size, dtype=bool)
+    while pending.any():
+        chosen = _one_partner_each(state.num_vehicles, e, i, j, pending)
+        parts.append(_plastic_impact(state, e[chosen], i[chosen], j[chosen], time_s))
+        pending &= ~chosen
+    return ImpactEvents.concatenate(parts)
+
+
+def _one_partner_each(num_vehicles: int, e, i, j, pending) -> np.ndarray:
+    """Mask of pending pairs such that no vehicle appears twice (greedy, in order)."""
+    chosen = np.zeros(e.size, dtype=bool)
+    used: set[int] = set()
+    for k in np.flatnonzero(pending):  # loops over this step's new impacts only
+        a, b = int(e[k] * num_vehicles + i[k]), int(e[k] * num_vehicles + j[k])
+        if a not in used and b not in used:
+            chosen[k] = True
+            used.update((a, b))
+    return chosen
+
+
+def _plastic_impact(state: SimState, e, i, j, time_s) -> ImpactEvents:
+    m_i, m_j = state.mass_kg[e, i], state.mass_kg[e, j]
+    vx_i, vy_i = state.vx_mps[e, i], state.vy_mps[e, i]
+    vx_j, vy_j = state.vx_mps[e, j], state.vy_mps[e, j]
+    total = m_i + m_j
+    vx_c = (m_i * vx_i + m_j * vx_j) / total
+    vy_c = (m_i * vy_i + m_j * vy_j) / total
+    speed_c = np.sqrt(vx_c**2 + vy_c**2)
+    closing = np.sqrt((vx_i - vx_j) ** 2 + (vy_i - vy_j) ** 2)
+    dv_i = m_j / total * closing
+    dv_j = m_i / total * closing
+    for idx, dv in ((i, dv_i), (j, dv_j)):
+        state.vx_mps[e, idx] = vx_c
+        state.vy_mps[e, idx] = vy_c
+        state.speed_mps[e, idx] = speed_c
+        state.course_rad[e, idx] = np.where(
+            speed_c > 1e-9, np.arctan2(vy_c, vx_c), state.course_rad[e, idx]
+        )
+        first = ~state.crashed[e, idx]
+        state.crash_time_s[e, idx] = np.where(first, time_s[e], state.crash_time_s[e, idx])
+        state.crashed[e, idx] = True
+        state.yaw_rate_radps[e, idx] = 0.0
+        state.n_impacts[e, idx] += 1
+        state.delta_v_mps[e, idx] = np.maximum(state.delta_v_mps[e, idx], dv)
+        # combined risk of several impacts: 1 - prod(1 - p_k)
+        risk = injury_risk_mais3(dv)
+        state.injury_risk[e, idx] = 1.0 - (1.0 - state.injury_risk[e, idx]) * (1.0 - risk)
+    np.add.at(state.impact_count, e, 1)
+    return ImpactEvents(
+        env=e.copy(),
+        time_s=time_s[e].copy(),
+        vehicle_a=i.copy(),
+        vehicle_b=j.copy(),
+        closing_speed_mps=closing,
+        delta_v_a_mps=dv_i,
+        delta_v_b_mps=dv_j,
+    )

@@ -1,0 +1,95 @@
+"""``Simulator``: a scenario, its parameters, one random generator per env copy, and
+the batched state; the convenient way to run the pure step function."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from safeplan.errors import ConfigError
+from safeplan.sim.collisions import ImpactEvents
+from safeplan.sim.params import SimParams
+from safeplan.sim.scenarios import Mixed, Scenario, make_scenario
+from safeplan.sim.state import SimState
+from safeplan.sim.step import refresh_surroundings, step
+
+
+def env_generators(seed: int | Sequence[int] | None, num_envs: int) -> list[np.random.Generator]:
+    """One generator per env copy. An int seed ``s`` gives copy ``e`` the seed ``s + e``
+    (Gymnasium's vector-env convention), so copy ``e`` of a batch and a single env
+    seeded ``s + e`` draw the same numbers. ``None`` draws fresh entropy."""
+    if seed is None:
+        root = np.random.SeedSequence()
+        return [np.random.default_rng(s) for s in root.spawn(num_envs)]
+    if isinstance(seed, (int, np.integer)):
+        seeds = [int(seed) + e for e in range(num_envs)]
+    else:
+        seeds = [int(s) for s in seed]
+        if len(seeds) != num_envs:
+            raise ConfigError(f"seed: need one seed per env copy ({num_envs}), got {len(seeds)}")
+    if any(s < 0 for s in seeds):
+        raise ConfigError(f"seed: must be non-negative, got {seed!r}")
+    return [np.random.default_rng(s) for s in seeds]
+
+
+class Simulator:
+    """Batched emergency simulation of ``num_envs`` copies of one scenario.
+
+    >>> sim = Simulator("sudden-slowdown", num_envs=4, seed=0, n_cvs=3)
+    >>> events = sim.step(np.zeros((4, sim.state.n_avs, 3)))
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario | Mixed | str,
+        num_envs: int = 1,
+        params: SimParams | None = None,
+        seed: int | Sequence[int] | None = None,
+        **fields: Any,
+    ):
+        if isinstance(scenario, str):
+            scenario = make_scenario(scenario, **fields)
+        elif fields:
+            raise ConfigError("Simulator: give fields only with a scenario name")
+        if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+            raise ConfigError(f"num_envs: must be a whole number >= 1, got {num_envs!r}")
+        self.scenario = scenario
+        self.params = params if params is not None else SimParams()
+        self.num_envs = int(num_envs)
+        self.rngs = env_generators(seed, self.num_envs)
+        self.state = self._build(self.rngs)
+
+    def _build(self, rngs: list[np.random.Generator]) -> SimState:
+        state = self.scenario.build(rngs, self.params)
+        refresh_surroundings(state, self.params)
+        return state
+
+    def reset(
+        self, seed: int | Sequence[int] | None = None, env_mask: np.ndarray | None = None
+    ) -> SimState:
+        """Start new episodes: all copies, or those where ``env_mask`` is True (their
+        generators continue their streams unless a seed is given)."""
+        if env_mask is None:
+            if seed is not None:
+                self.rngs = env_generators(seed, self.num_envs)
+            self.state = self._build(self.rngs)
+            return self.state
+        env_mask = np.asarray(env_mask, dtype=bool)
+        ids = np.flatnonzero(env_mask)
+        if seed is not None:
+            for e, rng in zip(ids, env_generators(seed, ids.size), strict=True):
+                self.rngs[e] = rng
+        if ids.size:
+            self.state.assign(env_mask, self._build([self.rngs[e] for e in ids]))
+        return self.state
+
+    def step(self, av_action: np.ndarray) -> ImpactEvents:
+        """Advance all copies one decision step; ``av_action`` is (num_envs, n_avs, 3)."""
+        return step(self.state, av_action, self.params)
+
+    @property
+    def done(self) -> np.ndarray:
+        """(E,) copies whose scenario time limit has passed."""
+        return self.state.time_s >= self.state.time_limit_s - 1e-9

@@ -26,34 +26,35 @@ import numpy as np  # noqa: E402
 from safeplan.sim import SimParams, Simulator  # noqa: E402
 
 CASES = ((1, 4), (64, 8), (1024, 8), (256, 64))
+EPISODE_STEPS = 300  # 30 s: free driving, the emergency, the pile-up and its aftermath
 RESULTS = Path(__file__).parent / "results" / "sim_throughput.json"
 
 
 def measure(num_envs: int, num_vehicles: int, seconds: float) -> dict:
+    """Episodes of EPISODE_STEPS steps from a fresh reset, timed one by one until
+    ``seconds`` have passed (at least 3); reports the median and the best episode."""
     params = SimParams()
     sim = Simulator(
         "sudden-slowdown", num_envs=num_envs, params=params, seed=0,
         n_cvs=num_vehicles - 1, n_avs=1, duration=1e3,
     )  # fmt: skip
     action = np.zeros((num_envs, 1, 3))
-    steps, impacts = 0, 0
-    # restart the episodes every 300 steps (30 s) so the mix of free driving,
-    # braking and crashes stays like a real run
+    rates, impacts = [], 0
     start = time.perf_counter()
-    while time.perf_counter() - start < seconds:
-        for _ in range(50):
+    while len(rates) < 3 or time.perf_counter() - start < seconds:
+        sim.reset()
+        began = time.perf_counter()
+        for _ in range(EPISODE_STEPS):
             impacts += len(sim.step(action))
-        steps += 50
-        if steps % 300 == 0:
-            sim.reset()
-    elapsed = time.perf_counter() - start
+        rates.append(EPISODE_STEPS * num_envs * num_vehicles / (time.perf_counter() - began))
     return {
         "num_envs": num_envs,
         "num_vehicles": num_vehicles,
         "substeps": params.substeps,
-        "env_steps": steps * num_envs,
-        "vehicle_steps_per_s": steps * num_envs * num_vehicles / elapsed,
-        "step_ms": 1e3 * elapsed / steps,
+        "episodes_timed": len(rates),
+        "vehicle_steps_per_s": float(np.median(rates)),
+        "best_vehicle_steps_per_s": float(max(rates)),
+        "step_ms": 1e3 * num_envs * num_vehicles / float(np.median(rates)),
         "impacts_seen": impacts,
     }
 
@@ -63,10 +64,11 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=3.0, help="time per case")
     args = parser.parse_args()
     rows = [measure(e, v, args.seconds) for e, v in CASES]
-    print(f"{'num_envs':>8} {'vehicles':>8} {'step ms':>9} {'vehicle-steps/s':>16}")
+    print(f"{'num_envs':>8} {'vehicles':>8} {'step ms':>9} {'median veh-steps/s':>19} {'best':>12}")
     for r in rows:
         print(
-            f"{r['num_envs']:>8} {r['num_vehicles']:>8} {r['step_ms']:>9.3f} {r['vehicle_steps_per_s']:>16,.0f}"
+            f"{r['num_envs']:>8} {r['num_vehicles']:>8} {r['step_ms']:>9.3f} "
+            f"{r['vehicle_steps_per_s']:>19,.0f} {r['best_vehicle_steps_per_s']:>12,.0f}"
         )
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     meta = {

@@ -28,6 +28,7 @@ import numpy as np
 
 from safeplan.sim.geometry import boxes_overlap
 from safeplan.sim.metrics import injury_risk_mais3
+from safeplan.sim.neighbours import FAR_X_M, x_order
 from safeplan.sim.state import SimState
 
 MAX_SWEEP_SAMPLES = 64  # per step; more than any closing speed below 500 m/s needs
@@ -80,28 +81,38 @@ class Pose:
 
 
 def candidate_pairs(state: SimState, before: Pose | None = None):
-    """Pairs (env, i, j) of present vehicles, i < j, whose swept bounding circles
-    (from ``before`` to now) come within reach of each other."""
+    """Pairs (env, i, j) of present vehicles, i < j, at least one of which moved
+    since ``before``, whose swept bounding circles come within reach of each other.
+
+    Sorts the vehicles of each env by x and keeps the order in ``state.x_order``
+    (positions do not change again before the end-of-step refresh, which reuses it).
+    """
     present = state.present
     num_vehicles = state.num_vehicles
     radius = 0.5 * np.sqrt(state.length_m**2 + state.width_m**2)
-    moved = np.zeros_like(radius) if before is None else np.abs(state.x_m - before.x_m)
-    moved_y = np.zeros_like(radius) if before is None else np.abs(state.y_m - before.y_m)
-    reach_of = radius + moved + moved_y
-    # absent vehicles go far beyond the road, each to its own spot, so they pair with none
-    far = 1e12 + 1e4 * np.arange(num_vehicles)
-    x_key = np.where(present, state.x_m, far)
-    order = np.argsort(x_key, axis=1)
-    flat_order = order + num_vehicles * np.arange(state.num_envs)[:, None]
-    xs = x_key.ravel()[flat_order]
+    reach_of = radius
+    if before is not None:
+        reach_of = radius + np.abs(state.x_m - before.x_m) + np.abs(state.y_m - before.y_m)
+    state.x_order = flat_order = x_order(state)
+    order = flat_order % num_vehicles
+    # absent vehicles sort last at FAR_X_M, each to its own spot, so they pair with none
+    far = FAR_X_M + 1e4 * np.arange(num_vehicles)
+    xs = np.where(present.ravel()[flat_order], state.x_m.ravel()[flat_order], far)
     rs = reach_of.ravel()[flat_order]
-    reach = 2.0 * float(reach_of.max()) if reach_of.size else 0.0
+    reach = 2.0 * float(reach_of.max(initial=0.0))
+    # a pair in which neither box moved cannot change its contact: skip it here
+    moving = np.ones_like(present) if before is None else _moved(state, before)
+    moving_s = moving.ravel()[flat_order]
     envs, firsts, seconds = [], [], []
     for offset in range(1, num_vehicles):
-        dx = xs[:, offset:] - xs[:, :-offset]
-        if not (dx <= reach).any():
-            break  # sorted: larger offsets are farther still
-        e, k = np.nonzero(dx <= rs[:, offset:] + rs[:, :-offset])
+        dx = np.abs(xs[:, offset:] - xs[:, :-offset])
+        involved = moving_s[:, offset:] | moving_s[:, :-offset]
+        # exact exit: a pair at a larger offset with a moving member is farther apart
+        # than the pair at this offset that shares that member
+        if not ((dx <= reach) & involved).any():
+            break
+        close = (dx <= rs[:, offset:] + rs[:, :-offset]) & involved
+        e, k = np.nonzero(close)
         if e.size:
             envs.append(e)
             firsts.append(order[e, k])
@@ -116,49 +127,67 @@ def candidate_pairs(state: SimState, before: Pose | None = None):
     dx = state.x_m[e, j] - state.x_m[e, i]
     dy = state.y_m[e, j] - state.y_m[e, i]
     near = dx * dx + dy * dy <= (reach_of[e, i] + reach_of[e, j]) ** 2
-    keep = near & present[e, i] & present[e, j]
-    return e[keep], i[keep], j[keep]
+    return e[near], i[near], j[near]
 
 
-def _overlap_at(state: SimState, before: Pose | None, e, i, j, frac: np.ndarray) -> np.ndarray:
-    """SAT for pairs at fraction ``frac`` of the move from ``before`` to now."""
+def _moved(state: SimState, before: Pose) -> np.ndarray:
+    """(E, V) bool: the box changed position or heading since ``before``."""
+    return (
+        (state.x_m != before.x_m)
+        | (state.y_m != before.y_m)
+        | (state.heading_rad != before.heading_rad)
+    )
+
+
+def _overlap_at(state: SimState, before: Pose | None, fi, fj, frac: np.ndarray) -> np.ndarray:
+    """SAT for pairs (flat indices) at fraction ``frac`` of the move from ``before``."""
+    x1, y1, h1 = state.x_m.ravel(), state.y_m.ravel(), state.heading_rad.ravel()
+    length, width = state.length_m.ravel(), state.width_m.ravel()
 
     def pose(idx):
-        x1, y1, h1 = state.x_m[e, idx], state.y_m[e, idx], state.heading_rad[e, idx]
         if before is None:
-            return x1, y1, h1
-        x0, y0, h0 = before.x_m[e, idx], before.y_m[e, idx], before.heading_rad[e, idx]
-        return x0 + frac * (x1 - x0), y0 + frac * (y1 - y0), h0 + frac * (h1 - h0)
+            return x1[idx], y1[idx], h1[idx]
+        x0, y0, h0 = (
+            before.x_m.ravel()[idx],
+            before.y_m.ravel()[idx],
+            before.heading_rad.ravel()[idx],
+        )
+        return x0 + frac * (x1[idx] - x0), y0 + frac * (y1[idx] - y0), h0 + frac * (h1[idx] - h0)
 
-    xi, yi, hi = pose(i)
-    xj, yj, hj = pose(j)
-    return boxes_overlap(
-        xi, yi, hi, state.length_m[e, i], state.width_m[e, i],
-        xj, yj, hj, state.length_m[e, j], state.width_m[e, j],
-    )  # fmt: skip
+    xi, yi, hi = pose(fi)
+    xj, yj, hj = pose(fj)
+    return boxes_overlap(xi, yi, hi, length[fi], width[fi], xj, yj, hj, length[fj], width[fj])
+
+
+def _moving_overlaps(state: SimState, before: Pose | None, e, i, j):
+    """The swept test proper on candidate pairs (env, i, j)."""
+    num_vehicles = state.num_vehicles
+    fi, fj = e * num_vehicles + i, e * num_vehicles + j
+    at_end = _overlap_at(state, before, fi, fj, np.ones(e.size))
+    hit = at_end.copy()
+    if before is not None and e.size:
+        # relative displacement of the pair over the move, against the narrower width
+        x1, y1 = state.x_m.ravel(), state.y_m.ravel()
+        x0, y0 = before.x_m.ravel(), before.y_m.ravel()
+        rel_x = (x1[fj] - x0[fj]) - (x1[fi] - x0[fi])
+        rel_y = (y1[fj] - y0[fj]) - (y1[fi] - y0[fi])
+        width = state.width_m.ravel()
+        narrow = 0.5 * np.minimum(width[fi], width[fj])
+        samples = np.ceil(np.sqrt(rel_x**2 + rel_y**2) / narrow).astype(np.int64)
+        samples = np.clip(samples, 1, MAX_SWEEP_SAMPLES)
+        for k in range(1, int(samples.max(initial=1))):
+            todo = ~hit & (k < samples)
+            if todo.any():
+                hit[todo] = _overlap_at(state, before, fi[todo], fj[todo], k / samples[todo])
+    return e[hit], i[hit], j[hit], at_end[hit]
 
 
 def overlapping_pairs(state: SimState, before: Pose | None = None):
-    """Pairs (env, i, j), i < j, of present vehicles whose boxes touch at the end of
-    the move or at any sample of the swept move from ``before``; also returns
-    whether each still touches at the end."""
+    """Pairs (env, i, j), i < j, at least one of which moved, whose boxes touch at
+    the end of the move or at any sample of the swept move from ``before``; also
+    returns whether each still touches at the end."""
     e, i, j = candidate_pairs(state, before)
-    if e.size == 0:
-        return e, i, j, np.zeros(0, dtype=bool)
-    at_end = _overlap_at(state, before, e, i, j, np.ones(e.size))
-    hit = at_end.copy()
-    if before is not None:
-        # relative displacement of the pair over the move, against the narrower width
-        rel_x = (state.x_m[e, j] - before.x_m[e, j]) - (state.x_m[e, i] - before.x_m[e, i])
-        rel_y = (state.y_m[e, j] - before.y_m[e, j]) - (state.y_m[e, i] - before.y_m[e, i])
-        narrow = 0.5 * np.minimum(state.width_m[e, i], state.width_m[e, j])
-        samples = np.ceil(np.sqrt(rel_x**2 + rel_y**2) / narrow).astype(np.int64)
-        samples = np.clip(samples, 1, MAX_SWEEP_SAMPLES)
-        for k in range(1, int(samples.max())):
-            todo = ~hit & (k < samples)
-            if todo.any():
-                hit[todo] = _overlap_at(state, before, e[todo], i[todo], j[todo], k / samples[todo])
-    return e[hit], i[hit], j[hit], at_end[hit]
+    return _moving_overlaps(state, before, e, i, j)
 
 
 def resolve_collisions(
@@ -166,11 +195,16 @@ def resolve_collisions(
 ) -> ImpactEvents:
     """Detect contacts during the move from ``before`` (or at the current positions),
     apply plastic impacts to new contacts and record them. ``time_s`` (E,) is the
-    time at the end of the move."""
+    time at the end of the move.
+
+    Contact memory: a pair in which neither box moved keeps its state; the pairs of
+    a moved box are forgotten, then those touching at the end are set again."""
     e, i, j, at_end = overlapping_pairs(state, before)
     new = ~state.in_contact[e, i, j]
     if state.in_contact.any():
-        state.in_contact[:] = False
+        moved = np.ones_like(state.valid) if before is None else _moved(state, before)
+        state.in_contact &= ~moved[:, :, None]
+        state.in_contact &= ~moved[:, None, :]
     state.in_contact[e[at_end], i[at_end], j[at_end]] = True
     state.in_contact[e[at_end], j[at_end], i[at_end]] = True
     e, i, j = e[new], i[new], j[new]

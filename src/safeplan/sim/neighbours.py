@@ -1,10 +1,10 @@
 """Who is ahead of whom, and who can talk to whom.
 
-Both searches walk the vehicles of each env in order of x (one sort per step,
-shared): a vehicle's leader is the nearest vehicle ahead whose box shares a lane
-with its box (lane intervals overlap), found by scanning increasing offsets in the
-sorted order; a collision warning reaches a vehicle from the nearest sender ahead
-of it, found by a reverse cumulative minimum. Cost O(V log V) per env, no pairs.
+Both searches walk the vehicles of each env from the front (largest x) to the back,
+in one sort per step shared with the collision broad phase: a vehicle's leader is
+the nearest vehicle ahead whose box shares a lane with its box, a collision warning
+reaches a vehicle from the nearest sender ahead of it; both are cumulative maxima
+of positions along that order. Cost O(V log V) per env, no pairs.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from safeplan.sim.params import RoadParams, V2VParams
-from safeplan.sim.road import half_extent_y, lane_index
+from safeplan.sim.road import half_extent_y
 from safeplan.sim.state import NO_VEHICLE, SimState
 
 FAR_X_M = 1.0e12  # where absent vehicles sort: beyond everything
@@ -37,11 +37,12 @@ def box_half_extent_y(state: SimState) -> np.ndarray:
 
 
 def lane_span(state: SimState, road: RoadParams) -> tuple[np.ndarray, np.ndarray]:
-    """(low, high) lane indices touched by each box, (E, V) each; a box exactly on a
-    lane line does not occupy the next lane. Absent vehicles touch no lane."""
+    """(low, high) lane indices touched by each box, (E, V) int8 each; a box exactly
+    on a lane line does not occupy the next lane. Absent vehicles touch no lane."""
     half = box_half_extent_y(state)
-    low = lane_index(state.y_m - half + 1e-6, road)
-    high = lane_index(state.y_m + half - 1e-6, road)
+    top = road.n_lanes - 1
+    low = np.clip(np.floor((state.y_m - half + 1e-6) / road.lane_width_m), 0, top).astype(np.int8)
+    high = np.clip(np.floor((state.y_m + half - 1e-6) / road.lane_width_m), 0, top).astype(np.int8)
     absent = ~state.present
     low[absent] = road.n_lanes
     high[absent] = -1
@@ -49,33 +50,40 @@ def lane_span(state: SimState, road: RoadParams) -> tuple[np.ndarray, np.ndarray
 
 
 def x_order(state: SimState) -> np.ndarray:
-    """(E, V) flat indices of the vehicles of each env sorted by x (absent last)."""
+    """(E, V) flat indices of the vehicles of each env from the front (largest x) to
+    the back; absent vehicles last."""
     num_envs, num_vehicles = state.x_m.shape
-    key = np.where(state.present, state.x_m, FAR_X_M)
+    key = np.where(state.present, -state.x_m, FAR_X_M)
     order = np.argsort(key, axis=1)
     return order + num_vehicles * np.arange(num_envs)[:, None]
 
 
 def find_leaders(state: SimState, road: RoadParams, order: np.ndarray | None = None) -> np.ndarray:
     """(E, V) int: index of the nearest present vehicle ahead (larger x) whose box
-    shares a lane with this one's box; NO_VEHICLE where there is none."""
+    shares a lane with this one's box; NO_VEHICLE where there is none.
+
+    Per lane: walking from the front, the last vehicle seen touching the lane is a
+    cumulative maximum of positions; a vehicle's leader is the nearest of those
+    over the lanes its own box touches. Cost O(n_lanes V) per env after the sort."""
     num_envs, num_vehicles = state.x_m.shape
     order = x_order(state) if order is None else order
     low, high = lane_span(state, road)
     low_s, high_s = low.ravel()[order], high.ravel()[order]
-    vehicle_s = order % num_vehicles
-    leader_s = np.full((num_envs, num_vehicles), NO_VEHICLE, dtype=np.int64)
-    found = np.zeros((num_envs, num_vehicles), dtype=bool)
-    for offset in range(1, num_vehicles):
-        behind, ahead = slice(0, num_vehicles - offset), slice(offset, num_vehicles)
-        share = (
-            (low_s[:, ahead] <= high_s[:, behind])
-            & (low_s[:, behind] <= high_s[:, ahead])
-            & ~found[:, behind]
-        )
-        if share.any():
-            leader_s[:, behind] = np.where(share, vehicle_s[:, ahead], leader_s[:, behind])
-            found[:, behind] |= share
+    positions = np.arange(num_vehicles, dtype=np.int64)
+    nearest = np.full((num_envs, num_vehicles), -1, dtype=np.int64)  # position, -1: none
+    for lane in range(int(max(low_s.min(initial=0), 0)), int(high_s.max(initial=-1)) + 1):
+        touches = (low_s <= lane) & (lane <= high_s)
+        if not touches.any():
+            continue
+        seen = np.maximum.accumulate(np.where(touches, positions, -1), axis=1)
+        before_me = np.empty_like(seen)  # the last one strictly in front
+        before_me[:, 0] = -1
+        before_me[:, 1:] = seen[:, :-1]
+        np.maximum(nearest, before_me, out=nearest, where=touches)
+    rows = num_vehicles * np.arange(num_envs)[:, None]
+    leader_s = np.where(
+        nearest >= 0, order.ravel()[np.maximum(nearest, 0) + rows] - rows, NO_VEHICLE
+    )
     leader = np.empty(num_envs * num_vehicles, dtype=np.int64)
     leader[order.ravel()] = leader_s.ravel()
     return leader.reshape(num_envs, num_vehicles)
@@ -118,13 +126,14 @@ def collision_warnings(
         return sender, np.zeros_like(sender), np.zeros_like(state.x_m)
     order = x_order(state) if order is None else order
     positions = np.arange(num_vehicles)
-    # next sender strictly ahead in sorted order: reverse cumulative min of positions
-    sender_pos = np.where(sender.ravel()[order], positions, num_vehicles)
-    next_pos = np.full((num_envs, num_vehicles), num_vehicles, dtype=np.int64)
-    next_pos[:, :-1] = np.minimum.accumulate(sender_pos[:, ::-1], axis=1)[:, ::-1][:, 1:]
-    has = next_pos < num_vehicles
+    # nearest sender strictly in front in the front-to-back order: cumulative max
+    seen = np.maximum.accumulate(np.where(sender.ravel()[order], positions, -1), axis=1)
+    next_pos = np.empty_like(seen)
+    next_pos[:, 0] = -1
+    next_pos[:, 1:] = seen[:, :-1]
+    has = next_pos >= 0
     rows = num_vehicles * np.arange(num_envs)[:, None]
-    sender_flat = order.ravel()[np.minimum(next_pos, num_vehicles - 1) + rows]
+    sender_flat = order.ravel()[np.maximum(next_pos, 0) + rows]
     x_s, y_s = state.x_m.ravel()[order], state.y_m.ravel()[order]
     dx = state.x_m.ravel()[sender_flat] - x_s
     dy = state.y_m.ravel()[sender_flat] - y_s

@@ -91,6 +91,8 @@ class SimState:
 
     # surroundings, refreshed at the end of every step (E, V)
     leader: np.ndarray  # int: nearest vehicle ahead sharing a lane (NO_VEHICLE: none)
+    leader_flat: np.ndarray  # int: the leader as a flat index into (E, V) (own index: none)
+    x_order: np.ndarray  # int: flat indices of each env's vehicles sorted by x (absent last)
     gap_m: np.ndarray  # bumper-to-bumper gap to the leader (capped at road length)
     ttc_s: np.ndarray  # time to collision with the leader (capped at params.ttc_cap_s)
     headway_s: np.ndarray  # time headway gap / speed (capped)
@@ -124,24 +126,37 @@ class SimState:
 
     def select(self, env_ids: np.ndarray | slice | list[int]) -> SimState:
         """A new state holding only the given env copies (copies of the data)."""
-        return SimState(
+        out = SimState(
             **{f.name: getattr(self, f.name)[env_ids].copy() for f in dataclasses.fields(self)}
         )
+        out.reindex_flat()
+        return out
 
     def assign(self, env_mask: np.ndarray, other: SimState) -> None:
         """Overwrite the env copies where ``env_mask`` is True with ``other``'s rows
         (``other`` holds exactly ``env_mask.sum()`` envs)."""
         for f in dataclasses.fields(self):
             getattr(self, f.name)[env_mask] = getattr(other, f.name)
+        self.reindex_flat()
 
     @staticmethod
     def concatenate(states: list[SimState]) -> SimState:
-        return SimState(
+        out = SimState(
             **{
                 f.name: np.concatenate([getattr(s, f.name) for s in states], axis=0)
                 for f in dataclasses.fields(SimState)
             }
         )
+        out.reindex_flat()
+        return out
+
+    def reindex_flat(self) -> None:
+        """Make the flat-index caches point into this state's own rows again (after
+        rows were moved between states)."""
+        num_vehicles = self.num_vehicles
+        rows = num_vehicles * np.arange(self.num_envs)[:, None]
+        self.leader_flat = self.leader_flat % num_vehicles + rows
+        self.x_order = self.x_order % num_vehicles + rows
 
     def float_fields(self) -> dict[str, np.ndarray]:
         """Every floating-point array, by name (for finiteness checks)."""
@@ -223,6 +238,8 @@ def empty_state(num_envs: int, num_vehicles: int, n_avs: int, params: SimParams)
         off_road=flags(),
         in_contact=np.zeros((num_envs, num_vehicles, num_vehicles), dtype=bool),
         leader=np.full(shape, NO_VEHICLE, dtype=np.int64),
+        leader_flat=np.arange(num_envs * num_vehicles, dtype=np.int64).reshape(shape),
+        x_order=np.arange(num_envs * num_vehicles, dtype=np.int64).reshape(shape),
         gap_m=full(params.road.length_m),
         ttc_s=full(params.ttc_cap_s),
         headway_s=full(params.ttc_cap_s),

@@ -38,9 +38,8 @@ from safeplan.sim.metrics import (
     time_headway,
     time_to_collision,
 )
-from safeplan.sim.neighbours import collision_warnings, find_leaders, x_order
+from safeplan.sim.neighbours import box_half_extent_y, collision_warnings, find_leaders, x_order
 from safeplan.sim.params import SimParams
-from safeplan.sim.road import is_off_road
 from safeplan.sim.state import NO_VEHICLE, SimState
 
 ACTION_LOW = np.array([-1.0, 0.0, 0.0])  # steer, throttle, brake
@@ -82,11 +81,9 @@ class LeaderLink:
 
     @staticmethod
     def of(state: SimState) -> LeaderLink:
-        num_envs, num_vehicles = state.x_m.shape
-        own = np.arange(num_envs * num_vehicles).reshape(num_envs, num_vehicles)
-        has = state.leader != NO_VEHICLE
-        flat = np.where(has, state.leader + own - own % num_vehicles, own)
-        has &= state.present.ravel()[flat]
+        """From ``state.leader_flat`` (kept by :func:`refresh_surroundings`)."""
+        flat = state.leader_flat
+        has = (state.leader != NO_VEHICLE) & state.present.ravel()[flat]
         lead_len = state.length_m.ravel()[flat]
         return LeaderLink(flat, has, 0.5 * (lead_len + state.length_m), lead_len)
 
@@ -141,7 +138,7 @@ def step(state: SimState, av_action: np.ndarray, params: SimParams) -> ImpactEve
         events.append(resolve_collisions(state, t_end, before))
     state.time_s = state.time_s + params.dt_s
     state.jerk_mps3 = (state.accel_mps2 - accel_before) / params.dt_s
-    refresh_surroundings(state, params)
+    refresh_surroundings(state, params, state.x_order)  # sorted by the collision test
     return ImpactEvents.concatenate(events)
 
 
@@ -230,11 +227,17 @@ def _mark_arrivals(state: SimState, t_end: np.ndarray, params: SimParams) -> Non
         state.arrival_time_s = np.where(done, t_end[:, None], state.arrival_time_s)
 
 
-def refresh_surroundings(state: SimState, params: SimParams) -> None:
+def refresh_surroundings(state: SimState, params: SimParams, order: np.ndarray | None = None):
     """Leaders, surrogate safety measures, RSS, off-road flags and collision warnings
-    for the current positions (called at the end of every step and after reset)."""
-    order = x_order(state)
+    for the current positions (called at the end of every step and after reset).
+    ``order``: ``x_order(state)`` if already computed for these positions."""
+    if order is None:
+        order = x_order(state)
+    state.x_order = order
     state.leader = find_leaders(state, params.road, order)
+    rows = state.num_vehicles * np.arange(state.num_envs)[:, None]
+    own = np.arange(state.num_vehicles) + rows
+    state.leader_flat = np.where(state.leader != NO_VEHICLE, state.leader + rows, own)
     link = LeaderLink.of(state)
     has = link.has
     gap = link.gap_m(state)
@@ -249,8 +252,9 @@ def refresh_surroundings(state: SimState, params: SimParams) -> None:
     rss = rss_safe_distance(vx, lead_vx, params.rss) * has
     state.rss_distance_m = rss
     state.rss_violation = has & (gap < rss)
-    state.off_road = state.present & is_off_road(
-        state.y_m, state.length_m, state.width_m, state.heading_rad, params.road
+    half_y = box_half_extent_y(state)
+    state.off_road = state.present & (
+        (state.y_m - half_y < 0.0) | (state.y_m + half_y > params.road.width_m)
     )
     state.cw_sender, state.cw_received, state.cw_range_m = collision_warnings(
         state, params.v2v, order

@@ -169,12 +169,21 @@ class Scenario:
         state.time_limit_s[:] = draws.uniform(self.bounds("duration"))[:, 0]
         state.kind[:] = SCENARIO_NAMES.index(self.name)
         self._layout(state, draws, params, lane, speed, gaps)
+        self._check_fits(state, params)
         state.vx_mps[:] = state.speed_mps  # everyone starts heading along the road
         _set_desired_speeds(state, params, desired)
         return state
 
     def _layout(self, state, draws, params, lane, speed, gaps) -> None:
         raise NotImplementedError
+
+    def _check_fits(self, state: SimState, params: SimParams) -> None:
+        front = np.where(state.valid, state.x_m + 0.5 * state.length_m, -np.inf).max(initial=0.0)
+        if front >= params.road.length_m:
+            raise ConfigError(
+                f"{self.name}: the vehicles need {front:.0f} m and do not fit on the "
+                f"{params.road.length_m} m road; lower n_cvs or gap, or lengthen the road"
+            )
 
 
 def _checked_value(scenario: str, f: dataclasses.Field, value: Any) -> Any:

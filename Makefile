@@ -1,0 +1,29 @@
+# The few commands a newcomer needs. Everything runs in .venv, made on first use.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+
+.PHONY: setup demo test lint bench clean
+
+$(BIN)/safeplan: pyproject.toml
+	$(PY) -m venv $(VENV)
+	# torch first, pinned: the CPU build on this machine's disk (a bare `torch` pulls CUDA)
+	$(BIN)/pip install --quiet torch==2.13.0
+	$(BIN)/pip install --quiet -e ".[test]"
+	touch $@
+
+setup: $(BIN)/safeplan ## make the venv and install safeplan with its test tools
+
+demo: setup ## the main job on its embedded default: every emergency scenario, outcome table
+	$(BIN)/safeplan simulate
+
+test: setup ## lint, then the default test suite (slow tests excluded)
+	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/ruff format --check src tests benchmarks
+	$(BIN)/python -m pytest
+
+bench: setup ## speed benchmarks; results go to benchmarks/results/
+	$(BIN)/python benchmarks/sim_throughput.py
+
+clean:
+	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis

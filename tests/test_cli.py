@@ -12,7 +12,9 @@ def safeplan(*args: str) -> subprocess.CompletedProcess:
 
 
 def test_simulate_prints_the_outcome_table():
-    out = safeplan("simulate", "--scenario", "sudden-slowdown", "--episodes", "8", "--set", "n_cvs=3")
+    out = safeplan(
+        "simulate", "--scenario", "sudden-slowdown", "--episodes", "8", "--set", "n_cvs=3"
+    )
     assert out.returncode == 0, out.stderr
     lines = out.stdout.splitlines()
     assert any(line.startswith("scenario") and "chain/ep" in line for line in lines)

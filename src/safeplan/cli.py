@@ -56,6 +56,29 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_scenarios(args: argparse.Namespace) -> int:
+    """Every scenario with its fields: default, unit, allowed values, meaning."""
+    import dataclasses
+
+    from safeplan.sim.scenarios import MIXED_DEFAULT_KINDS, SCENARIOS
+
+    for name, cls in SCENARIOS.items():
+        print(f"{name}: {(cls.__doc__ or '').strip().splitlines()[0]}")
+        for f in dataclasses.fields(cls):
+            meta = f.metadata
+            low, high = meta["bounds"]
+            default = "steady platoon" if f.default is None else f.default
+            if isinstance(default, tuple):
+                default = f"{default[0]:g},{default[1]:g}"
+            print(
+                f"  {f.name:<18} {default!s:<16} [{meta['unit']}] in [{low:g}, {high:g}]  {meta['doc']}"
+            )
+        print()
+    print(f"mixed: each env copy draws one of kinds (default {','.join(MIXED_DEFAULT_KINDS)});")
+    print("  fields of the kinds apply to every kind that has them")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="safeplan",
@@ -82,6 +105,8 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     sim.add_argument("--json", action="store_true", help="print JSON instead of a table")
     sim.set_defaults(func=cmd_simulate)
+    scen = sub.add_parser("scenarios", help="list the scenarios and their fields")
+    scen.set_defaults(func=cmd_scenarios)
     return parser
 
 

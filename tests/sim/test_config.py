@@ -36,12 +36,12 @@ def test_params_are_frozen():
 
 
 def test_unknown_scenario_lists_valid_names():
-    with pytest.raises(ConfigError, match="unknown scenario 'pileup'.*sudden-slowdown.*mixed"):
+    with pytest.raises(ConfigError, match=r"unknown scenario 'pileup'.*sudden-slowdown.*mixed"):
         make_scenario("pileup")
 
 
 def test_unknown_field_lists_valid_fields():
-    with pytest.raises(ConfigError, match="unknown field 'spead'.*speed"):
+    with pytest.raises(ConfigError, match=r"unknown field 'spead'.*speed"):
         make_scenario("sudden-slowdown", spead=3.0)
 
 
@@ -91,12 +91,12 @@ def test_mixed_applies_overrides_to_kinds_that_have_them():
     assert slowdown.n_cvs == lane_change.n_cvs == 3
     with pytest.raises(ConfigError, match="mixed: unknown field 'obstacle_distance'"):
         make_scenario("mixed", obstacle_distance=50.0)
-    with pytest.raises(ConfigError, match="mixed.kinds: unknown scenario"):
+    with pytest.raises(ConfigError, match=r"mixed.kinds: unknown scenario"):
         make_scenario("mixed", kinds="sudden-slowdown,tornado")
 
 
 def test_lane_outside_the_road_is_an_error():
-    with pytest.raises(ConfigError, match="lane: the road has lanes 0..1"):
+    with pytest.raises(ConfigError, match=r"lane: the road has lanes 0..1"):
         Simulator("sudden-slowdown", params=SimParams(road=RoadParams(n_lanes=2)), lane=3)
 
 

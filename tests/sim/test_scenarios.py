@@ -136,5 +136,5 @@ def test_same_seed_same_episode():
 
 
 def test_a_platoon_longer_than_the_road_is_an_error():
-    with pytest.raises(ConfigError, match="do not fit on the 886.0 m road"):
+    with pytest.raises(ConfigError, match=r"do not fit on the 886.0 m road"):
         Simulator("sudden-slowdown", n_cvs=60, n_avs=4)

@@ -111,7 +111,7 @@ def test_crash_records_delta_v_and_injury_risk_and_leaves_an_obstacle():
     # an AV at 30 m/s runs into a stopped car of equal mass: delta-v 15 m/s each
     state = line_up([120.0, 100.0], [0.0, 30.0], n_avs=1, params=params)
     events = [step(state, np.zeros((1, 1, 3)), params) for _ in range(20)]
-    first = [e for e in events if len(e)][0]
+    first = next(e for e in events if len(e))
     assert first.closing_speed_mps[0] == pytest.approx(30.0)
     assert first.delta_v_a_mps[0] == pytest.approx(15.0)
     assert state.crashed[0].all()

@@ -408,7 +408,7 @@ class StalledVehicle(Scenario):
     def _layout(self, state, draws, params, lane, speed, gaps) -> None:
         road = params.road
         n_cvs_max = int(self.bounds("n_cvs")[1])
-        n_avs = int(self.n_avs)
+        int(self.n_avs)
         v = state.num_vehicles
         side_lane = _adjacent_lane(lane, draws.unit()[:, 0], road.n_lanes)
         distance = draws.uniform(self.bounds("obstacle_distance"))[:, 0]

@@ -1,8 +1,10 @@
 """Vehicle-steps per second of the batched simulator, single-threaded.
 
 Cases (num_envs, num_vehicles) in {(1, 4), (64, 8), (1024, 8), (256, 64)} on the
-sudden-slowdown scenario (n_avs = 1, the rest CVs), default sub-steps (2) and
-collision checks on, AVs coasting (no-op). Prints a table and writes
+sudden-slowdown scenario (n_avs = 1, the rest CVs), default physics (one sub-step
+per 0.1 s with the swept collision test) and collision checks on, AVs coasting
+(no-op), so every episode has the emergency and its pile-up. Each case times whole
+30 s episodes from a fresh reset. Prints a table and writes
 benchmarks/results/sim_throughput.json.
 
     python benchmarks/sim_throughput.py [--seconds 3]
@@ -39,22 +41,26 @@ def measure(num_envs: int, num_vehicles: int, seconds: float) -> dict:
         n_cvs=num_vehicles - 1, n_avs=1, duration=1e3,
     )  # fmt: skip
     action = np.zeros((num_envs, 1, 3))
-    rates, impacts = [], 0
+    wall_rates, cpu_rates, impacts = [], [], 0
     start = time.perf_counter()
-    while len(rates) < 3 or time.perf_counter() - start < seconds:
+    while len(wall_rates) < 3 or time.perf_counter() - start < seconds:
         sim.reset()
-        began = time.perf_counter()
+        wall, cpu = time.perf_counter(), time.process_time()
         for _ in range(EPISODE_STEPS):
             impacts += len(sim.step(action))
-        rates.append(EPISODE_STEPS * num_envs * num_vehicles / (time.perf_counter() - began))
+        work = EPISODE_STEPS * num_envs * num_vehicles
+        wall_rates.append(work / (time.perf_counter() - wall))
+        cpu_rates.append(work / (time.process_time() - cpu))
+    median_wall = float(np.median(wall_rates))
     return {
         "num_envs": num_envs,
         "num_vehicles": num_vehicles,
         "substeps": params.substeps,
-        "episodes_timed": len(rates),
-        "vehicle_steps_per_s": float(np.median(rates)),
-        "best_vehicle_steps_per_s": float(max(rates)),
-        "step_ms": 1e3 * num_envs * num_vehicles / float(np.median(rates)),
+        "episodes_timed": len(wall_rates),
+        "vehicle_steps_per_s": median_wall,
+        "best_vehicle_steps_per_s": float(max(wall_rates)),
+        "cpu_vehicle_steps_per_s": float(np.median(cpu_rates)),
+        "step_ms": 1e3 * num_envs * num_vehicles / median_wall,
         "impacts_seen": impacts,
     }
 
@@ -64,11 +70,14 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=3.0, help="time per case")
     args = parser.parse_args()
     rows = [measure(e, v, args.seconds) for e, v in CASES]
-    print(f"{'num_envs':>8} {'vehicles':>8} {'step ms':>9} {'median veh-steps/s':>19} {'best':>12}")
+    print("vehicle-steps/s: median over 30 s episodes of wall time, best episode, and per")
+    print("CPU second (steadier on a shared machine)")
+    print(f"{'num_envs':>8} {'vehicles':>8} {'step ms':>9} {'wall':>12} {'best':>12} {'cpu':>12}")
     for r in rows:
         print(
             f"{r['num_envs']:>8} {r['num_vehicles']:>8} {r['step_ms']:>9.3f} "
-            f"{r['vehicle_steps_per_s']:>19,.0f} {r['best_vehicle_steps_per_s']:>12,.0f}"
+            f"{r['vehicle_steps_per_s']:>12,.0f} {r['best_vehicle_steps_per_s']:>12,.0f} "
+            f"{r['cpu_vehicle_steps_per_s']:>12,.0f}"
         )
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     meta = {

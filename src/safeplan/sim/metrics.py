@@ -52,10 +52,11 @@ def rss_safe_distance(rear_speed_mps: np.ndarray, front_speed_mps: np.ndarray, r
     rho = rss.response_time_s
     v_r = np.maximum(rear_speed_mps, 0.0)
     v_f = np.maximum(front_speed_mps, 0.0)
+    reach = v_r + rho * rss.accel_max_mps2  # rear speed after accelerating for rho
     d = (
         v_r * rho
         + 0.5 * rss.accel_max_mps2 * rho**2
-        + (v_r + rho * rss.accel_max_mps2) ** 2 / (2.0 * rss.brake_min_mps2)
-        - v_f**2 / (2.0 * rss.brake_max_mps2)
+        + reach * reach * (0.5 / rss.brake_min_mps2)
+        - v_f * v_f * (0.5 / rss.brake_max_mps2)
     )
     return np.maximum(d, 0.0)

@@ -36,10 +36,13 @@ def box_half_extent_y(state: SimState) -> np.ndarray:
     return half
 
 
-def lane_span(state: SimState, road: RoadParams) -> tuple[np.ndarray, np.ndarray]:
+def lane_span(
+    state: SimState, road: RoadParams, half_y: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """(low, high) lane indices touched by each box, (E, V) int8 each; a box exactly
-    on a lane line does not occupy the next lane. Absent vehicles touch no lane."""
-    half = box_half_extent_y(state)
+    on a lane line does not occupy the next lane. Absent vehicles touch no lane.
+    ``half_y``: :func:`box_half_extent_y` if already computed."""
+    half = box_half_extent_y(state) if half_y is None else half_y
     top = road.n_lanes - 1
     low = np.clip(np.floor((state.y_m - half + 1e-6) / road.lane_width_m), 0, top).astype(np.int8)
     high = np.clip(np.floor((state.y_m + half - 1e-6) / road.lane_width_m), 0, top).astype(np.int8)
@@ -58,7 +61,12 @@ def x_order(state: SimState) -> np.ndarray:
     return order + num_vehicles * np.arange(num_envs)[:, None]
 
 
-def find_leaders(state: SimState, road: RoadParams, order: np.ndarray | None = None) -> np.ndarray:
+def find_leaders(
+    state: SimState,
+    road: RoadParams,
+    order: np.ndarray | None = None,
+    half_y: np.ndarray | None = None,
+) -> np.ndarray:
     """(E, V) int: index of the nearest present vehicle ahead (larger x) whose box
     shares a lane with this one's box; NO_VEHICLE where there is none.
 
@@ -67,7 +75,7 @@ def find_leaders(state: SimState, road: RoadParams, order: np.ndarray | None = N
     over the lanes its own box touches. Cost O(n_lanes V) per env after the sort."""
     num_envs, num_vehicles = state.x_m.shape
     order = x_order(state) if order is None else order
-    low, high = lane_span(state, road)
+    low, high = lane_span(state, road, half_y)
     low_s, high_s = low.ravel()[order], high.ravel()[order]
     positions = np.arange(num_vehicles, dtype=np.int64)
     nearest = np.full((num_envs, num_vehicles), -1, dtype=np.int64)  # position, -1: none

@@ -154,7 +154,7 @@ def _integrate(state, accel, steer_rad, av: slice, h: float, t_end, params: SimP
     accel = accel * present  # absent vehicles neither move nor change speed
     new_speed, distance = travel_distance(base_speed, accel, h)
     distance *= present
-    x_old, y_old = state.x_m, state.y_m
+    x_old, y_old, vx_old = state.x_m, state.y_m, state.vx_mps  # arrays replaced below
     state.accel_mps2 = (new_speed - base_speed) / h
     state.x_m = x_old + distance
     state.speed_mps = new_speed
@@ -164,9 +164,9 @@ def _integrate(state, accel, steer_rad, av: slice, h: float, t_end, params: SimP
 
     if state.n_avs:
         _move_avs(state, av, steer_rad, new_speed[:, av], distance[:, av], x_old, y_old, h, params)
-    crashed = np.flatnonzero(state.crashed & present)
-    if crashed.size:
-        _slide(state, crashed, new_speed, distance, x_old, y_old)
+    sliding = np.flatnonzero(state.crashed & (base_speed > 0.0))  # at rest: nothing to do
+    if sliding.size:
+        _slide(state, sliding, base_speed, new_speed, distance, x_old, y_old, vx_old)
     changing = lane_changing(state, t_end, margin_s=h)
     if changing.size:
         _change_lane(state, changing, t_end)
@@ -193,10 +193,12 @@ def _move_avs(state, av, steer_rad, speed, distance, x_old, y_old, h, params) ->
     state.lateral_accel_mps2[:, av] = speed * yaw_rate
 
 
-def _slide(state, flat, new_speed, distance, x_old, y_old) -> None:
-    """Crashed cars move along their course (set by the impact) as they brake."""
-    course = state.course_rad.ravel()[flat]
-    ux, uy = np.cos(course), np.sin(course)
+def _slide(state, flat, old_speed, new_speed, distance, x_old, y_old, vx_old) -> None:
+    """Crashed cars move along their course (set by the impact) as they brake; the
+    direction of motion is the unit velocity, read before this sub-step's update."""
+    speed_before = old_speed.ravel()[flat]
+    ux = vx_old.ravel()[flat] / speed_before
+    uy = state.vy_mps.ravel()[flat] / speed_before
     dist = distance.ravel()[flat]
     speed = new_speed.ravel()[flat]
     np.put(state.x_m, flat, x_old.ravel()[flat] + dist * ux)
@@ -234,7 +236,8 @@ def refresh_surroundings(state: SimState, params: SimParams, order: np.ndarray |
     if order is None:
         order = x_order(state)
     state.x_order = order
-    state.leader = find_leaders(state, params.road, order)
+    half_y = box_half_extent_y(state)
+    state.leader = find_leaders(state, params.road, order, half_y)
     rows = state.num_vehicles * np.arange(state.num_envs)[:, None]
     own = np.arange(state.num_vehicles) + rows
     state.leader_flat = np.where(state.leader != NO_VEHICLE, state.leader + rows, own)
@@ -252,7 +255,6 @@ def refresh_surroundings(state: SimState, params: SimParams, order: np.ndarray |
     rss = rss_safe_distance(vx, lead_vx, params.rss) * has
     state.rss_distance_m = rss
     state.rss_violation = has & (gap < rss)
-    half_y = box_half_extent_y(state)
     state.off_road = state.present & (
         (state.y_m - half_y < 0.0) | (state.y_m + half_y > params.road.width_m)
     )

@@ -32,10 +32,10 @@ EPISODE_STEPS = 300  # 30 s: free driving, the emergency, the pile-up and its af
 RESULTS = Path(__file__).parent / "results" / "sim_throughput.json"
 
 
-def measure(num_envs: int, num_vehicles: int, seconds: float) -> dict:
+def measure(num_envs: int, num_vehicles: int, seconds: float, substeps: int = 1) -> dict:
     """Episodes of EPISODE_STEPS steps from a fresh reset, timed one by one until
     ``seconds`` have passed (at least 3); reports the median and the best episode."""
-    params = SimParams()
+    params = SimParams(substeps=substeps)
     sim = Simulator(
         "sudden-slowdown", num_envs=num_envs, params=params, seed=0,
         n_cvs=num_vehicles - 1, n_avs=1, duration=1e3,
@@ -70,12 +70,16 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=3.0, help="time per case")
     args = parser.parse_args()
     rows = [measure(e, v, args.seconds) for e, v in CASES]
+    # the same physics integrated in two sub-steps per decision step, for comparison
+    rows.append(measure(1024, 8, args.seconds, substeps=2))
     print("vehicle-steps/s: median over 30 s episodes of wall time, best episode, and per")
     print("CPU second (steadier on a shared machine)")
-    print(f"{'num_envs':>8} {'vehicles':>8} {'step ms':>9} {'wall':>12} {'best':>12} {'cpu':>12}")
+    print(
+        f"{'num_envs':>8} {'vehicles':>8} {'substeps':>8} {'step ms':>9} {'wall':>12} {'best':>12} {'cpu':>12}"
+    )
     for r in rows:
         print(
-            f"{r['num_envs']:>8} {r['num_vehicles']:>8} {r['step_ms']:>9.3f} "
+            f"{r['num_envs']:>8} {r['num_vehicles']:>8} {r['substeps']:>8} {r['step_ms']:>9.3f} "
             f"{r['vehicle_steps_per_s']:>12,.0f} {r['best_vehicle_steps_per_s']:>12,.0f} "
             f"{r['cpu_vehicle_steps_per_s']:>12,.0f}"
         )

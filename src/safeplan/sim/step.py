@@ -246,12 +246,14 @@ def refresh_surroundings(state: SimState, params: SimParams, order: np.ndarray |
     gap = link.gap_m(state)
     vx = state.vx_mps
     lead_vx = link.leader_vx(state)
+    # Without a leader the gap is FREE_ROAD_GAP_M and the closing speed 0, so the
+    # capped measures below come out as "no conflict" with no masking.
     closing = (vx - lead_vx) * has
     cap = params.ttc_cap_s
-    state.gap_m = np.where(has, np.minimum(gap, params.road.length_m), params.road.length_m)
-    state.ttc_s = np.where(has, time_to_collision(gap, closing, cap), cap)
-    state.headway_s = np.where(has, time_headway(gap, vx, cap), cap)
-    state.drac_mps2 = deceleration_to_avoid_crash(gap, closing) * has
+    state.gap_m = np.minimum(gap, params.road.length_m)
+    state.ttc_s = time_to_collision(gap, closing, cap)
+    state.headway_s = time_headway(gap, vx, cap)
+    state.drac_mps2 = deceleration_to_avoid_crash(gap, closing)
     rss = rss_safe_distance(vx, lead_vx, params.rss) * has
     state.rss_distance_m = rss
     state.rss_violation = has & (gap < rss)

@@ -1,0 +1,218 @@
+"""The batched multi-agent core under every view: ``num_envs`` copies x ``n_avs``
+agents, arrays in and out. The Gymnasium, vector and PettingZoo envs are thin
+wrappers over it.
+
+Episode rules (per AV): it terminates when it crashes (takes part in an impact), leaves
+the road, or reaches the road's end; every AV still driving is truncated at the
+scenario's duration. A terminated AV's car stays: a crashed car is a wreck on the
+road, an off-road car brakes to a stop (its actions are ignored), an arrived car leaves.
+An env copy's episode ends when none of its AVs is still driving.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from safeplan.envs.observation import obs_dim, observe
+from safeplan.envs.reward import MODES, AVStep, RewardConfig, combine, reward_terms
+from safeplan.errors import ConfigError
+from safeplan.sim import SimParams, Simulator, make_scenario
+from safeplan.sim.params import check_choice
+from safeplan.sim.road import lateral_offset
+
+STOPPED_ACTION = np.array([0.0, 0.0, 1.0])  # what a terminated AV's car does: brake straight
+INFO_KEYS = (
+    "collision", "collisions", "chain_collisions", "delta_v", "injury_risk", "min_ttc",
+    "rss_violation_s", "off_road", "arrived", "time_of_arrival", "jerk",
+)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Everything that defines an environment besides the number of copies."""
+
+    scenario: str = "sudden-slowdown"
+    fields: tuple[tuple[str, Any], ...] = ()  # scenario field overrides
+    mode: str = "cooperative"
+    neighbours: int = 8  # K nearest vehicles in the observation
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    params: SimParams = field(default_factory=SimParams)
+
+    def __post_init__(self) -> None:
+        check_choice("env", "mode", self.mode, MODES)
+        if not isinstance(self.neighbours, int) or not 0 <= self.neighbours <= 64:
+            raise ConfigError(
+                f"env.neighbours: must be a whole number in [0, 64], got {self.neighbours!r}"
+            )
+        scenario = make_scenario(self.scenario, **dict(self.fields))  # validates the fields
+        if int(scenario.n_avs) < 1:
+            raise ConfigError(
+                f"{self.scenario}.n_avs: an environment needs at least 1 AV, got {scenario.n_avs}"
+            )
+        object.__setattr__(self, "_scenario", scenario)
+
+    @staticmethod
+    def make(scenario: str = "sudden-slowdown", mode: str = "cooperative", neighbours: int = 8,
+             reward: RewardConfig | None = None, params: SimParams | None = None, **fields: Any) -> EnvConfig:  # fmt: skip
+        return EnvConfig(
+            scenario=scenario, fields=tuple(sorted(fields.items())), mode=mode,
+            neighbours=neighbours, reward=reward or RewardConfig(), params=params or SimParams(),
+        )  # fmt: skip
+
+    @property
+    def built_scenario(self):
+        return self._scenario  # type: ignore[attr-defined]
+
+    @property
+    def n_avs(self) -> int:
+        return int(self.built_scenario.n_avs)
+
+    @property
+    def obs_dim(self) -> int:
+        return obs_dim(self.neighbours)
+
+
+class EmergencyCore:
+    """Batched episodes: ``reset`` and ``step`` over (num_envs, n_avs) arrays."""
+
+    def __init__(self, config: EnvConfig, num_envs: int = 1, seed: int | None = None):
+        self.config = config
+        self.sim = Simulator(
+            config.built_scenario, num_envs=num_envs, params=config.params, seed=seed
+        )
+        self.num_envs = num_envs
+        self.n_avs = config.n_avs
+        shape = (num_envs, self.n_avs)
+        self.active = np.ones(shape, dtype=bool)
+        self.last_action = np.zeros((*shape, 3))
+        self.min_ttc_s = np.zeros(shape)
+        self.rss_violation_s = np.zeros(shape)
+        self._start_episode(np.ones(num_envs, dtype=bool))
+
+    @property
+    def state(self):
+        return self.sim.state
+
+    @property
+    def av_slice(self) -> slice:
+        v = self.state.num_vehicles
+        return slice(v - self.n_avs, v)
+
+    # -- episodes -----------------------------------------------------------
+    def reset(self, seed: int | None = None, env_mask: np.ndarray | None = None) -> np.ndarray:
+        """New episodes for all copies (or those in ``env_mask``); returns observations."""
+        self.sim.reset(seed=seed, env_mask=env_mask)
+        mask = (
+            np.ones(self.num_envs, dtype=bool) if env_mask is None else np.asarray(env_mask, bool)
+        )
+        self._start_episode(mask)
+        return self.observe()
+
+    def _start_episode(self, mask: np.ndarray) -> None:
+        self.active[mask] = True
+        self.last_action[mask] = 0.0
+        self.min_ttc_s[mask] = self.state.ttc_s[mask][:, self.av_slice]
+        self.rss_violation_s[mask] = 0.0
+
+    def observe(self) -> np.ndarray:
+        return observe(self.state, self.config.params, self.last_action, self.config.neighbours)
+
+    def step(self, actions: np.ndarray):
+        """Advance every copy; ``actions`` (E, A, 3). Returns obs (E, A, D), reward,
+        terminated, truncated (E, A) and info (dict of (E, A) arrays). AVs no longer in
+        the episode get reward 0 and False flags."""
+        actions = np.asarray(actions, dtype=np.float64)
+        if actions.shape != (self.num_envs, self.n_avs, 3):
+            from safeplan.sim import InvalidActionError
+
+            raise InvalidActionError(
+                f"actions must have shape (num_envs, n_avs, 3) = {(self.num_envs, self.n_avs, 3)}, got {actions.shape}"
+            )
+        state, av, params = self.state, self.av_slice, self.config.params
+        was_active = self.active.copy()
+        applied = np.where(was_active[..., None], actions, STOPPED_ACTION)
+        crashed_before = state.crashed[:, av].copy()
+        self.sim.step(applied)  # validates (NaN, inf) and clips
+        self.last_action = np.where(
+            was_active[..., None], np.clip(applied, [-1, 0, 0], [1, 1, 1]), 0.0
+        )
+
+        crashed_now = state.crashed[:, av] & ~crashed_before & was_active
+        off_road_now = state.off_road[:, av] & was_active & ~crashed_now
+        arrived_now = state.arrived[:, av] & was_active & ~crashed_now & ~off_road_now
+        terminated = crashed_now | off_road_now | arrived_now
+        timed_out = (state.time_s >= state.time_limit_s - 1e-9)[:, None]
+        truncated = was_active & ~terminated & timed_out
+        self.active = was_active & ~terminated & ~truncated
+
+        dt = params.dt_s
+        self.min_ttc_s = np.where(
+            was_active, np.minimum(self.min_ttc_s, state.ttc_s[:, av]), self.min_ttc_s
+        )
+        self.rss_violation_s += dt * (state.rss_violation[:, av] & was_active)
+        terms = reward_terms(
+            self._av_step(was_active, crashed_now, off_road_now, arrived_now), self.config.reward
+        )
+        own = sum(terms.values())
+        reward, shared = combine(
+            self.config.mode, own, self._avs_in_range(), arrived_now,
+            was_active & ~arrived_now, self.config.reward,
+        )  # fmt: skip
+        terms["shared"] = shared * was_active
+        reward = reward * was_active
+        info = self._info(terms, was_active)
+        return self.observe(), reward, terminated, truncated, info
+
+    # -- pieces -------------------------------------------------------------
+    def _av_step(self, active, crashed_now, off_road_now, arrived_now) -> AVStep:
+        state, av, road = self.state, self.av_slice, self.config.params.road
+        return AVStep(
+            vx_mps=state.vx_mps[:, av],
+            crashed_now=crashed_now,
+            delta_v_mps=state.delta_v_mps[:, av],
+            ttc_s=state.ttc_s[:, av],
+            headway_s=state.headway_s[:, av],
+            jerk_mps3=state.jerk_mps3[:, av],
+            lateral_accel_mps2=state.lateral_accel_mps2[:, av],
+            lane_offset_ratio=np.abs(lateral_offset(state.y_m[:, av], road))
+            / (0.5 * road.lane_width_m),
+            off_road_now=off_road_now,
+            arrived_now=arrived_now,
+            active=active,
+        )
+
+    def _avs_in_range(self) -> np.ndarray:
+        """(E, A, A) bool: distinct AV pairs within V2V range of each other."""
+        state, av = self.state, self.av_slice
+        x, y = state.x_m[:, av], state.y_m[:, av]
+        dist2 = (x[:, :, None] - x[:, None, :]) ** 2 + (y[:, :, None] - y[:, None, :]) ** 2
+        within = dist2 <= self.config.params.v2v.comm_range_m**2
+        within &= ~np.eye(self.n_avs, dtype=bool)
+        return within
+
+    def _info(self, terms: dict[str, np.ndarray], was_active: np.ndarray) -> dict[str, Any]:
+        state, av = self.state, self.av_slice
+        impacts = state.impact_count[:, None] * np.ones((1, self.n_avs), dtype=np.int64)
+        arrival = state.arrival_time_s[:, av]
+        return {
+            "collision": state.crashed[:, av].copy(),
+            "collisions": impacts,
+            "chain_collisions": np.maximum(impacts - 1, 0),
+            "delta_v": state.delta_v_mps[:, av].copy(),
+            "injury_risk": state.injury_risk[:, av].copy(),
+            "min_ttc": self.min_ttc_s.copy(),
+            "rss_violation_s": self.rss_violation_s.copy(),
+            "off_road": state.off_road[:, av].copy(),
+            "arrived": state.arrived[:, av].copy(),
+            "time_of_arrival": np.where(state.arrived[:, av], arrival, np.inf),  # inf: not arrived
+            "jerk": np.abs(state.jerk_mps3[:, av]),
+            "reward_terms": terms,
+        }
+
+    @property
+    def episode_over(self) -> np.ndarray:
+        """(E,) copies with no AV still driving."""
+        return ~self.active.any(axis=1)

@@ -1,0 +1,139 @@
+"""The multi-objective reward: a weighted sum of named terms, per AV and step.
+
+Terms (each reported, weighted, in
+``info["reward_terms"]``; they add up to the AV's own reward):
+
+- ``progress``   ``w_progress * [min(vx, v_max) - max(vx - v_max, 0)] / v_max``: speed
+  toward the road's end, paid up to ``v_max`` (120 km/h) and charged beyond it.
+- ``collision``  ``-w_collision * (1 + delta_v / delta_v_ref)`` on the step the AV is
+  in an impact: scaled by its severity.
+- ``too_close``  ``-w_too_close * max(1 - TTC / ttc_threshold, 1 - headway /
+  headway_threshold, 0)`` to the leader.
+- ``comfort``    ``-w_comfort * (|jerk| / jerk_ref + |lateral accel| / lat_accel_ref)``.
+- ``lane``       ``-w_lane * |offset from the lane centre| / (lane width / 2)``.
+- ``off_road``   ``-w_off_road`` on the step the AV leaves the road.
+- ``arrival``    ``+w_arrival`` on the step the AV reaches the road's end.
+
+Modes combine the AVs' own rewards ``r_i``:
+
+- ``cooperative``: ``R_i = r_i + sum of r_j over the other AVs j within the V2V range
+  of i`` (a shared team objective among the AVs that can talk);
+- ``competitive``: ``R_i = r_i + c_i``, where ``c_i`` is zero-sum: when AV i arrives
+  while m other AVs have not yet, ``c_i = +w_rank * m / (n - 1)`` and each of those m
+  gets ``-w_rank / (n - 1)``;
+- ``selfish``: ``R_i = r_i`` (beyond the paper: independent objectives).
+With one AV the three modes coincide.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from safeplan.sim.params import GRAVITY_MPS2, check_range
+
+REWARD_TERMS = ("progress", "collision", "too_close", "comfort", "lane", "off_road", "arrival")
+MODES = ("cooperative", "competitive", "selfish")
+KMH = 1.0 / 3.6
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Weights (per step) and thresholds of the reward terms. A 30 s episode driven
+    at 120 km/h collects +30 of progress; a crash costs at least 10."""
+
+    w_progress: float = 0.1
+    w_collision: float = 10.0
+    w_too_close: float = 0.5
+    w_comfort: float = 0.02
+    w_lane: float = 0.05
+    w_off_road: float = 10.0
+    w_arrival: float = 10.0
+    w_rank: float = 5.0  # competitive mode's zero-sum arrival term
+    v_max_mps: float = 120 * KMH
+    delta_v_ref_mps: float = 10.0
+    ttc_threshold_s: float = 2.0
+    headway_threshold_s: float = 0.5
+    jerk_ref_mps3: float = 10.0
+    lat_accel_ref_mps2: float = 0.8 * GRAVITY_MPS2
+
+    def __post_init__(self) -> None:
+        for name in ("w_progress", "w_collision", "w_too_close", "w_comfort", "w_lane",
+                     "w_off_road", "w_arrival", "w_rank"):  # fmt: skip
+            check_range("reward", name, getattr(self, name), 0.0, 1e6)
+        check_range("reward", "v_max_mps", self.v_max_mps, 1.0, 100.0)
+        for name in ("delta_v_ref_mps", "ttc_threshold_s", "headway_threshold_s",
+                     "jerk_ref_mps3", "lat_accel_ref_mps2"):  # fmt: skip
+            check_range("reward", name, getattr(self, name), 1e-3, 1e6)
+
+
+@dataclass
+class AVStep:
+    """What the reward needs to know about each AV this step, arrays (E, A)."""
+
+    vx_mps: np.ndarray
+    crashed_now: np.ndarray  # bool: took part in an impact this step (first time)
+    delta_v_mps: np.ndarray
+    ttc_s: np.ndarray
+    headway_s: np.ndarray
+    jerk_mps3: np.ndarray
+    lateral_accel_mps2: np.ndarray
+    lane_offset_ratio: np.ndarray  # |offset| / (lane width / 2)
+    off_road_now: np.ndarray  # bool
+    arrived_now: np.ndarray  # bool
+    active: np.ndarray  # bool: the AV was still in the episode at the start of the step
+
+
+def reward_terms(step: AVStep, cfg: RewardConfig) -> dict[str, np.ndarray]:
+    """Each term, weighted, (E, A); zero for AVs no longer in the episode."""
+    v_max = cfg.v_max_mps
+    speed_paid = np.minimum(step.vx_mps, v_max) - np.maximum(step.vx_mps - v_max, 0.0)
+    severity = 1.0 + step.delta_v_mps / cfg.delta_v_ref_mps
+    closeness = np.maximum(
+        np.maximum(
+            1.0 - step.ttc_s / cfg.ttc_threshold_s, 1.0 - step.headway_s / cfg.headway_threshold_s
+        ),
+        0.0,
+    )
+    discomfort = (
+        np.abs(step.jerk_mps3) / cfg.jerk_ref_mps3
+        + np.abs(step.lateral_accel_mps2) / cfg.lat_accel_ref_mps2
+    )
+    terms = {
+        "progress": cfg.w_progress * speed_paid / v_max,
+        "collision": -cfg.w_collision * severity * step.crashed_now,
+        "too_close": -cfg.w_too_close * closeness,
+        "comfort": -cfg.w_comfort * discomfort,
+        "lane": -cfg.w_lane * step.lane_offset_ratio,
+        "off_road": -cfg.w_off_road * step.off_road_now,
+        "arrival": cfg.w_arrival * step.arrived_now,
+    }
+    return {name: value * step.active for name, value in terms.items()}
+
+
+def combine(
+    mode: str,
+    own: np.ndarray,
+    in_range: np.ndarray,
+    arrived_now: np.ndarray,
+    still_driving: np.ndarray,
+    cfg: RewardConfig,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(reward, shared part) per AV, (E, A), for the mode.
+
+    ``in_range`` (E, A, A): AV pairs within V2V range (diagonal False);
+    ``still_driving`` (E, A): AVs in the episode after this step."""
+    n_avs = own.shape[-1]
+    if mode == "selfish" or n_avs == 1:
+        return own, np.zeros_like(own)
+    if mode == "cooperative":
+        shared = np.einsum("eij,ej->ei", in_range.astype(own.dtype), own)
+        return own + shared, shared
+    # competitive: zero-sum arrival order
+    per = cfg.w_rank / (n_avs - 1)
+    behind = still_driving & ~arrived_now  # (E, A) not yet arrived
+    gain = per * arrived_now * behind.sum(axis=1, keepdims=True)
+    loss = per * behind * arrived_now.sum(axis=1, keepdims=True)
+    shared = gain - loss
+    return own + shared, shared

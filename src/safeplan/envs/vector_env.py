@@ -1,0 +1,149 @@
+"""Batched views: ``BatchedEmergencyEnv`` for any number of AVs ((E, A, ...) arrays),
+and ``EmergencyVectorEnv``, a ``gymnasium.vector.VectorEnv`` for one AV.
+
+Autoreset follows Gymnasium's ``NEXT_STEP`` mode: the step after a copy's episode
+ended returns that copy's first observation of a new episode, with reward 0 and
+both flags False, and ignores its action.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from safeplan.envs.core import EmergencyCore, EnvConfig
+from safeplan.envs.render import render_frame
+from safeplan.envs.reward import RewardConfig
+from safeplan.envs.spaces import action_space, observation_space
+from safeplan.errors import ConfigError
+from safeplan.sim import SimParams
+
+
+class BatchedEmergencyEnv:
+    """``num_envs`` copies x ``n_avs`` agents; observations (E, A, obs_dim)."""
+
+    metadata = {
+        "autoreset_mode": AutoresetMode.NEXT_STEP,
+        "render_modes": ["rgb_array"],
+        "render_fps": 10,
+    }
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        scenario: str = "sudden-slowdown",
+        mode: str = "cooperative",
+        neighbours: int = 8,
+        reward: RewardConfig | None = None,
+        params: SimParams | None = None,
+        **fields: Any,
+    ):
+        self.config = EnvConfig.make(scenario, mode, neighbours, reward, params, **fields)
+        self.num_envs = int(num_envs)
+        self.n_avs = self.config.n_avs
+        self.single_observation_space = observation_space(self.config.obs_dim)
+        self.single_action_space = action_space()
+        self.core: EmergencyCore | None = None
+        self._needs_reset = np.zeros(self.num_envs, dtype=bool)
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        if self.core is None:
+            self.core = EmergencyCore(self.config, num_envs=self.num_envs, seed=seed)
+            obs = self.core.observe()
+        else:
+            obs = self.core.reset(seed=seed)
+        self._needs_reset[:] = False
+        return obs, {}
+
+    def step(self, actions: np.ndarray):
+        """(E, A, 3) actions -> obs (E, A, D), reward, terminated, truncated (E, A), info."""
+        if self.core is None:
+            raise ConfigError("call reset() before step()")
+        obs, reward, terminated, truncated, info = self.core.step(actions)
+        restart = self._needs_reset
+        if restart.any():
+            obs = self.core.reset(env_mask=restart)
+            reward[restart] = 0.0
+            terminated[restart] = False
+            truncated[restart] = False
+        info["autoreset"] = restart.copy()
+        self._needs_reset = self.core.episode_over.copy()
+        return obs, reward, terminated, truncated, info
+
+    def render(self, env: int = 0) -> np.ndarray:
+        return render_frame(self.core.state, self.config.params, env)
+
+    def close(self) -> None:
+        pass
+
+
+class EmergencyVectorEnv(VectorEnv):
+    """Gymnasium vector env of ``num_envs`` one-AV copies (the ids' vector entry point).
+    Keyword arguments besides the named ones are scenario fields."""
+
+    metadata = {
+        "autoreset_mode": AutoresetMode.NEXT_STEP,
+        "render_modes": ["rgb_array"],
+        "render_fps": 10,
+    }
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        scenario: str = "sudden-slowdown",
+        render_mode: str | None = None,
+        mode: str = "cooperative",
+        neighbours: int = 8,
+        reward: RewardConfig | None = None,
+        params: SimParams | None = None,
+        **fields: Any,
+    ):
+        self.batched = BatchedEmergencyEnv(
+            num_envs, scenario, mode, neighbours, reward, params, **fields
+        )
+        if self.batched.n_avs != 1:
+            raise ConfigError(
+                f"{scenario}.n_avs: EmergencyVectorEnv is for one AV; use BatchedEmergencyEnv"
+            )
+        if render_mode not in (None, "rgb_array"):
+            raise ConfigError(f"render_mode: must be rgb_array or None, got {render_mode!r}")
+        self.num_envs = int(num_envs)
+        self.render_mode = render_mode
+        self.single_observation_space = self.batched.single_observation_space
+        self.single_action_space = self.batched.single_action_space
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        obs, _ = self.batched.reset(seed=seed, options=options)
+        return obs[:, 0], {}
+
+    def step(self, actions):
+        actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, 1, 3)
+        obs, reward, terminated, truncated, info = self.batched.step(actions)
+        return obs[:, 0], reward[:, 0], terminated[:, 0], truncated[:, 0], _per_env_info(info)
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        return tuple(self.batched.render(e) for e in range(self.num_envs))
+
+    def close_extras(self, **kwargs) -> None:
+        self.batched.close()
+
+
+def _per_env_info(info: dict[str, Any]) -> dict[str, Any]:
+    """(E, 1) info arrays -> (E,) arrays with Gymnasium's ``_key`` presence masks."""
+    out: dict[str, Any] = {}
+    for key, value in info.items():
+        if isinstance(value, dict):
+            out[key] = _per_env_info(value)
+            out[f"_{key}"] = np.ones(len(next(iter(value.values()))), dtype=bool)
+            continue
+        array = np.asarray(value)
+        out[key] = array[:, 0] if array.ndim == 2 else array
+        out[f"_{key}"] = np.ones(array.shape[0], dtype=bool)
+    return out

@@ -189,21 +189,32 @@ def test_exact_touching_counts_and_apart_does_not(a, b, direction, name):
     assert not rectangles_overlap(apart, a)
 
 
-@pytest.mark.parametrize("heading", [0.3, 1.0, 2.5, -0.7])
-def test_touching_end_to_end_at_any_common_heading(heading):
-    """Two boxes in a file at an arbitrary common heading, bumper to bumper: exact in
-    real numbers, off by rounding in float, so the SAT's touching slack must count it."""
-    a = np.array([1.0, 2.0, heading, 4.8, 1.8])
+@pytest.mark.parametrize("contact", ["end to end", "side by side"])
+def test_touching_at_any_common_heading(contact):
+    """Pairs of boxes at one arbitrary common heading, touching along a full edge:
+    exact in real numbers, off by rounding in floating point, so only the SAT's
+    touching slack makes them count. 1e-6 m apart they must not."""
+    rng = np.random.default_rng(7)
+    n = 500
+    heading = rng.uniform(-2 * np.pi, 2 * np.pi, n)
+    a = np.column_stack([rng.uniform(-50, 50, (n, 2)), heading, np.full(n, 4.8), np.full(n, 1.8)])
     b = a.copy()
-    u = np.array([np.cos(heading), np.sin(heading)])
-    b[:2] = a[:2] + 0.5 * (4.8 + 4.2) * u
-    b[3] = 4.2
-    assert shapely.distance(polygons(a), polygons(b)) < 1e-12
-    assert rectangles_overlap(a, b)
-    b_apart = b.copy()
-    b_apart[:2] += APART_M * u
-    assert not rectangles_overlap(a, b_apart)
-    assert not shapely_intersects(a, b_apart)
+    if contact == "end to end":  # along the length axis, b 4.2 m long
+        b[:, 3] = 4.2
+        u = np.column_stack([np.cos(heading), np.sin(heading)])
+        distance = 0.5 * (4.8 + 4.2)
+    else:  # along the width axis, b 2.2 m wide
+        b[:, 4] = 2.2
+        u = np.column_stack([-np.sin(heading), np.cos(heading)])
+        distance = 0.5 * (1.8 + 2.2)
+    b[:, :2] = a[:, :2] + distance * u
+    apart = b.copy()
+    apart[:, :2] += APART_M * u
+    assert np.all(shapely.distance(polygons(a), polygons(b)) < 1e-12)  # touching indeed
+    assert not shapely_intersects(a, apart).any()
+    assert rectangles_overlap(a, b).all()
+    assert rectangles_overlap(b, a).all()
+    assert not rectangles_overlap(a, apart).any()
 
 
 def test_containment_counts_as_overlap():

@@ -46,7 +46,7 @@ QUICK = settings(max_examples=150, deadline=None)
 
 # -- random episodes ------------------------------------------------------------------
 
-SHORT_ROAD_M = 500.0  # front cars reach the end (and leave) within an episode
+SHORT_ROAD_M = 300.0  # front cars reach the end (and leave) within an episode
 
 
 @dataclass(frozen=True)
@@ -54,11 +54,14 @@ class Episode:
     """A scenario configuration plus a reproducible stream of AV actions."""
 
     name: str
-    n_cvs: int
+    n_cvs: int | tuple[int, int]  # a range: each env copy draws its count (others invalid)
     n_avs: int
     seed: int
     gap: float | None  # None: the scenario's default gaps
+    speed: float | None  # None: the scenario's default speed range
     road_m: float  # road length; on the shorter road the front cars arrive (leave)
+    cv_model: str  # car following of the CVs: "ovm" or "idm"
+    substeps: int  # physics sub-steps per step
     steps: int
     bias: tuple[float, float, float]  # mean [steer, throttle, brake], may be out of the box
     noise: float
@@ -68,10 +71,16 @@ class Episode:
         fields = {"n_cvs": self.n_cvs, "n_avs": self.n_avs}
         if self.gap is not None:
             fields["gap"] = self.gap
+        if self.speed is not None:
+            fields["speed"] = self.speed
         return Simulator(
             self.name,
             num_envs=num_envs,
-            params=SimParams(road=RoadParams(length_m=self.road_m)),
+            params=SimParams(
+                road=RoadParams(length_m=self.road_m),
+                cv_model=self.cv_model,
+                substeps=self.substeps,
+            ),
             seed=self.seed if seed is None else seed,
             **fields,
         )
@@ -89,18 +98,23 @@ class Episode:
 @st.composite
 def episodes(draw, min_steps: int = 60, max_steps: int = 150) -> Episode:
     road_m = draw(st.sampled_from([PARAMS.road.length_m, SHORT_ROAD_M]))
-    if road_m == SHORT_ROAD_M:  # gaps small enough that every layout fits
-        gap = draw(st.floats(0.5, 20.0))
-    else:
-        gap = draw(st.one_of(st.none(), st.floats(0.5, 50.0)))
+    short = road_m == SHORT_ROAD_M  # then gaps and speeds such that every layout fits
+    # small gaps make crashes (and so the impact code paths) common
+    gap = draw(st.floats(0.5, 8.0) if short else st.one_of(st.none(), st.floats(0.5, 50.0)))
+    speed = draw(st.one_of(st.none(), st.floats(0.0, 40.0 if short else 70.0)))
+    n_cvs = draw(st.integers(1, 6))
+    if draw(st.booleans()):
+        n_cvs = (draw(st.integers(1, n_cvs)), n_cvs)
     return Episode(
         name=draw(st.sampled_from(SCENARIO_NAMES)),
-        n_cvs=draw(st.integers(1, 6)),
+        n_cvs=n_cvs,
         n_avs=draw(st.integers(0, 3)),
         seed=draw(st.integers(0, 10_000)),
-        # small gaps make crashes (and so the impact code paths) common
         gap=gap,
+        speed=speed,
         road_m=road_m,
+        cv_model=draw(st.sampled_from(["ovm", "idm"])),
+        substeps=draw(st.sampled_from([1, 1, 2])),
         steps=draw(st.integers(min_steps, max_steps)),
         bias=(
             draw(st.floats(-1.5, 1.5)),
@@ -145,8 +159,8 @@ def momentum(state: SimState) -> tuple[float, float]:
 
 def hand_state(cars: list[dict], n_avs: int = 0) -> SimState:
     """One env holding ``cars`` in slot order (the last ``n_avs`` are AVs). Keys: x, y,
-    heading, speed, course (default heading), mass, length, width, desired; missing
-    ones keep the defaults of ``empty_state``. Velocity follows speed and course."""
+    heading, speed, course (default heading), mass, length, width, desired, crashed;
+    missing ones keep the defaults of ``empty_state``. Velocity follows speed and course."""
     state = empty_state(1, len(cars), n_avs, PARAMS)
     for k, car in enumerate(cars):
         heading = car.get("heading", 0.0)
@@ -163,6 +177,7 @@ def hand_state(cars: list[dict], n_avs: int = 0) -> SimState:
         state.length_m[0, k] = car.get("length", state.length_m[0, k])
         state.width_m[0, k] = car.get("width", state.width_m[0, k])
         state.desired_speed_mps[0, k] = car.get("desired", speed)
+        state.crashed[0, k] = car.get("crashed", False)
     return state
 
 
@@ -346,6 +361,12 @@ def test_momentum_conserved_in_a_stepped_impact(av_speed, gap):
     assert_momentum_equal(momentum(miss), momentum(hit), scale)
     assert hit.vx_mps[0, 0] == hit.vx_mps[0, 1]  # plastic: common velocity
     assert np.isclose(events_hit.closing_speed_mps[0], miss.vx_mps[0, 1], rtol=1e-12)
+    # they now slide together to a stop, in contact all along: one impact, not one a step
+    for _ in range(40):
+        assert len(step(hit, action, PARAMS)) == 0
+        assert overlapping_now(hit) == {(0, 0, 1)}
+    np.testing.assert_array_equal(hit.n_impacts[0], [1, 1])
+    assert hit.impact_count[0] == 1 and hit.speed_mps[0].max() == 0.0
 
 
 # -- symmetry under slot swaps --------------------------------------------------------
@@ -357,21 +378,19 @@ turn = st.floats(-math.pi, math.pi)
 @st.composite
 def moving_cars(draw, n: int):
     """n cars (dicts for hand_state) near one spot, each with a start pose
-    (x0, y0, h0) for a swept move to its (x, y, heading)."""
+    (x0, y0, h0) for a swept move to its (x, y, heading); about half do not move."""
     cars = []
     for _ in range(n):
         x0, y0, h0 = 100.0 + draw(coordinate), LANE_Y + draw(coordinate), draw(turn)
-        moves = draw(st.booleans())
-        dx, dy, dh = (draw(st.floats(-15, 15)), draw(coordinate), draw(turn)) if moves else (0, 0, 0)
-        cars.append(
-            {
-                "x0": x0, "y0": y0, "h0": h0,
-                "x": x0 + dx, "y": y0 + dy, "heading": h0 + dh,
-                "speed": draw(st.floats(0.0, 70.0)), "course": draw(turn),
-                "mass": draw(masses), "length": draw(st.floats(3.0, 12.0)),
-                "width": draw(st.floats(1.5, 2.6)),
-            }
-        )  # fmt: skip
+        if draw(st.booleans()):
+            dx, dy, dh = draw(st.floats(-15.0, 15.0)), draw(coordinate), draw(turn)
+        else:
+            dx, dy, dh = 0.0, 0.0, 0.0
+        car = {"x0": x0, "y0": y0, "h0": h0, "x": x0 + dx, "y": y0 + dy, "heading": h0 + dh}
+        car["speed"], car["course"] = draw(st.floats(0.0, 70.0)), draw(turn)
+        car["mass"] = draw(masses)
+        car["length"], car["width"] = draw(st.floats(3.0, 12.0)), draw(st.floats(1.5, 2.6))
+        cars.append(car)
     return cars
 
 
@@ -409,8 +428,8 @@ def test_impact_same_when_slots_swapped(cars):
 def test_detected_pairs_do_not_depend_on_slot_order(cars, perm):
     """The swept overlap test finds the same pairs whatever the slot order."""
     shuffled = [cars[p] for p in perm]
-    e, i, j, at_end = overlapping_pairs(hand_state(cars), start_pose(cars))
-    e2, i2, j2, at_end2 = overlapping_pairs(hand_state(shuffled), start_pose(shuffled))
+    _, i, j, at_end = overlapping_pairs(hand_state(cars), start_pose(cars))
+    _, i2, j2, at_end2 = overlapping_pairs(hand_state(shuffled), start_pose(shuffled))
     found = {(int(a), int(b)): bool(end) for a, b, end in zip(i, j, at_end, strict=True)}
     found_sw = {
         (min(perm[a], perm[b]), max(perm[a], perm[b])): bool(end)
@@ -446,7 +465,7 @@ def test_stepped_crash_same_when_slots_swapped(rear_speed, front_speed, gap, y_o
 
 # -- no tunnelling ------------------------------------------------------------------
 
-# (CV, AV) cars for hand_state; the CV is slot 0, the AV slot 1 (AV action: coast).
+# Two cars for hand_state: slot 0 a CV, slot 1 an AV (its action: coast).
 FRONT_X = 300.0
 
 
@@ -469,6 +488,17 @@ def crossing(av_speed: float, gap: float):
     return [{"x": FRONT_X}, {"x": FRONT_X, "y": below, "speed": av_speed, "heading": math.pi / 2}]
 
 
+def sideways_slide(speed: float, gap: float):
+    """A crashed CV sliding straight across the road (course pi/2, heading 0) at
+    ``speed``, its side ``gap`` below the side of a stopped car: the boxes overlap
+    only over 1.8 + 1.8 m of the relative motion, the narrowest band there is."""
+    below = LANE_Y - CAR_WIDTH - gap
+    return [
+        {"x": FRONT_X + 1.0, "y": below, "speed": speed, "course": math.pi / 2, "crashed": True},
+        {"x": FRONT_X},
+    ]
+
+
 TUNNEL_CASES = {
     # closing at 60 m/s: 6 m of relative motion per step, the boxes end up overlapping
     "rear-end 60 m/s, gap 0.5 m": (rear_end(60.0, 0.5), 60.0, False),
@@ -480,6 +510,8 @@ TUNNEL_CASES = {
     "rear-end 400 m/s jumps past": (rear_end(400.0, 1.0), 400.0, True),
     "head-on 80+80 m/s jumps past": (head_on(80.0, 1.0), 160.0, True),
     "crossing 100 m/s jumps past": (crossing(100.0, 1.0), 100.0, True),
+    # a 60 m/s slide moves 6 m per step, more than the 3.6 m band plus the gap
+    "sliding sideways 60 m/s, gap 1.0 m": (sideways_slide(60.0, 1.0), 60.0, True),
 }
 
 
@@ -497,6 +529,74 @@ def test_fast_impact_is_not_missed(cars, closing, past_at_end):
     assert state.crashed[0].all()
     # the jump-past cases really need the swept test: the end poses do not overlap
     assert bool(overlapping_now(state)) != past_at_end
+
+
+@pytest.mark.parametrize(("speed", "max_gap"), [(60.0, 2.1), (250.0, 21.0)])
+def test_sideways_slide_is_caught_at_every_phase(speed, max_gap):
+    """Where the samples of the swept test fall relative to the narrow overlap band
+    depends on the start gap: one env per gap, from touching to the largest gap
+    that still ends the step past the car, and every one must register."""
+    gaps = np.linspace(0.0, max_gap, 200)
+    state = SimState.concatenate([hand_state(sideways_slide(speed, g), n_avs=1) for g in gaps])
+    refresh_surroundings(state, PARAMS)
+    events = step(state, no_action(state), PARAMS)
+    missed = gaps[np.bincount(events.env, minlength=gaps.size) != 1]
+    assert missed.size == 0, f"impact not registered for start gaps {missed.tolist()}"
+    assert not overlapping_now(state)  # all of them past by the end
+
+
+# -- crashed cars slide along their course -------------------------------------------
+
+
+def assert_velocity_follows_course(state: SimState, which: np.ndarray, when: str) -> None:
+    """state.py: vx = speed cos(course), vy = speed sin(course), where ``which``."""
+    vx = state.speed_mps * np.cos(state.course_rad)
+    vy = state.speed_mps * np.sin(state.course_rad)
+    ok = np.isclose(state.vx_mps, vx, rtol=1e-9, atol=1e-9)
+    ok &= np.isclose(state.vy_mps, vy, rtol=1e-9, atol=1e-9)
+    bad = which & ~ok
+    assert not bad.any(), f"{when}: velocity off its course at {np.argwhere(bad)[:3].tolist()}"
+
+
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(episodes())
+def test_velocity_follows_speed_and_course(ep: Episode):
+    sim = ep.simulator()
+    for k, action in enumerate(ep.actions()):
+        sim.step(action)
+        state = sim.state
+        assert_velocity_follows_course(state, state.present, f"step {k + 1}")
+
+
+@pytest.mark.parametrize("is_av", [False, True])
+def test_crashed_car_slides_along_its_course(is_av):
+    """A wreck pointing along the road but sliding straight across it (course pi/2,
+    as after a side impact) moves across the road as it brakes; AV or CV alike."""
+    wreck = {"x": 100.0, "speed": 20.0, "heading": 0.0, "course": math.pi / 2, "crashed": True}
+    state = stepped_state([{"x": 40.0}, wreck], n_avs=int(is_av))
+    y0 = state.y_m[0, 1]
+    step(state, no_action(state), PARAMS)
+
+    speed = 20.0 - PARAMS.crash_decel_mps2 * PARAMS.dt_s
+    assert np.isclose(state.speed_mps[0, 1], speed)
+    assert np.isclose(state.y_m[0, 1] - y0, 0.5 * (20.0 + speed) * PARAMS.dt_s)
+    assert np.isclose(state.vy_mps[0, 1], speed) and abs(state.vx_mps[0, 1]) < 1e-9
+
+
+@pytest.mark.parametrize("is_av", [False, True])
+def test_wrecks_of_a_side_impact_slide_together(is_av):
+    """A wreck sliding sideways at 20 m/s hits a stopped car beside it: after the
+    plastic impact both share one velocity and brake alike, so they stay together."""
+    slider = {"x": 100.0, "y": LANE_Y - CAR_WIDTH - 0.2, "speed": 20.0, "course": math.pi / 2}
+    slider["crashed"] = True
+    state = stepped_state([slider, {"x": 100.5}], n_avs=int(is_av))
+    assert len(step(state, no_action(state), PARAMS)) == 1
+    for k in range(15):
+        step(state, no_action(state), PARAMS)
+        assert state.vx_mps[0, 0] == state.vx_mps[0, 1], k
+        assert state.vy_mps[0, 0] == state.vy_mps[0, 1], k
+        assert overlapping_now(state) == {(0, 0, 1)}, k
+    assert_velocity_follows_course(state, state.present, "after the slide")
 
 
 # -- batched == alone -----------------------------------------------------------------

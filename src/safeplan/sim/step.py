@@ -154,7 +154,11 @@ def _integrate(state, accel, steer_rad, av: slice, h: float, t_end, params: SimP
     accel = accel * present  # absent vehicles neither move nor change speed
     new_speed, distance = travel_distance(base_speed, accel, h)
     distance *= present
-    x_old, y_old, vx_old = state.x_m, state.y_m, state.vx_mps  # arrays replaced below
+    # moving wrecks slide along their velocity as it was before this sub-step; read it
+    # now, before the AV update below overwrites the AV columns of vx and vy
+    sliding = np.flatnonzero(state.crashed & (base_speed > 0.0))
+    slide_dir = _unit_velocity(state, sliding, base_speed)
+    x_old, y_old = state.x_m, state.y_m  # replaced (not modified) below
     state.accel_mps2 = (new_speed - base_speed) / h
     state.x_m = x_old + distance
     state.speed_mps = new_speed
@@ -164,9 +168,8 @@ def _integrate(state, accel, steer_rad, av: slice, h: float, t_end, params: SimP
 
     if state.n_avs:
         _move_avs(state, av, steer_rad, new_speed[:, av], distance[:, av], x_old, y_old, h, params)
-    sliding = np.flatnonzero(state.crashed & (base_speed > 0.0))  # at rest: nothing to do
     if sliding.size:
-        _slide(state, sliding, base_speed, new_speed, distance, x_old, y_old, vx_old)
+        _slide(state, sliding, slide_dir, new_speed, distance, x_old, y_old)
     changing = lane_changing(state, t_end, margin_s=h)
     if changing.size:
         _change_lane(state, changing, t_end)
@@ -193,12 +196,15 @@ def _move_avs(state, av, steer_rad, speed, distance, x_old, y_old, h, params) ->
     state.lateral_accel_mps2[:, av] = speed * yaw_rate
 
 
-def _slide(state, flat, old_speed, new_speed, distance, x_old, y_old, vx_old) -> None:
-    """Crashed cars move along their course (set by the impact) as they brake; the
-    direction of motion is the unit velocity, read before this sub-step's update."""
-    speed_before = old_speed.ravel()[flat]
-    ux = vx_old.ravel()[flat] / speed_before
-    uy = state.vy_mps.ravel()[flat] / speed_before
+def _unit_velocity(state, flat: np.ndarray, speed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Direction of motion (ux, uy) of the vehicles at flat indices (speed > 0)."""
+    moving = speed.ravel()[flat]
+    return state.vx_mps.ravel()[flat] / moving, state.vy_mps.ravel()[flat] / moving
+
+
+def _slide(state, flat, direction, new_speed, distance, x_old, y_old) -> None:
+    """Crashed cars move along their course (set by the impact) as they brake."""
+    ux, uy = direction
     dist = distance.ravel()[flat]
     speed = new_speed.ravel()[flat]
     np.put(state.x_m, flat, x_old.ravel()[flat] + dist * ux)

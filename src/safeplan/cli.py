@@ -79,6 +79,22 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_render(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from safeplan.agents import make_policy
+    from safeplan.experiments.render import episode_frames, write_animation
+
+    if Path(args.out).suffix.lower() not in (".gif", ".mp4"):
+        raise ConfigError(f"--out: give a .gif or .mp4 file name, got {Path(args.out).name!r}")
+    make_policy(args.policy)  # an unknown name fails before any work
+    fields = dict(parse_field(item) for item in args.set)
+    frames = episode_frames(args.scenario, args.policy, args.seed, **fields)
+    for path in write_animation(frames, Path(args.out)):
+        print(f"wrote {path} ({len(frames)} frames, {len(frames) / 10:.1f} s)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="safeplan",
@@ -105,6 +121,20 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     sim.add_argument("--json", action="store_true", help="print JSON instead of a table")
     sim.set_defaults(func=cmd_simulate)
+    ren = sub.add_parser(
+        "render",
+        help="animate one episode (top-down GIF, and MP4 with imageio-ffmpeg)",
+        description="Write a top-down animation of one episode of a scenario under a policy.",
+    )
+    ren.add_argument("--scenario", default="sudden-lane-change", help="scenario name")
+    ren.add_argument("--policy", default="no-op", help="policy name: no-op, constant")
+    ren.add_argument("--seed", type=int, default=0, help="episode seed")
+    ren.add_argument("--out", default="episode.gif", help="output file (.gif or .mp4)")
+    ren.add_argument(
+        "--set", action="append", default=[], metavar="FIELD=VALUE",
+        help="override a scenario field: a number or low,high (repeatable)",
+    )  # fmt: skip
+    ren.set_defaults(func=cmd_render)
     scen = sub.add_parser("scenarios", help="list the scenarios and their fields")
     scen.set_defaults(func=cmd_scenarios)
     return parser

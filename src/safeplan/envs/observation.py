@@ -102,22 +102,23 @@ def _neighbours(state: SimState, params: SimParams, av: slice, k: int) -> np.nda
     dy = state.y_m[:, None, :] - state.y_m[:, av, None]
     dist2 = dx * dx + dy * dy
     visible = state.present[:, None, :] & (dist2 <= comm * comm)
-    own = np.arange(av.start, av.stop)
-    visible[:, np.arange(n_avs), own] = False
+    visible[:, np.arange(n_avs), np.arange(av.start, av.stop)] = False  # not itself
     key = np.where(visible, dist2, np.inf)
-    take = min(k, num_vehicles)
+    take = min(k, num_vehicles - 1)
     nearest = np.argsort(key, axis=-1, kind="stable")[..., :take]  # (E, A, take)
-    seen = np.isfinite(np.take_along_axis(key, nearest, axis=-1))
+    flat = nearest + num_vehicles * np.arange(num_envs)[:, None, None]  # into (E, V) arrays
+    per_agent = num_vehicles * np.arange(num_envs * n_avs).reshape(num_envs, n_avs, 1)
+    seen = visible.reshape(-1)[nearest + per_agent]  # into (E, A, V)
 
-    def pick(arr: np.ndarray) -> np.ndarray:  # (E, V) or (E, A, V) -> (E, A, take)
-        full = arr if arr.ndim == 3 else np.broadcast_to(arr[:, None, :], key.shape)
-        return np.take_along_axis(full, nearest, axis=-1)
+    def pick(arr: np.ndarray) -> np.ndarray:
+        return arr.reshape(-1)[flat]
 
+    x_av, y_av = state.x_m[:, av, None], state.y_m[:, av, None]
     vx_av, vy_av = state.vx_mps[:, av, None], state.vy_mps[:, av, None]
     slots = [
-        np.ones_like(dist2[..., :take]),
-        pick(dx) / comm,
-        pick(dy) / comm,
+        np.ones(flat.shape),
+        (pick(state.x_m) - x_av) / comm,
+        (pick(state.y_m) - y_av) / comm,
         (pick(state.vx_mps) - vx_av) / SPEED_SCALE_MPS,
         (pick(state.vy_mps) - vy_av) / SPEED_SCALE_MPS,
         _wrap(pick(state.heading_rad)) / np.pi,

@@ -1,0 +1,63 @@
+"""Render one episode of a scenario under a policy to an animated GIF (and MP4 where
+imageio-ffmpeg is installed): ``safeplan render``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from safeplan.agents import make_policy
+from safeplan.envs import EmergencyCore, EnvConfig
+from safeplan.envs.render import render_frame
+from safeplan.errors import ConfigError
+
+FPS = 10  # one frame per 0.1 s decision step: real time
+
+
+def episode_frames(scenario: str, policy_name: str, seed: int, **fields) -> list[np.ndarray]:
+    """Frames of one episode (reset frame included) until no AV is still driving."""
+    config = EnvConfig.make(scenario, **fields)
+    core = EmergencyCore(config, num_envs=1, seed=seed)
+    policy = make_policy(policy_name)
+    obs = core.observe()
+    policy.reset(obs)
+    frames = [render_frame(core.state, config.params)]
+    while not core.episode_over[0]:
+        obs, *_ = core.step(policy.act(obs))
+        frames.append(render_frame(core.state, config.params))
+    return frames
+
+
+def write_animation(frames: list[np.ndarray], out: Path) -> list[Path]:
+    """Write ``out`` (.gif or .mp4); with a .gif, also an .mp4 beside it when the
+    ffmpeg plugin is available. Returns the files written."""
+    import imageio.v3 as iio
+
+    out = Path(out)
+    if out.suffix.lower() not in (".gif", ".mp4"):
+        raise ConfigError(f"--out: give a .gif or .mp4 file name, got {out.name!r}")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    written = []
+    if out.suffix.lower() == ".gif":
+        iio.imwrite(out, np.stack(frames), duration=1000 // FPS, loop=0)
+        written.append(out)
+        mp4 = out.with_suffix(".mp4")
+    else:
+        mp4 = out
+    if _has_ffmpeg():
+        iio.imwrite(mp4, np.stack(frames), fps=FPS, codec="libx264", macro_block_size=1)
+        written.append(mp4)
+    elif out.suffix.lower() == ".mp4":
+        raise ConfigError(
+            "--out: MP4 needs imageio-ffmpeg (pip install imageio-ffmpeg); use a .gif"
+        )
+    return written
+
+
+def _has_ffmpeg() -> bool:
+    try:
+        import imageio_ffmpeg  # noqa: F401
+    except ImportError:
+        return False
+    return True

@@ -1,0 +1,93 @@
+"""Conformance with Gymnasium and PettingZoo, on every registered id."""
+
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+from pettingzoo.test import parallel_api_test, parallel_seed_test
+
+import safeplan
+from safeplan.envs import ENV_IDS, INFO_KEYS, EmergencyVectorEnv, obs_dim
+from safeplan.errors import ConfigError
+
+
+@pytest.mark.parametrize("env_id", sorted(ENV_IDS))
+def test_check_env_passes_without_warnings(env_id):
+    env = gym.make(env_id)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # any checker warning about the env fails the test
+        check_env(env.unwrapped)
+    assert env.observation_space.shape == (obs_dim(8),)
+    assert env.action_space.low.tolist() == [-1.0, 0.0, 0.0]
+
+
+def test_make_forwards_fields_and_rejects_unknown_ones():
+    env = gym.make("safeplan/SuddenSlowdown-v0", n_cvs=4, gap=(20.0, 25.0))
+    env.reset(seed=0)
+    assert env.unwrapped.core.state.num_vehicles == 5
+    with pytest.raises(ConfigError, match="unknown field 'gapp'"):
+        gym.make("safeplan/SuddenSlowdown-v0", gapp=3)
+    with pytest.raises(ConfigError, match="EmergencyEnv drives one AV"):
+        gym.make("safeplan/SuddenSlowdown-v0", n_avs=2)
+
+
+def test_info_has_every_documented_key():
+    env = gym.make("safeplan/Mixed-v0")
+    env.reset(seed=3)
+    _, _, _, _, info = env.step(env.action_space.sample())
+    assert set(INFO_KEYS) <= set(info)
+    assert {"progress", "collision", "too_close", "comfort", "lane", "off_road", "arrival"} <= set(
+        info["reward_terms"]
+    )
+
+
+def test_human_mode_does_not_fail_without_a_display(monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    env = gym.make("safeplan/StalledVehicle-v0", render_mode="human")
+    env.reset(seed=0)
+    env.step(env.action_space.sample())
+    assert env.render() is None
+    env.close()
+
+
+def test_vector_entry_point_is_the_native_vector_env():
+    envs = gym.make_vec(
+        "safeplan/SuddenLaneChange-v0", num_envs=3, vectorization_mode="vector_entry_point"
+    )
+    assert isinstance(envs, EmergencyVectorEnv)
+    assert envs.metadata["autoreset_mode"] == gym.vector.AutoresetMode.NEXT_STEP
+    obs, _ = envs.reset(seed=0)
+    assert obs.shape == (3, obs_dim(8)) and obs.dtype == np.float32
+    obs, reward, terminated, truncated, info = envs.step(envs.action_space.sample())
+    assert reward.shape == terminated.shape == truncated.shape == (3,)
+    assert info["delta_v"].shape == (3,) and info["_delta_v"].all()
+
+
+def test_parallel_api_and_seed():
+    parallel_api_test(safeplan.parallel_env("sudden-slowdown", n_avs=2), num_cycles=400)
+    parallel_seed_test(lambda: safeplan.parallel_env("mixed", n_avs=3, mode="competitive"))
+
+
+def test_parallel_spaces_cached_and_finished_agents_stay_out():
+    env = safeplan.parallel_env("sudden-slowdown", n_avs=3, mode="cooperative", brake_decel=7.5)
+    assert env.observation_space("av_1") is env.observation_space("av_1")
+    assert env.action_space("av_0") is env.action_space("av_0")
+    env.reset(seed=1)
+    assert env.agents == ["av_0", "av_1", "av_2"]
+    gone: set[str] = set()
+    for _ in range(400):
+        if not env.agents:
+            break
+        actions = {a: np.zeros(3, dtype=np.float32) for a in env.agents}  # coast into the pile-up
+        _, _, term, trunc, _ = env.step(actions)
+        finished = {a for a in term if term[a] or trunc[a]}
+        assert not (set(env.agents) & (finished | gone))
+        gone |= finished
+    assert gone == {"av_0", "av_1", "av_2"}
+    with pytest.raises(ConfigError, match="not in the episode"):
+        env.step({"av_0": np.zeros(3)})
+    env.reset(seed=1)
+    assert env.agents == ["av_0", "av_1", "av_2"]

@@ -102,14 +102,15 @@ class EmergencyCore:
         return slice(v - self.n_avs, v)
 
     # -- episodes -----------------------------------------------------------
-    def reset(self, seed: int | None = None, env_mask: np.ndarray | None = None) -> np.ndarray:
-        """New episodes for all copies (or those in ``env_mask``); returns observations."""
+    def reset(
+        self, seed: int | None = None, env_mask: np.ndarray | None = None, observe: bool = True
+    ) -> np.ndarray | None:
+        """New episodes for all copies (or those in ``env_mask``); returns observations
+        (of every copy) unless ``observe`` is False."""
         self.sim.reset(seed=seed, env_mask=env_mask)
-        mask = (
-            np.ones(self.num_envs, dtype=bool) if env_mask is None else np.asarray(env_mask, bool)
-        )
-        self._start_episode(mask)
-        return self.observe()
+        everyone = np.ones(self.num_envs, dtype=bool)
+        self._start_episode(everyone if env_mask is None else np.asarray(env_mask, dtype=bool))
+        return self.observe() if observe else None
 
     def _start_episode(self, mask: np.ndarray) -> None:
         self.active[mask] = True
@@ -120,10 +121,10 @@ class EmergencyCore:
     def observe(self) -> np.ndarray:
         return observe(self.state, self.config.params, self.last_action, self.config.neighbours)
 
-    def step(self, actions: np.ndarray):
-        """Advance every copy; ``actions`` (E, A, 3). Returns obs (E, A, D), reward,
-        terminated, truncated (E, A) and info (dict of (E, A) arrays). AVs no longer in
-        the episode get reward 0 and False flags."""
+    def step(self, actions: np.ndarray, observe: bool = True):
+        """Advance every copy; ``actions`` (E, A, 3). Returns obs (E, A, D) (None unless
+        ``observe``), reward, terminated, truncated (E, A) and info (dict of (E, A)
+        arrays). AVs no longer in the episode get reward 0 and False flags."""
         actions = np.asarray(actions, dtype=np.float64)
         if actions.shape != (self.num_envs, self.n_avs, 3):
             from safeplan.sim import InvalidActionError
@@ -164,7 +165,7 @@ class EmergencyCore:
         terms["shared"] = shared * was_active
         reward = reward * was_active
         info = self._info(terms, was_active)
-        return self.observe(), reward, terminated, truncated, info
+        return (self.observe() if observe else None), reward, terminated, truncated, info
 
     # -- pieces -------------------------------------------------------------
     def _av_step(self, active, crashed_now, off_road_now, arrived_now) -> AVStep:

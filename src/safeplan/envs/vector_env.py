@@ -62,16 +62,16 @@ class BatchedEmergencyEnv:
         """(E, A, 3) actions -> obs (E, A, D), reward, terminated, truncated (E, A), info."""
         if self.core is None:
             raise ConfigError("call reset() before step()")
-        obs, reward, terminated, truncated, info = self.core.step(actions)
+        _, reward, terminated, truncated, info = self.core.step(actions, observe=False)
         restart = self._needs_reset
         if restart.any():
-            obs = self.core.reset(env_mask=restart)
+            self.core.reset(env_mask=restart, observe=False)
             reward[restart] = 0.0
             terminated[restart] = False
             truncated[restart] = False
         info["autoreset"] = restart.copy()
         self._needs_reset = self.core.episode_over.copy()
-        return obs, reward, terminated, truncated, info
+        return self.core.observe(), reward, terminated, truncated, info
 
     def render(self, env: int = 0) -> np.ndarray:
         return render_frame(self.core.state, self.config.params, env)

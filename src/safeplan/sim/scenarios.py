@@ -147,7 +147,10 @@ class Scenario:
 
     # -- building ---------------------------------------------------------------
     def build(self, rngs: list[np.random.Generator], params: SimParams) -> SimState:
-        """Initial state for ``len(rngs)`` env copies; copy ``e`` draws from ``rngs[e]``."""
+        """Initial state for ``len(rngs)`` env copies, surroundings included; copy ``e``
+        draws from ``rngs[e]``."""
+        from safeplan.sim.step import refresh_surroundings  # (no cycle at import time)
+
         draws = EnvDraws(rngs)
         max_lane = params.road.n_lanes - 1
         if self.bounds("lane")[0] > max_lane:
@@ -171,6 +174,7 @@ class Scenario:
         self._layout(state, draws, params, lane, speed, gaps)
         self._check_fits(state, params)
         state.vx_mps[:] = state.speed_mps  # everyone starts heading along the road
+        refresh_surroundings(state, params)  # a complete state: leaders, TTC, warnings
         _set_desired_speeds(state, params, desired)
         return state
 
@@ -254,16 +258,11 @@ def _adjacent_lane(lane: np.ndarray, side_draw: np.ndarray, n_lanes: int) -> np.
 
 
 def _set_desired_speeds(state: SimState, params: SimParams, drawn: np.ndarray | None) -> None:
-    """Desired speeds of CVs that have none yet (``desired_speed_mps == -1``)."""
+    """Desired speeds of CVs that have none yet (``desired_speed_mps == -1``); the
+    surroundings (leaders, gaps) must be fresh."""
     unset = state.desired_speed_mps < 0.0
-    if drawn is not None:
-        state.desired_speed_mps = np.where(unset, drawn, state.desired_speed_mps)
-        return
-    from safeplan.sim.step import refresh_surroundings  # (no cycle at import time)
-
-    refresh_surroundings(state, params)
-    steady = _steady_desired_speed(state, params)
-    state.desired_speed_mps = np.where(unset, steady, state.desired_speed_mps)
+    value = drawn if drawn is not None else _steady_desired_speed(state, params)
+    state.desired_speed_mps = np.where(unset, value, state.desired_speed_mps)
 
 
 def _steady_desired_speed(state: SimState, params: SimParams) -> np.ndarray:

@@ -13,7 +13,7 @@ from safeplan.sim.collisions import ImpactEvents
 from safeplan.sim.params import SimParams
 from safeplan.sim.scenarios import Mixed, Scenario, make_scenario
 from safeplan.sim.state import SimState
-from safeplan.sim.step import refresh_surroundings, step
+from safeplan.sim.step import step
 
 
 def env_generators(seed: int | Sequence[int] | None, num_envs: int) -> list[np.random.Generator]:
@@ -62,9 +62,7 @@ class Simulator:
         self.state = self._build(self.rngs)
 
     def _build(self, rngs: list[np.random.Generator]) -> SimState:
-        state = self.scenario.build(rngs, self.params)
-        refresh_surroundings(state, self.params)
-        return state
+        return self.scenario.build(rngs, self.params)  # complete, surroundings included
 
     def reset(
         self, seed: int | Sequence[int] | None = None, env_mask: np.ndarray | None = None

@@ -23,7 +23,9 @@ test: setup ## lint, then the default test suite (slow tests excluded)
 	$(BIN)/python -m pytest
 
 bench: setup ## speed benchmarks; results go to benchmarks/results/
+	$(BIN)/pip install --quiet -e ".[bench]"
 	$(BIN)/python benchmarks/sim_throughput.py
+	$(BIN)/python benchmarks/env_throughput.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis

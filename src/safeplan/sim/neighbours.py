@@ -77,17 +77,16 @@ def find_leaders(
     order = x_order(state) if order is None else order
     low, high = lane_span(state, road, half_y)
     low_s, high_s = low.ravel()[order], high.ravel()[order]
-    positions = np.arange(num_vehicles, dtype=np.int64)
-    nearest = np.full((num_envs, num_vehicles), -1, dtype=np.int64)  # position, -1: none
+    positions = np.arange(num_vehicles, dtype=np.int16)
+    none = np.int16(-1)
+    nearest = np.full((num_envs, num_vehicles), none, dtype=np.int16)  # position in order
     for lane in range(int(max(low_s.min(initial=0), 0)), int(high_s.max(initial=-1)) + 1):
         touches = (low_s <= lane) & (lane <= high_s)
         if not touches.any():
             continue
-        seen = np.maximum.accumulate(np.where(touches, positions, -1), axis=1)
-        before_me = np.empty_like(seen)  # the last one strictly in front
-        before_me[:, 0] = -1
-        before_me[:, 1:] = seen[:, :-1]
-        np.maximum(nearest, before_me, out=nearest, where=touches)
+        seen = np.maximum.accumulate(np.where(touches, positions, none), axis=1)
+        # the nearest in front of k is the last one seen up to k - 1
+        np.maximum(nearest[:, 1:], seen[:, :-1], out=nearest[:, 1:], where=touches[:, 1:])
     rows = num_vehicles * np.arange(num_envs)[:, None]
     leader_s = np.where(
         nearest >= 0, order.ravel()[np.maximum(nearest, 0) + rows] - rows, NO_VEHICLE

@@ -25,7 +25,7 @@ for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import numpy as np  # noqa: E402
 
-from safeplan.sim import SimParams, Simulator  # noqa: E402
+from safeplan.sim import RoadParams, SimParams, Simulator  # noqa: E402
 
 CASES = ((1, 4), (64, 8), (1024, 8), (256, 64))
 EPISODE_STEPS = 300  # 30 s: free driving, the emergency, the pile-up and its aftermath
@@ -35,7 +35,9 @@ RESULTS = Path(__file__).parent / "results" / "sim_throughput.json"
 def measure(num_envs: int, num_vehicles: int, seconds: float, substeps: int = 1) -> dict:
     """Episodes of EPISODE_STEPS steps from a fresh reset, timed one by one until
     ``seconds`` have passed (at least 3); reports the median and the best episode."""
-    params = SimParams(substeps=substeps)
+    # 64 cars at the default 30-50 m gaps need a longer road than the default 886 m
+    road = RoadParams(length_m=5000.0) if num_vehicles > 16 else RoadParams()
+    params = SimParams(substeps=substeps, road=road)
     sim = Simulator(
         "sudden-slowdown", num_envs=num_envs, params=params, seed=0,
         n_cvs=num_vehicles - 1, n_avs=1, duration=1e3,

@@ -79,6 +79,22 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from safeplan.experiments.evaluate import evaluate, format_markdown, format_text
+    from safeplan.sim import SCENARIO_NAMES
+
+    fields = dict(parse_field(item) for item in args.set)
+    scenarios = SCENARIO_NAMES if args.scenario == ["all"] else args.scenario
+    results = [evaluate(args.policy, s, args.episodes, args.seed, **fields) for s in scenarios]
+    if args.json:
+        print(json.dumps(results if len(results) > 1 else results[0], indent=2, default=float))
+    elif args.markdown:
+        print("\n\n".join(format_markdown(r) for r in results))
+    else:
+        print("\n\n".join(format_text(r) for r in results))
+    return 0
+
+
 def cmd_render(args: argparse.Namespace) -> int:
     from pathlib import Path
 
@@ -91,7 +107,7 @@ def cmd_render(args: argparse.Namespace) -> int:
     fields = dict(parse_field(item) for item in args.set)
     frames = episode_frames(args.scenario, args.policy, args.seed, **fields)
     for path in write_animation(frames, Path(args.out)):
-        print(f"wrote {path} ({len(frames)} frames, {len(frames) / 10:.1f} s)")
+        print(f"wrote {path} ({len(frames)} frames, {(len(frames) - 1) * 0.1:.1f} s of driving)")
     return 0
 
 
@@ -121,13 +137,37 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     sim.add_argument("--json", action="store_true", help="print JSON instead of a table")
     sim.set_defaults(func=cmd_simulate)
+    ev = sub.add_parser(
+        "evaluate",
+        help="the safety evaluation table of policies on the same episodes",
+        description="Run policies on the same scenario episodes and print safety metrics "
+        "with 95%% confidence intervals.",
+    )
+    ev.add_argument(
+        "--policy", action="append", required=True, metavar="NAME",
+        help="policy name (repeatable): no-op, constant, staged-braking, staged-braking-ttc, "
+        "idm-mobil, rss-shield, rss-shield:NAME",
+    )  # fmt: skip
+    ev.add_argument(
+        "--scenario", nargs="+", default=["sudden-slowdown"], help="scenario names or all"
+    )
+    ev.add_argument("--episodes", type=int, default=200, help="episodes per scenario and policy")
+    ev.add_argument("--seed", type=int, default=10_000, help="episode e uses seed SEED + e")
+    ev.add_argument(
+        "--set", action="append", default=[], metavar="FIELD=VALUE",
+        help="override a scenario field: a number or low,high (repeatable)",
+    )  # fmt: skip
+    fmt = ev.add_mutually_exclusive_group()
+    fmt.add_argument("--json", action="store_true", help="print JSON")
+    fmt.add_argument("--markdown", action="store_true", help="print Markdown tables")
+    ev.set_defaults(func=cmd_evaluate)
     ren = sub.add_parser(
         "render",
         help="animate one episode (top-down GIF, and MP4 with imageio-ffmpeg)",
         description="Write a top-down animation of one episode of a scenario under a policy.",
     )
     ren.add_argument("--scenario", default="sudden-lane-change", help="scenario name")
-    ren.add_argument("--policy", default="no-op", help="policy name: no-op, constant")
+    ren.add_argument("--policy", default="no-op", help="policy name (see safeplan evaluate --help)")
     ren.add_argument("--seed", type=int, default=0, help="episode seed")
     ren.add_argument("--out", default="episode.gif", help="output file (.gif or .mp4)")
     ren.add_argument(

@@ -25,7 +25,7 @@ def core_with(
     params = params or SimParams()
     config = EnvConfig.make(
         "sudden-slowdown", mode=mode, params=params, reward=RewardConfig(**reward),
-        n_cvs=max(len(x_m) - n_avs, 1), n_avs=n_avs, brake_decel=0.0,
+        n_cvs=max(len(x_m) - n_avs, 1), n_avs=n_avs, brake_decel=0.0, lane=0,
     )  # fmt: skip
     core = EmergencyCore(config, num_envs=1, seed=0)
     state = line_up(x_m, speed_mps, lanes=lanes, n_avs=n_avs, params=params)

@@ -91,3 +91,10 @@ def test_parallel_spaces_cached_and_finished_agents_stay_out():
         env.step({"av_0": np.zeros(3)})
     env.reset(seed=1)
     assert env.agents == ["av_0", "av_1", "av_2"]
+
+
+def test_parallel_step_needs_an_action_for_every_live_agent():
+    env = safeplan.parallel_env("sudden-slowdown", n_avs=2)
+    env.reset(seed=0)
+    with pytest.raises(ConfigError, match=r"no action for agents in the episode: \['av_1'\]"):
+        env.step({"av_0": np.zeros(3)})

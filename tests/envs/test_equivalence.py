@@ -53,3 +53,20 @@ def test_same_seed_same_episode():
         return np.concatenate(trace)
 
     assert np.array_equal(rollout(), rollout())
+
+
+def test_autoreset_step_reports_the_new_episode_in_info():
+    from safeplan.envs import BatchedEmergencyEnv
+
+    env = BatchedEmergencyEnv(num_envs=2, scenario="sudden-slowdown", brake_decel=7.5)
+    env.reset(seed=0)
+    coast = np.zeros((2, 1, 3))
+    for _ in range(400):
+        _, _, _term, _trunc, info = env.step(coast)
+        if info["autoreset"].any():
+            e = int(np.flatnonzero(info["autoreset"])[0])
+            assert not info["collision"][e].any() and info["delta_v"][e].max() == 0.0
+            assert all(np.all(v[e] == 0.0) for v in info["reward_terms"].values())
+            assert env.core.state.time_s[e] == 0.0
+            return
+    raise AssertionError("no episode ended in 400 steps")

@@ -105,3 +105,43 @@ def test_simulator_rejects_bad_seed_and_env_count():
         Simulator("sudden-slowdown", num_envs=0)
     with pytest.raises(ConfigError, match="seed"):
         Simulator("sudden-slowdown", num_envs=2, seed=[1])
+
+
+def test_ranges_are_checked_against_the_road_on_their_worst_case():
+    # most draws of 2..18 CVs would fit, some would not: refused up front, not at a later reset
+    with pytest.raises(ConfigError, match=r"may need .* m and do not fit on the 886.0 m road"):
+        Simulator("sudden-slowdown", seed=0, n_cvs=(2, 18))
+
+
+def test_lane_range_beyond_the_road_and_braking_beyond_grip_are_errors():
+    with pytest.raises(ConfigError, match=r"lane: the road has lanes 0..1, got \(0, 3\)"):
+        Simulator("sudden-slowdown", params=SimParams(road=RoadParams(n_lanes=2)))
+    with pytest.raises(ConfigError, match=r"brake_decel: at most the tyres. grip mu g = 7.85"):
+        Simulator("sudden-slowdown", brake_decel=15.0)
+
+
+def test_whole_number_params_accept_floats_and_numpy_ints():
+    import numpy as np
+
+    assert SimParams(substeps=2.0).substeps == 2 and isinstance(
+        SimParams(substeps=2.0).substeps, int
+    )
+    assert RoadParams(n_lanes=np.int64(3)).n_lanes == 3
+    sim = Simulator("sudden-slowdown", params=SimParams(substeps=2.0))
+    sim.step(np.zeros((1, 1, 3)))
+
+
+def test_zero_communication_range_is_refused():
+    from safeplan.sim import V2VParams
+
+    with pytest.raises(ConfigError, match=r"v2v.comm_range_m"):
+        V2VParams(comm_range_m=0.0)
+
+
+def test_seeded_partial_reset_keeps_the_s_plus_e_convention():
+    import numpy as np
+
+    sim = Simulator("sudden-slowdown", num_envs=3, seed=0)
+    sim.reset(seed=10, env_mask=np.array([False, False, True]))
+    alone = Simulator("sudden-slowdown", num_envs=1, seed=12)
+    assert np.array_equal(sim.state.x_m[2], alone.state.x_m[0])

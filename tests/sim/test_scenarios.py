@@ -138,3 +138,12 @@ def test_same_seed_same_episode():
 def test_a_platoon_longer_than_the_road_is_an_error():
     with pytest.raises(ConfigError, match=r"do not fit on the 886.0 m road"):
         Simulator("sudden-slowdown", n_cvs=60, n_avs=4)
+
+
+def test_a_slow_car_does_not_turn_sideways_to_change_lanes():
+    sim = Simulator(
+        "sudden-lane-change", num_envs=4, seed=0, cut_in_speed=0.5, cut_in_time=0.0,
+        cut_in_duration=5.0, brake_decel=0.0,
+    )  # fmt: skip
+    coast(sim, 30)
+    assert np.all(np.abs(sim.state.heading_rad[:, 0]) < np.radians(1.0))

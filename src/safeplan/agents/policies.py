@@ -1,10 +1,14 @@
-"""Policies by name, one batched interface: ``act(obs) -> actions`` with observations
-(E, A, obs_dim) and actions (E, A, 3) = [steer, throttle, brake].
+"""Policies by name, one batched interface: ``act(obs, view) -> actions`` with
+observations (E, A, obs_dim), the sensor view of :mod:`safeplan.envs.sensors` (used
+by rule-based policies; ``needs_view``), and actions (E, A, 3) = [steer, throttle,
+brake].
 
-- ``no-op``: no throttle, no brake, wheel straight (the car coasts: no drag here).
-- ``constant``: holds the speed it had at reset and the centre of its lane, with a
-  proportional speed controller and a lane-keeping steering controller.
-Both are floors that every other policy must beat.
+- ``no-op``: no throttle, no brake, wheel straight (the car coasts: there is no drag).
+- ``constant``: holds the speed it had at reset and the centre of its lane.
+- ``staged-braking``, ``staged-braking-ttc``, ``idm-mobil``: see
+  :mod:`safeplan.agents.rule_based`.
+- ``rss-shield`` (over ``constant``) or ``rss-shield:NAME``: the RSS shield over any
+  named policy.
 """
 
 from __future__ import annotations
@@ -16,67 +20,108 @@ from safeplan.errors import ConfigError
 from safeplan.sim.params import GRAVITY_MPS2, VehicleParams
 
 _EGO = {name: i for i, name in enumerate(EGO_FIELDS)}
+OFFSET_GAIN_RAD_PER_M = 0.05  # lane keeping: steer angle per metre off the target line
+HEADING_GAIN = 1.0  # ... and per radian of heading
+SPEED_GAIN_PER_S = 1.0  # cruise control: accel command per m/s of speed error
+
+
+def lane_keeping_steer(
+    offset_m: np.ndarray, heading_rad: np.ndarray, vehicle: VehicleParams
+) -> np.ndarray:
+    """Steer command in [-1, 1] bringing the car back to its target line (offset 0)."""
+    angle = -OFFSET_GAIN_RAD_PER_M * offset_m - HEADING_GAIN * heading_rad
+    return np.clip(angle / np.radians(vehicle.max_steer_deg), -1.0, 1.0)
+
+
+def longitudinal_action(accel_mps2: np.ndarray, vehicle: VehicleParams) -> np.ndarray:
+    """(..., 3) action with throttle / brake realizing ``accel_mps2`` within limits."""
+    action = np.zeros((*np.shape(accel_mps2), 3))
+    action[..., 1] = np.clip(accel_mps2 / vehicle.max_accel_mps2, 0.0, 1.0)
+    action[..., 2] = np.clip(-accel_mps2 / (vehicle.friction_mu * GRAVITY_MPS2), 0.0, 1.0)
+    return action
 
 
 class Policy:
-    """Batched policy: ``reset(obs)`` at episode starts, ``act(obs)`` every step."""
+    """Batched policy: ``reset`` at episode starts, ``act`` every step."""
 
     name = "policy"
+    needs_view = False  # True: act() needs the sensor view
 
-    def reset(self, obs: np.ndarray, env_mask: np.ndarray | None = None) -> None:
+    def reset(self, obs: np.ndarray, env_mask: np.ndarray | None = None, view=None) -> None:
         """New episodes began for the copies in ``env_mask`` (all when None)."""
 
-    def act(self, obs: np.ndarray) -> np.ndarray:
+    def act(self, obs: np.ndarray, view=None) -> np.ndarray:
         raise NotImplementedError
 
 
 class NoOpPolicy(Policy):
     name = "no-op"
 
-    def act(self, obs: np.ndarray) -> np.ndarray:
+    def act(self, obs: np.ndarray, view=None) -> np.ndarray:
         return np.zeros((*obs.shape[:-1], 3))
 
 
 class ConstantPolicy(Policy):
-    """Hold the initial speed and the lane centre."""
+    """Hold the speed of the reset and the lane centre (from the observation alone)."""
 
     name = "constant"
-    speed_gain_per_s = 1.0  # accel command = gain * speed error [1/s]
-    offset_gain_rad_per_m = 0.05  # steer = -gain * lateral offset - heading gain * heading
-    heading_gain = 1.0
 
     def __init__(self, vehicle: VehicleParams | None = None, lane_width_m: float = 3.75):
         self.vehicle = vehicle or VehicleParams()
         self.lane_half_m = 0.5 * lane_width_m
         self.target_mps: np.ndarray | None = None
 
-    def reset(self, obs: np.ndarray, env_mask: np.ndarray | None = None) -> None:
+    def reset(self, obs: np.ndarray, env_mask: np.ndarray | None = None, view=None) -> None:
         speed = obs[..., _EGO["speed"]] * SPEED_SCALE_MPS
         if self.target_mps is None or env_mask is None:
             self.target_mps = speed.astype(np.float64)
         else:
             self.target_mps[env_mask] = speed[env_mask]
 
-    def act(self, obs: np.ndarray) -> np.ndarray:
+    def act(self, obs: np.ndarray, view=None) -> np.ndarray:
         if self.target_mps is None:
             self.reset(obs)
         speed = obs[..., _EGO["speed"]] * SPEED_SCALE_MPS
-        accel = self.speed_gain_per_s * (self.target_mps - speed)
-        max_brake = self.vehicle.friction_mu * GRAVITY_MPS2
+        action = longitudinal_action(SPEED_GAIN_PER_S * (self.target_mps - speed), self.vehicle)
         offset_m = obs[..., _EGO["lat_offset"]] * self.lane_half_m
         heading_rad = obs[..., _EGO["heading"]] * np.pi
-        steer_rad = -self.offset_gain_rad_per_m * offset_m - self.heading_gain * heading_rad
-        action = np.zeros((*obs.shape[:-1], 3))
-        action[..., 0] = np.clip(steer_rad / np.radians(self.vehicle.max_steer_deg), -1.0, 1.0)
-        action[..., 1] = np.clip(accel / self.vehicle.max_accel_mps2, 0.0, 1.0)
-        action[..., 2] = np.clip(-accel / max_brake, 0.0, 1.0)
+        action[..., 0] = lane_keeping_steer(offset_m, heading_rad, self.vehicle)
         return action
 
 
-POLICIES = {"no-op": NoOpPolicy, "constant": ConstantPolicy}
+def _registry() -> dict:
+    from safeplan.agents.rule_based import IDMMobil, StagedBraking
+
+    return {
+        "no-op": NoOpPolicy,
+        "constant": ConstantPolicy,
+        "staged-braking": lambda: StagedBraking("stopping-time"),
+        "staged-braking-ttc": lambda: StagedBraking("fixed-ttc"),
+        "idm-mobil": IDMMobil,
+    }
+
+
+POLICY_NAMES = (
+    "no-op",
+    "constant",
+    "staged-braking",
+    "staged-braking-ttc",
+    "idm-mobil",
+    "rss-shield",
+)
 
 
 def make_policy(name: str) -> Policy:
-    if name not in POLICIES:
-        raise ConfigError(f"unknown policy {name!r}; valid: {', '.join(POLICIES)}")
-    return POLICIES[name]()
+    """A policy by name; ``rss-shield`` or ``rss-shield:NAME`` wraps ``NAME`` (default
+    ``constant``) in the RSS safety shield."""
+    from safeplan.agents.rule_based import RSSShield
+
+    registry = _registry()
+    if name == "rss-shield" or name.startswith("rss-shield:"):
+        base = name.partition(":")[2] or "constant"
+        return RSSShield(make_policy(base))
+    if name not in registry:
+        raise ConfigError(
+            f"unknown policy {name!r}; valid: {', '.join(POLICY_NAMES)} (or rss-shield:NAME)"
+        )
+    return registry[name]()

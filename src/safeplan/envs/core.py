@@ -22,6 +22,7 @@ from safeplan.errors import ConfigError
 from safeplan.sim import SimParams, Simulator, make_scenario
 from safeplan.sim.params import check_choice
 from safeplan.sim.road import lateral_offset
+from safeplan.sim.step import checked_av_action
 
 STOPPED_ACTION = np.array([0.0, 0.0, 1.0])  # what a terminated AV's car does: brake straight
 INFO_KEYS = (
@@ -43,7 +44,11 @@ class EnvConfig:
 
     def __post_init__(self) -> None:
         check_choice("env", "mode", self.mode, MODES)
-        if not isinstance(self.neighbours, int) or not 0 <= self.neighbours <= 64:
+        if (
+            isinstance(self.neighbours, bool)
+            or not isinstance(self.neighbours, int)
+            or not 0 <= self.neighbours <= 64
+        ):
             raise ConfigError(
                 f"env.neighbours: must be a whole number in [0, 64], got {self.neighbours!r}"
             )
@@ -125,27 +130,19 @@ class EmergencyCore:
         """Advance every copy; ``actions`` (E, A, 3). Returns obs (E, A, D) (None unless
         ``observe``), reward, terminated, truncated (E, A) and info (dict of (E, A)
         arrays). AVs no longer in the episode get reward 0 and False flags."""
-        actions = np.asarray(actions, dtype=np.float64)
-        if actions.shape != (self.num_envs, self.n_avs, 3):
-            from safeplan.sim import InvalidActionError
-
-            raise InvalidActionError(
-                f"actions must have shape (num_envs, n_avs, 3) = {(self.num_envs, self.n_avs, 3)}, got {actions.shape}"
-            )
         state, av, params = self.state, self.av_slice, self.config.params
+        actions = checked_av_action(actions, state)  # shape, NaN and inf refused; clipped
         was_active = self.active.copy()
         applied = np.where(was_active[..., None], actions, STOPPED_ACTION)
         crashed_before = state.crashed[:, av].copy()
-        self.sim.step(applied)  # validates (NaN, inf) and clips
-        self.last_action = np.where(
-            was_active[..., None], np.clip(applied, [-1, 0, 0], [1, 1, 1]), 0.0
-        )
+        self.sim.step(applied)
+        self.last_action = np.where(was_active[..., None], applied, 0.0)
 
         crashed_now = state.crashed[:, av] & ~crashed_before & was_active
         off_road_now = state.off_road[:, av] & was_active & ~crashed_now
         arrived_now = state.arrived[:, av] & was_active & ~crashed_now & ~off_road_now
         terminated = crashed_now | off_road_now | arrived_now
-        timed_out = (state.time_s >= state.time_limit_s - 1e-9)[:, None]
+        timed_out = self.sim.done[:, None]
         truncated = was_active & ~terminated & timed_out
         self.active = was_active & ~terminated & ~truncated
 
@@ -164,7 +161,7 @@ class EmergencyCore:
         )  # fmt: skip
         terms["shared"] = shared * was_active
         reward = reward * was_active
-        info = self._info(terms, was_active)
+        info = self.info(terms)
         return (self.observe() if observe else None), reward, terminated, truncated, info
 
     # -- pieces -------------------------------------------------------------
@@ -194,7 +191,8 @@ class EmergencyCore:
         within &= ~np.eye(self.n_avs, dtype=bool)
         return within
 
-    def _info(self, terms: dict[str, np.ndarray], was_active: np.ndarray) -> dict[str, Any]:
+    def info(self, terms: dict[str, np.ndarray]) -> dict[str, Any]:
+        """The info dict of the current state, with these reward terms."""
         state, av = self.state, self.av_slice
         impacts = state.impact_count[:, None] * np.ones((1, self.n_avs), dtype=np.int64)
         arrival = state.arrival_time_s[:, av]

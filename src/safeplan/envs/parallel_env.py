@@ -60,11 +60,11 @@ class EmergencyParallelEnv(ParallelEnv):
         return self._act_space
 
     def reset(self, seed: int | None = None, options: dict | None = None):
-        if self.core is None or seed is not None:
+        if self.core is None:
             self.core = EmergencyCore(self.config, num_envs=1, seed=seed)
             obs = self.core.observe()
         else:
-            obs = self.core.reset()
+            obs = self.core.reset(seed=seed)
         self.agents = list(self.possible_agents)
         observations = {a: obs[0, i] for a, i in self._index.items()}
         infos = {a: {} for a in self.agents}
@@ -76,6 +76,9 @@ class EmergencyParallelEnv(ParallelEnv):
         unknown = set(actions) - set(self.agents)
         if unknown:
             raise ConfigError(f"actions for agents not in the episode: {sorted(unknown)}")
+        missing = set(self.agents) - set(actions)
+        if missing:
+            raise ConfigError(f"no action for agents in the episode: {sorted(missing)}")
         batch = np.zeros((1, self.config.n_avs, 3))
         for agent, action in actions.items():
             batch[0, self._index[agent]] = np.asarray(action, dtype=np.float64).reshape(3)

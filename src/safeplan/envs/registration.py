@@ -10,7 +10,6 @@ ENV_IDS = {
     "safeplan/StalledVehicle-v0": "stalled-vehicle",
     "safeplan/Mixed-v0": "mixed",
 }
-MAX_EPISODE_STEPS = None  # the scenario's duration truncates; no TimeLimit wrapper
 
 
 def register_envs() -> None:

@@ -18,9 +18,10 @@ Modes combine the AVs' own rewards ``r_i``:
 
 - ``cooperative``: ``R_i = r_i + sum of r_j over the other AVs j within the V2V range
   of i`` (a shared team objective among the AVs that can talk);
-- ``competitive``: ``R_i = r_i + c_i``, where ``c_i`` is zero-sum: when AV i arrives
-  while m other AVs have not yet, ``c_i = +w_rank * m / (n - 1)`` and each of those m
-  gets ``-w_rank / (n - 1)``;
+- ``competitive``: ``R_i = r_i + c_i``, where ``c_i`` is zero-sum among the AVs in
+  the episode at the start of the step: when AV i arrives while m of those others do
+  not arrive on that step, ``c_i = +w_rank * m / (n - 1)`` and each of those m gets
+  ``-w_rank / (n - 1)`` (AVs that ended earlier neither gain nor pay);
 - ``selfish``: ``R_i = r_i`` (beyond the paper: independent objectives).
 With one AV the three modes coincide.
 """
@@ -32,10 +33,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from safeplan.sim.params import GRAVITY_MPS2, check_range
+from safeplan.sim.scenarios import KMH
 
 REWARD_TERMS = ("progress", "collision", "too_close", "comfort", "lane", "off_road", "arrival")
 MODES = ("cooperative", "competitive", "selfish")
-KMH = 1.0 / 3.6
 
 
 @dataclass(frozen=True)
@@ -115,24 +116,25 @@ def reward_terms(step: AVStep, cfg: RewardConfig) -> dict[str, np.ndarray]:
 def combine(
     mode: str,
     own: np.ndarray,
-    in_range: np.ndarray,
+    in_range: np.ndarray | None,
     arrived_now: np.ndarray,
-    still_driving: np.ndarray,
+    in_episode: np.ndarray,
     cfg: RewardConfig,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(reward, shared part) per AV, (E, A), for the mode.
 
-    ``in_range`` (E, A, A): AV pairs within V2V range (diagonal False);
-    ``still_driving`` (E, A): AVs in the episode after this step."""
+    ``in_range`` (E, A, A): AV pairs within V2V range (diagonal False; needed by
+    ``cooperative`` only); ``in_episode`` (E, A): AVs in the episode at the start of
+    the step."""
     n_avs = own.shape[-1]
     if mode == "selfish" or n_avs == 1:
         return own, np.zeros_like(own)
     if mode == "cooperative":
         shared = np.einsum("eij,ej->ei", in_range.astype(own.dtype), own)
         return own + shared, shared
-    # competitive: zero-sum arrival order
+    # competitive: zero-sum arrival order among the AVs in the episode
     per = cfg.w_rank / (n_avs - 1)
-    behind = still_driving & ~arrived_now  # (E, A) not yet arrived
+    behind = in_episode & ~arrived_now
     gain = per * arrived_now * behind.sum(axis=1, keepdims=True)
     loss = per * behind * arrived_now.sum(axis=1, keepdims=True)
     shared = gain - loss

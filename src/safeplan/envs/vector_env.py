@@ -69,6 +69,12 @@ class BatchedEmergencyEnv:
             reward[restart] = 0.0
             terminated[restart] = False
             truncated[restart] = False
+            # the restarted copies report their new episode, with no reward terms yet
+            terms = {
+                name: np.where(restart[:, None], 0.0, value)
+                for name, value in info["reward_terms"].items()
+            }
+            info = self.core.info(terms)
         info["autoreset"] = restart.copy()
         self._needs_reset = self.core.episode_over.copy()
         return self.core.observe(), reward, terminated, truncated, info

@@ -2,9 +2,10 @@
 
 Swept test: a step moves cars by up to a few metres, so overlap is tested not only
 at the end of the step but at enough intermediate points (positions and headings
-interpolated linearly) that the relative motion between two samples is at most
-half the narrower car's width: a crash cannot hide between samples, whatever the
-closing speed (60 m/s head-on included).
+interpolated linearly) that no corner moves relative to the other box by more than
+half the narrower car's width between two samples (translation plus rotation): a
+crash cannot hide between samples, whatever the closing speed (60 m/s head-on
+included), up to MAX_SWEEP_SAMPLES per pair and step.
 
 Broad phase: vehicles are sorted by x per env; a pair can only touch if their x
 distance is within the sum of their bounding radii plus how far they moved, so only
@@ -31,7 +32,7 @@ from safeplan.sim.metrics import injury_risk_mais3
 from safeplan.sim.neighbours import FAR_X_M, x_order
 from safeplan.sim.state import SimState
 
-MAX_SWEEP_SAMPLES = 64  # per step; more than any closing speed below 500 m/s needs
+MAX_SWEEP_SAMPLES = 4096  # per pair and step: 0.9 km of relative motion at 0.45 m spacing
 
 
 @dataclass
@@ -80,7 +81,7 @@ class Pose:
         return Pose(state.x_m.copy(), state.y_m.copy(), state.heading_rad.copy())
 
 
-def candidate_pairs(state: SimState, before: Pose | None = None):
+def candidate_pairs(state: SimState, before: Pose | None = None, moving: np.ndarray | None = None):
     """Pairs (env, i, j) of present vehicles, i < j, at least one of which moved
     since ``before``, whose swept bounding circles come within reach of each other.
 
@@ -101,7 +102,8 @@ def candidate_pairs(state: SimState, before: Pose | None = None):
     rs = reach_of.ravel()[flat_order]
     reach = 2.0 * float(reach_of.max(initial=0.0))
     # a pair in which neither box moved cannot change its contact: skip it here
-    moving = np.ones_like(present) if before is None else _moved(state, before)
+    if moving is None:
+        moving = np.ones_like(present) if before is None else _moved(state, before)
     moving_s = moving.ravel()[flat_order]
     envs, firsts, seconds = [], [], []
     for offset in range(1, num_vehicles):
@@ -166,14 +168,18 @@ def _moving_overlaps(state: SimState, before: Pose | None, e, i, j):
     at_end = _overlap_at(state, before, fi, fj, np.ones(e.size))
     hit = at_end.copy()
     if before is not None and e.size:
-        # relative displacement of the pair over the move, against the narrower width
+        # how far any corner moves relative to the other box over the move (translation
+        # plus each box's rotation about its centre), against half the narrower width
         x1, y1 = state.x_m.ravel(), state.y_m.ravel()
         x0, y0 = before.x_m.ravel(), before.y_m.ravel()
         rel_x = (x1[fj] - x0[fj]) - (x1[fi] - x0[fi])
         rel_y = (y1[fj] - y0[fj]) - (y1[fi] - y0[fi])
+        turn = np.abs(state.heading_rad.ravel() - before.heading_rad.ravel())
+        corner = 0.5 * np.sqrt(state.length_m**2 + state.width_m**2).ravel()
+        sweep = np.sqrt(rel_x**2 + rel_y**2) + turn[fi] * corner[fi] + turn[fj] * corner[fj]
         width = state.width_m.ravel()
         narrow = 0.5 * np.minimum(width[fi], width[fj])
-        samples = np.ceil(np.sqrt(rel_x**2 + rel_y**2) / narrow).astype(np.int64)
+        samples = np.ceil(sweep / narrow).astype(np.int64)
         samples = np.clip(samples, 1, MAX_SWEEP_SAMPLES)
         for k in range(1, int(samples.max(initial=1))):
             todo = ~hit & (k < samples)
@@ -182,11 +188,13 @@ def _moving_overlaps(state: SimState, before: Pose | None, e, i, j):
     return e[hit], i[hit], j[hit], at_end[hit]
 
 
-def overlapping_pairs(state: SimState, before: Pose | None = None):
+def overlapping_pairs(
+    state: SimState, before: Pose | None = None, moving: np.ndarray | None = None
+):
     """Pairs (env, i, j), i < j, at least one of which moved, whose boxes touch at
     the end of the move or at any sample of the swept move from ``before``; also
     returns whether each still touches at the end."""
-    e, i, j = candidate_pairs(state, before)
+    e, i, j = candidate_pairs(state, before, moving)
     return _moving_overlaps(state, before, e, i, j)
 
 
@@ -199,10 +207,10 @@ def resolve_collisions(
 
     Contact memory: a pair in which neither box moved keeps its state; the pairs of
     a moved box are forgotten, then those touching at the end are set again."""
-    e, i, j, at_end = overlapping_pairs(state, before)
+    moved = np.ones_like(state.valid) if before is None else _moved(state, before)
+    e, i, j, at_end = overlapping_pairs(state, before, moved)
     new = ~state.in_contact[e, i, j]
     if state.in_contact.any():
-        moved = np.ones_like(state.valid) if before is None else _moved(state, before)
         state.in_contact &= ~moved[:, :, None]
         state.in_contact &= ~moved[:, None, :]
     state.in_contact[e[at_end], i[at_end], j[at_end]] = True

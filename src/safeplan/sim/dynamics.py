@@ -55,7 +55,7 @@ def idm_accel(
     ``a [1 - (v / v0)^delta - (s*(v, dv) / s)^2]`` with the desired gap
     ``s* = s0 + max(0, v T + v dv / (2 sqrt(a b)))``, ``s`` the bumper-to-bumper gap
     and ``dv = v - v_leader`` the closing speed. A vehicle whose desired speed is 0
-    gets only the interaction term's braking (no creeping forward).
+    brakes to a stop (at its braking limit, after clipping) and never creeps forward.
     """
     v0 = np.maximum(desired_speed_mps, 1e-6)
     free = 1.0 - (speed_mps / v0) ** idm.delta

@@ -45,10 +45,13 @@ def trigger_lane_changes(state: SimState, time_s: np.ndarray) -> None:
     np.put(state.lc_start_s, flat[fire], t[fire])
 
 
+LC_MIN_SPEED_MPS = 3.0  # a lane change pauses while the car is slower than this
+
+
 def lane_changing(state: SimState, time_s: np.ndarray, margin_s: float) -> np.ndarray:
     """Flat indices of CVs whose lane change is under way at ``time_s`` or ended less
     than ``margin_s`` ago (so the final position is written once)."""
-    started = state.lc_has_script & (state.lc_start_s < NEVER_S) & ~state.crashed
+    started = state.lc_has_script & (state.lc_start_s < NEVER_S) & ~state.crashed & state.present
     flat = np.flatnonzero(started)
     if flat.size == 0:
         return flat
@@ -70,6 +73,17 @@ def lane_change_lateral(state: SimState, flat: np.ndarray, time_s: np.ndarray):
     # d2s/dtau2 of (1 - cos(pi tau)) / 2 is (pi^2 / 2) cos(pi tau)
     ay = np.where(active, span * 0.5 * np.pi**2 * np.cos(np.pi * tau) / duration**2, 0.0)
     return start_y + span * frac, vy, ay
+
+
+def pause_slow_lane_changes(state: SimState, flat: np.ndarray, dt_s: float) -> np.ndarray:
+    """A lane change is a motion along the road; a car nearly at rest cannot make it
+    (its heading would turn toward 90 degrees). Hold those by moving their start later
+    by the sub-step; returns the mask of ``flat`` that keeps moving."""
+    slow = state.vx_mps.ravel()[flat] < LC_MIN_SPEED_MPS
+    if slow.any():
+        held = flat[slow]
+        np.put(state.lc_start_s, held, state.lc_start_s.ravel()[held] + dt_s)
+    return ~slow
 
 
 def finish_lane_changes(state: SimState, time_s: np.ndarray) -> None:

@@ -10,6 +10,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from safeplan.errors import ConfigError
 
 GRAVITY_MPS2 = 9.81
@@ -17,10 +19,17 @@ GRAVITY_MPS2 = 9.81
 
 def check_range(owner: str, name: str, value: float, low: float, high: float) -> None:
     """Raise ConfigError unless ``low <= value <= high`` (and value is finite)."""
-    if not isinstance(value, (int, float)) or isinstance(value, bool):
+    if not isinstance(value, (int, float, np.integer, np.floating)) or isinstance(value, bool):
         raise ConfigError(f"{owner}.{name}: must be a number in [{low}, {high}], got {value!r}")
     if not math.isfinite(value) or not low <= value <= high:
         raise ConfigError(f"{owner}.{name}: must be in [{low}, {high}], got {value!r}")
+
+
+def whole(owner: str, name: str, value) -> int:
+    """A whole number given as int or float (2 or 2.0), as int; ConfigError otherwise."""
+    if int(value) != value:
+        raise ConfigError(f"{owner}.{name}: must be a whole number, got {value!r}")
+    return int(value)
 
 
 def check_choice(owner: str, name: str, value: str, choices: tuple[str, ...]) -> None:
@@ -40,8 +49,7 @@ class RoadParams:
     def __post_init__(self) -> None:
         check_range("road", "length_m", self.length_m, 50.0, 100_000.0)
         check_range("road", "n_lanes", self.n_lanes, 1, 16)
-        if int(self.n_lanes) != self.n_lanes:
-            raise ConfigError(f"road.n_lanes: must be a whole number, got {self.n_lanes!r}")
+        object.__setattr__(self, "n_lanes", whole("road", "n_lanes", self.n_lanes))
         check_range("road", "lane_width_m", self.lane_width_m, 2.0, 6.0)
 
     @property
@@ -132,7 +140,7 @@ class V2VParams:
     crashed_broadcast: bool = True  # a crashed vehicle keeps warning those behind
 
     def __post_init__(self) -> None:
-        check_range("v2v", "comm_range_m", self.comm_range_m, 0.0, 2000.0)
+        check_range("v2v", "comm_range_m", self.comm_range_m, 1.0, 2000.0)
         check_range("v2v", "cw_decel_threshold_mps2", self.cw_decel_threshold_mps2, 0.0, 20.0)
         check_range("v2v", "cw_ttc_threshold_s", self.cw_ttc_threshold_s, 0.0, 100.0)
 
@@ -176,8 +184,7 @@ class SimParams:
     def __post_init__(self) -> None:
         check_range("sim", "dt_s", self.dt_s, 1e-3, 1.0)
         check_range("sim", "substeps", self.substeps, 1, 100)
-        if int(self.substeps) != self.substeps:
-            raise ConfigError(f"sim.substeps: must be a whole number, got {self.substeps!r}")
+        object.__setattr__(self, "substeps", whole("sim", "substeps", self.substeps))
         check_choice("sim", "cv_model", self.cv_model, CV_MODELS)
         check_range("sim", "crash_decel_mps2", self.crash_decel_mps2, 0.1, 30.0)
         check_range("sim", "ttc_cap_s", self.ttc_cap_s, 1.0, 1e6)

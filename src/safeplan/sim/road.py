@@ -31,11 +31,6 @@ def half_extent_y(length_m: np.ndarray, width_m: np.ndarray, heading_rad: np.nda
     return 0.5 * (np.abs(length_m * np.sin(heading_rad)) + np.abs(width_m * np.cos(heading_rad)))
 
 
-def half_extent_x(length_m: np.ndarray, width_m: np.ndarray, heading_rad: np.ndarray):
-    """Half of the box's extent along the road [m]."""
-    return 0.5 * (np.abs(length_m * np.cos(heading_rad)) + np.abs(width_m * np.sin(heading_rad)))
-
-
 def is_off_road(
     y_m: np.ndarray,
     length_m: np.ndarray,

@@ -152,16 +152,12 @@ class Scenario:
         from safeplan.sim.step import refresh_surroundings  # (no cycle at import time)
 
         draws = EnvDraws(rngs)
-        max_lane = params.road.n_lanes - 1
-        if self.bounds("lane")[0] > max_lane:
-            raise ConfigError(
-                f"{self.name}.lane: the road has lanes 0..{max_lane}, got {self.lane!r}"
-            )
+        self.check_against(params)
         state = empty_state(len(rngs), self.max_vehicles, int(self.n_avs), params)
         n_cvs_max = int(self.bounds("n_cvs")[1])
         cv_count = draws.integers(self.bounds("n_cvs"))[:, 0]
         state.valid[:, :n_cvs_max] = np.arange(n_cvs_max)[None, :] < cv_count[:, None]
-        lane = np.minimum(draws.integers(self.bounds("lane"))[:, 0], max_lane)
+        lane = draws.integers(self.bounds("lane"))[:, 0]
         speed = draws.uniform(self.bounds("speed"))[:, 0]
         gaps = draws.uniform(self.bounds("gap"), state.num_vehicles)
         desired = (
@@ -172,7 +168,6 @@ class Scenario:
         state.time_limit_s[:] = draws.uniform(self.bounds("duration"))[:, 0]
         state.kind[:] = SCENARIO_NAMES.index(self.name)
         self._layout(state, draws, params, lane, speed, gaps)
-        self._check_fits(state, params)
         state.vx_mps[:] = state.speed_mps  # everyone starts heading along the road
         refresh_surroundings(state, params)  # a complete state: leaders, TTC, warnings
         _set_desired_speeds(state, params, desired)
@@ -181,13 +176,42 @@ class Scenario:
     def _layout(self, state, draws, params, lane, speed, gaps) -> None:
         raise NotImplementedError
 
-    def _check_fits(self, state: SimState, params: SimParams) -> None:
-        front = np.where(state.valid, state.x_m + 0.5 * state.length_m, -np.inf).max(initial=0.0)
-        if front >= params.road.length_m:
+    def check_against(self, params: SimParams) -> None:
+        """Errors that need the road and vehicles: lanes that do not exist, braking
+        beyond the tyres' grip, and layouts that could run past the road's end for
+        some draw (checked on the worst case, so no later reset can fail)."""
+        max_lane = params.road.n_lanes - 1
+        if self.bounds("lane")[1] > max_lane:
             raise ConfigError(
-                f"{self.name}: the vehicles need {front:.0f} m and do not fit on the "
+                f"{self.name}.lane: the road has lanes 0..{max_lane}, got {self.lane!r}"
+            )
+        grip = params.vehicle.max_brake_mps2
+        if (
+            "brake_decel" in {f.name for f in dataclasses.fields(self)}
+            and self.bounds("brake_decel")[1] > grip + 1e-9
+        ):
+            raise ConfigError(
+                f"{self.name}.brake_decel: at most the tyres' grip mu g = {grip:.2f} m/s^2, got {self.brake_decel!r}"
+            )
+        need = self.worst_case_length_m(params)
+        if need >= params.road.length_m:
+            raise ConfigError(
+                f"{self.name}: the vehicles may need {need:.0f} m and do not fit on the "
                 f"{params.road.length_m} m road; lower n_cvs or gap, or lengthen the road"
             )
+
+    def worst_case_length_m(self, params: SimParams) -> float:
+        """Front bumper of the frontmost vehicle at the start, for the largest draws."""
+        car = params.vehicle.length_m
+        return (
+            REAR_START_X_M
+            + self.max_vehicles * (car + self.bounds("gap")[1])
+            + self._extra_length_m(car)
+        )
+
+    def _extra_length_m(self, car_m: float) -> float:
+        """Room the scenario needs beyond one file of all vehicles."""
+        return 0.0
 
 
 def _checked_value(scenario: str, f: dataclasses.Field, value: Any) -> Any:
@@ -341,6 +365,10 @@ class SuddenLaneChange(Scenario):
     )
     brake_to_speed: FieldValue = scenario_field(0.0, "m/s", 0.0, 70.0, "cutting car brakes down to")
 
+    def _extra_length_m(self, car_m: float) -> float:
+        closing = max(self.bounds("speed")[1] - self.bounds("cut_in_speed")[0], 0.0)
+        return self.bounds("cut_in_gap")[1] + closing * self.bounds("cut_in_time")[1] + car_m
+
     def _layout(self, state, draws, params, lane, speed, gaps) -> None:
         road = params.road
         n_cvs_max = int(self.bounds("n_cvs")[1])
@@ -359,7 +387,7 @@ class SuddenLaneChange(Scenario):
         _mark_cvs_unset(state)
         start = np.full(state.num_envs, REAR_START_X_M)
         av_front = _place_file(state, list(range(n_cvs_max, v)), gaps, start)
-        # the AV the cut-in aims at: AV0, else the rearmost CV of the file
+        # the AV the cut-in aims at: AV0 (with no AV, the cut-in goes by time alone)
         target = n_cvs_max if n_avs > 0 else NO_VEHICLE
         # CV0 starts where, at constant speeds, its gap to AV0 is cut_in_gap at cut_in_time
         closing = np.maximum(speed - cut_speed, 0.0) if n_avs > 0 else np.zeros_like(speed)
@@ -404,10 +432,12 @@ class StalledVehicle(Scenario):
         (1.2, 2.0), "s", 0.2, 20.0, "leader's lane change time"
     )
 
+    def _extra_length_m(self, car_m: float) -> float:
+        return self.bounds("obstacle_distance")[1] + car_m
+
     def _layout(self, state, draws, params, lane, speed, gaps) -> None:
         road = params.road
         n_cvs_max = int(self.bounds("n_cvs")[1])
-        int(self.n_avs)
         v = state.num_vehicles
         side_lane = _adjacent_lane(lane, draws.unit()[:, 0], road.n_lanes)
         distance = draws.uniform(self.bounds("obstacle_distance"))[:, 0]
@@ -480,6 +510,11 @@ class Mixed:
             )
             for k in kinds
         )
+        counts = {(m.max_vehicles, int(m.n_avs)) for m in members}
+        if len(counts) > 1:
+            raise ConfigError(
+                f"mixed: the kinds must have the same vehicle counts, got {sorted(counts)}"
+            )
         object.__setattr__(self, "_members", members)
 
     @property
@@ -493,8 +528,7 @@ class Mixed:
 
     @property
     def max_vehicles(self) -> int:
-        counts = {m.max_vehicles for m in self.members}
-        return counts.pop()
+        return self.members[0].max_vehicles  # the same for every kind (checked)
 
     def bounds(self, name: str) -> tuple[float, float]:
         return self.members[0].bounds(name)

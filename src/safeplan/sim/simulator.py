@@ -76,9 +76,10 @@ class Simulator:
             return self.state
         env_mask = np.asarray(env_mask, dtype=bool)
         ids = np.flatnonzero(env_mask)
-        if seed is not None:
-            for e, rng in zip(ids, env_generators(seed, ids.size), strict=True):
-                self.rngs[e] = rng
+        if seed is not None:  # copy e still gets seed s + e (or seed[e])
+            fresh = env_generators(seed, self.num_envs)
+            for e in ids:
+                self.rngs[e] = fresh[e]
         if ids.size:
             self.state.assign(env_mask, self._build([self.rngs[e] for e in ids]))
         return self.state

@@ -92,7 +92,7 @@ class SimState:
     # surroundings, refreshed at the end of every step (E, V)
     leader: np.ndarray  # int: nearest vehicle ahead sharing a lane (NO_VEHICLE: none)
     leader_flat: np.ndarray  # int: the leader as a flat index into (E, V) (own index: none)
-    x_order: np.ndarray  # int: flat indices of each env's vehicles sorted by x (absent last)
+    x_order: np.ndarray  # int: flat indices of each env's vehicles front to back (absent last)
     gap_m: np.ndarray  # bumper-to-bumper gap to the leader (capped at road length)
     ttc_s: np.ndarray  # time to collision with the leader (capped at params.ttc_cap_s)
     headway_s: np.ndarray  # time headway gap / speed (capped)

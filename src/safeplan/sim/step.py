@@ -30,6 +30,7 @@ from safeplan.sim.manoeuvres import (
     finish_lane_changes,
     lane_change_lateral,
     lane_changing,
+    pause_slow_lane_changes,
     trigger_lane_changes,
 )
 from safeplan.sim.metrics import (
@@ -172,6 +173,7 @@ def _integrate(state, accel, steer_rad, av: slice, h: float, t_end, params: SimP
         _slide(state, sliding, slide_dir, new_speed, distance, x_old, y_old)
     changing = lane_changing(state, t_end, margin_s=h)
     if changing.size:
+        changing = changing[pause_slow_lane_changes(state, changing, h)]
         _change_lane(state, changing, t_end)
 
 

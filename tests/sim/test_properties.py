@@ -27,6 +27,7 @@ from safeplan.sim import (
     SimState,
     Simulator,
     empty_state,
+    make_scenario,
     rectangles_overlap,
     refresh_surroundings,
     step,
@@ -73,11 +74,13 @@ class Episode:
             fields["gap"] = self.gap
         if self.speed is not None:
             fields["speed"] = self.speed
+        # just long enough for the worst-case layout, so the front cars soon arrive
+        need = make_scenario(self.name, **fields).worst_case_length_m(SimParams())
         return Simulator(
             self.name,
             num_envs=num_envs,
             params=SimParams(
-                road=RoadParams(length_m=self.road_m),
+                road=RoadParams(length_m=max(self.road_m, need + 1.0)),
                 cv_model=self.cv_model,
                 substeps=self.substeps,
             ),

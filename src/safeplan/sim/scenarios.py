@@ -533,6 +533,9 @@ class Mixed:
     def bounds(self, name: str) -> tuple[float, float]:
         return self.members[0].bounds(name)
 
+    def worst_case_length_m(self, params: SimParams) -> float:
+        return max(m.worst_case_length_m(params) for m in self.members)
+
     def fields_dict(self) -> dict[str, Any]:
         return {"kinds": list(self.kinds), **{m.name: m.fields_dict() for m in self.members}}
 

@@ -29,9 +29,12 @@ def test_mean_interval_covers_the_truth_about_95_percent():
     assert 0.92 <= covered / 400 <= 0.98
 
 
-def test_small_sample_mean_uses_student_t():
-    _, low, high = mean_ci(np.array([1.0, 2.0, 3.0]))
-    assert (high - low) / 2 == pytest.approx(4.303 * 1.0 / math.sqrt(3), rel=1e-3)
+def test_small_sample_mean_uses_student_t_within_the_data_range():
+    values = np.array([0.0, 1.0, 2.0, 3.0, 4.0])
+    _, low, high = mean_ci(values)
+    assert (high - low) / 2 == pytest.approx(2.776 * values.std(ddof=1) / math.sqrt(5), rel=1e-3)
+    _, low, _ = mean_ci(np.array([0.0, 0.0, 0.0, 9.0]))
+    assert low == 0.0  # not below the smallest value
 
 
 def test_quantile_bootstrap_is_seeded_and_brackets_the_estimate():

@@ -4,13 +4,15 @@ import subprocess
 import sys
 
 import imageio.v3 as iio
+import pytest
 
 
-def test_render_writes_a_gif_of_the_whole_episode(tmp_path):
+@pytest.mark.parametrize("policy", ["no-op", "rss-shield:staged-braking"])
+def test_render_writes_a_gif_of_the_whole_episode(tmp_path, policy):
     out = tmp_path / "episode.gif"
     done = subprocess.run(
         [sys.executable, "-m", "safeplan.cli", "render", "--scenario", "sudden-lane-change",
-         "--policy", "no-op", "--seed", "1", "--out", str(out)],
+         "--policy", policy, "--seed", "1", "--out", str(out)],
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert done.returncode == 0, done.stderr

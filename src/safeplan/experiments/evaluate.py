@@ -101,7 +101,8 @@ def wilson(successes: float, n: int) -> tuple[float, float, float]:
 
 
 def mean_ci(values: np.ndarray) -> tuple[float, float, float]:
-    """Mean with a 95% Student-t interval (normal quantile above 30 samples)."""
+    """Mean with a 95% Student-t interval (normal quantile beyond 120 samples), kept
+    within the range of the data (a delta-v interval does not go below 0)."""
     values = np.asarray(values, dtype=np.float64).ravel()
     n = values.size
     if n == 0:
@@ -110,7 +111,7 @@ def mean_ci(values: np.ndarray) -> tuple[float, float, float]:
     if n == 1:
         return mean, mean, mean
     half = _t95(n - 1) * float(values.std(ddof=1)) / math.sqrt(n)
-    return mean, mean - half, mean + half
+    return mean, max(mean - half, float(values.min())), min(mean + half, float(values.max()))
 
 
 def _t95(dof: int) -> float:
@@ -193,7 +194,7 @@ COLUMNS = (
     ("injury_risk", "MAIS3+", "{:.3f}"),
     ("min_ttc", "min TTC s", "{:.2f}"),
     ("rss_violation_s", "RSS viol s", "{:.1f}"),
-    ("jerk", "|jerk|", "{:.2f}"),
+    ("jerk", "jerk m/s^3", "{:.2f}"),
     ("time_of_arrival", "arrival s", "{:.1f}"),
     ("off_road_rate", "off-road", "{:.2f}"),
 )

@@ -10,6 +10,7 @@ import numpy as np
 from safeplan.agents import make_policy
 from safeplan.envs import EmergencyCore, EnvConfig
 from safeplan.envs.render import render_frame
+from safeplan.envs.sensors import sense
 from safeplan.errors import ConfigError
 
 FPS = 10  # one frame per 0.1 s decision step: real time
@@ -21,10 +22,11 @@ def episode_frames(scenario: str, policy_name: str, seed: int, **fields) -> list
     core = EmergencyCore(config, num_envs=1, seed=seed)
     policy = make_policy(policy_name)
     obs = core.observe()
-    policy.reset(obs)
+    policy.reset(obs, view=sense(core.state, config.params))
     frames = [render_frame(core.state, config.params)]
     while not core.episode_over[0]:
-        obs, *_ = core.step(policy.act(obs))
+        view = sense(core.state, config.params) if policy.needs_view else None
+        obs, *_ = core.step(policy.act(obs, view=view))
         frames.append(render_frame(core.state, config.params))
     return frames
 

@@ -31,6 +31,7 @@ import numpy as np
 from safeplan.agents import make_policy
 from safeplan.envs import EmergencyCore, EnvConfig
 from safeplan.envs.sensors import sense
+from safeplan.experiments.tables import aligned
 
 Z95 = 1.959963984540054
 METRICS = (
@@ -215,14 +216,9 @@ def format_text(result: dict[str, Any]) -> str:
         ttc = metrics["min_ttc"]
         row[header.index("min TTC s")] += f" p5 {ttc['p5']:.2f}"
         rows.append(row)
-    widths = [max(len(r[i]) for r in [header, *rows]) for i in range(len(header))]
-    lines = [
-        f"{result['scenario']}: {result['episodes']} episodes, seeds {result['seed']}..{result['seed'] + result['episodes'] - 1}; mean [95% CI]"
-    ]
-    for r in [header, *rows]:
-        lines.append("  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)))
-    lines.insert(2, "-" * len(lines[1]))
-    return "\n".join(lines)
+    last = result["seed"] + result["episodes"] - 1
+    title = f"{result['scenario']}: {result['episodes']} episodes, seeds {result['seed']}..{last}; mean [95% CI]"
+    return title + "\n" + aligned(header, rows, left_columns=len(header))
 
 
 def format_markdown(result: dict[str, Any]) -> str:

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from safeplan.errors import ConfigError
+from safeplan.experiments.tables import aligned
 from safeplan.sim import SimParams, Simulator
 
 AV_BEHAVIOURS = ("no-op", "cw-brake")
@@ -125,13 +126,4 @@ def format_table(rows: list[tuple[str, str, dict[str, float]]]) -> str:
         [scenario, behaviour, *(fmt.format(summary[key]) for key, _, fmt in COLUMNS)]
         for scenario, behaviour, summary in rows
     ]
-    widths = [max(len(r[i]) for r in [header, *body]) for i in range(len(header))]
-    lines = [
-        "  ".join(
-            c.ljust(w) if i < 2 else c.rjust(w)
-            for i, (c, w) in enumerate(zip(r, widths, strict=True))
-        )
-        for r in [header, *body]
-    ]
-    lines.insert(1, "-" * len(lines[0]))
-    return "\n".join(lines)
+    return aligned(header, body, left_columns=2)

@@ -1,0 +1,159 @@
+"""DDPG (Lillicrap et al. 2015) for S independent seeds at once, TD3 (Fujimoto et al.
+2018) as flags on the same code.
+
+Written as the paper reads: critic target ``y = r + gamma (1 - terminal) Q'(s',
+mu'(s'))`` (TD3: the smaller of twin target critics, at a target action smoothed by
+clipped noise), critic loss ``(Q(s, a) - y)^2``, actor loss ``-Q(s, mu(s))`` (TD3:
+every ``policy_delay`` updates), Polyak targets ``theta' <- tau theta + (1 - tau) theta'``.
+
+Seed batching: each seed's losses are means over its own batch and are summed across
+seeds, so each seed's gradient is that of its own loss; Adam works element by element;
+so seed s trains exactly as it would alone (same initial weights, same batches, same
+noise), only in one process and one optimizer step.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, replace
+
+import numpy as np
+import torch
+
+from safeplan.agents.networks import Actor, Critic
+from safeplan.errors import ConfigError
+from safeplan.sim.params import check_range
+
+ACTION_LOW = torch.tensor([-1.0, 0.0, 0.0])
+ACTION_HIGH = torch.tensor([1.0, 1.0, 1.0])
+
+
+@dataclass(frozen=True)
+class DDPGConfig:
+    """Hyperparameters; see PRESETS for the documented sets."""
+
+    actor_lr: float = 1e-4
+    critic_lr: float = 1e-3
+    gamma: float = 0.99
+    tau: float = 0.005
+    batch_size: int = 128
+    hidden: tuple[int, int] = (400, 300)
+    buffer_size: int = 200_000
+    warmup_steps: int = 1_000  # env steps of random actions before learning
+    gradient_steps_per_env_step: float = 1.0
+    noise: str = "ou"  # "ou" or "gaussian"
+    noise_sigma: float = 0.2
+    td3: bool = False  # twin critics, delayed actor, target smoothing
+    policy_delay: int = 2
+    target_noise: float = 0.2
+    target_noise_clip: float = 0.5
+
+    def __post_init__(self) -> None:
+        for name in ("actor_lr", "critic_lr"):
+            check_range("ddpg", name, getattr(self, name), 1e-9, 1.0)
+        check_range("ddpg", "gamma", self.gamma, 0.0, 1.0)
+        check_range("ddpg", "tau", self.tau, 1e-6, 1.0)
+        check_range("ddpg", "batch_size", self.batch_size, 1, 65_536)
+        check_range("ddpg", "buffer_size", self.buffer_size, self.batch_size, 10**8)
+        check_range("ddpg", "warmup_steps", self.warmup_steps, 0, 10**9)
+        check_range(
+            "ddpg", "gradient_steps_per_env_step", self.gradient_steps_per_env_step, 0.0, 64.0
+        )
+        if self.noise not in ("ou", "gaussian"):
+            raise ConfigError(f"ddpg.noise: must be ou or gaussian, got {self.noise!r}")
+        check_range("ddpg", "noise_sigma", self.noise_sigma, 0.0, 10.0)
+        check_range("ddpg", "policy_delay", self.policy_delay, 1, 100)
+
+
+PRESETS = {
+    # as the paper writes it (III-B): learning rate 1e-6, batch 32, layers of 400 and 300
+    "paper": DDPGConfig(actor_lr=1e-6, critic_lr=1e-6, batch_size=32),
+    # tuned to learn here: the common DDPG settings (actor 1e-4, critic 1e-3, tau 0.005)
+    "default": DDPGConfig(),
+}
+
+
+def preset(name: str, **overrides) -> DDPGConfig:
+    if name not in PRESETS:
+        raise ConfigError(f"unknown preset {name!r}; valid: {', '.join(PRESETS)}")
+    return replace(PRESETS[name], **overrides)
+
+
+class SeedBatchedDDPG:
+    """S independent DDPG (or TD3) learners with stacked weights.
+
+    Seed ``seeds[s]`` seeds: the networks' initial weights (torch generator), the
+    replay sampling and the TD3 smoothing noise (numpy/torch streams spawned from it),
+    so run s equals a learner built with ``seeds=[seeds[s]]``."""
+
+    def __init__(self, config: DDPGConfig, obs_dim: int, seeds: list[int]):
+        self.config = config
+        self.seeds = list(seeds)
+        init = [torch.Generator().manual_seed(int(s)) for s in self.seeds]
+        self.actor = Actor(init, obs_dim, config.hidden)
+        self.critic = Critic(init, obs_dim, 3, config.hidden, n_q=2 if config.td3 else 1)
+        self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
+        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr, foreach=True)
+        self.critic_opt = torch.optim.Adam(
+            self.critic.parameters(), lr=config.critic_lr, foreach=True
+        )
+        streams = [np.random.SeedSequence(int(s)).spawn(2) for s in self.seeds]
+        self.sample_rngs = [np.random.default_rng(a) for a, _ in streams]  # replay batches
+        self.noise_rngs = [np.random.default_rng(b) for _, b in streams]  # exploration
+        self.smoothing = [torch.Generator().manual_seed(int(s) + 7_919) for s in self.seeds]
+        self.updates = 0
+
+    @property
+    def num_seeds(self) -> int:
+        return len(self.seeds)
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Deterministic actions (S, N, 3) for observations (S, N, obs_dim)."""
+        return self.actor(torch.as_tensor(obs, dtype=torch.float32)).numpy()
+
+    def update(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """One gradient step for every seed on its own batch (arrays (S, B, ...));
+        returns per-seed losses."""
+        cfg = self.config
+        obs = torch.as_tensor(batch["obs"])
+        action = torch.as_tensor(batch["action"])
+        reward = torch.as_tensor(batch["reward"])
+        next_obs = torch.as_tensor(batch["next_obs"])
+        terminal = torch.as_tensor(batch["terminal"])
+        with torch.no_grad():
+            target = reward + cfg.gamma * (1.0 - terminal) * self._target_q(next_obs)
+        q = self.critic(obs, action)  # (n_q, S, B)
+        critic_loss = ((q - target) ** 2).mean(dim=-1).sum(dim=0)  # (S,): own mean per seed
+        self.critic_opt.zero_grad(set_to_none=True)
+        critic_loss.sum().backward()
+        self.critic_opt.step()
+        losses = {"critic_loss": critic_loss.detach().numpy()}
+        self.updates += 1
+        if not cfg.td3 or self.updates % cfg.policy_delay == 0:
+            actor_loss = -self.critic(obs, self.actor(obs))[0].mean(dim=-1)  # (S,)
+            self.actor_opt.zero_grad(set_to_none=True)
+            actor_loss.sum().backward()
+            self.actor_opt.step()
+            self._soft_update()
+            losses["actor_loss"] = actor_loss.detach().numpy()
+        return losses
+
+    def _target_q(self, next_obs: torch.Tensor) -> torch.Tensor:
+        """(S, B) bootstrap values: Q'(s', mu'(s')); TD3: min over twins at a smoothed action."""
+        cfg = self.config
+        next_action = self.actor_target(next_obs)
+        if cfg.td3:
+            noise = torch.stack([
+                torch.randn(next_action.shape[1:], generator=g) for g in self.smoothing
+            ])  # fmt: skip
+            noise = (cfg.target_noise * noise).clamp(-cfg.target_noise_clip, cfg.target_noise_clip)
+            next_action = torch.maximum(torch.minimum(next_action + noise, ACTION_HIGH), ACTION_LOW)
+        return self.critic_target(next_obs, next_action).min(dim=0).values
+
+    @torch.no_grad()
+    def _soft_update(self) -> None:
+        tau = self.config.tau
+        for net, target in ((self.actor, self.actor_target), (self.critic, self.critic_target)):
+            torch._foreach_lerp_(list(target.parameters()), list(net.parameters()), tau)

@@ -1,0 +1,123 @@
+"""Seed-batched off-policy training on the batched env: S seeds x M env copies x A AVs.
+
+Env copy group ``s`` (copies ``s*M ... s*M + M - 1``) belongs to seed s and is seeded
+``1000 * seed_s + k``, so seed s sees the same episodes whether it trains alone or
+beside others. Every env step: one forward pass of the stacked actors for all copies
+and AVs (parameter sharing: one actor and critic per seed for all its AVs, every AV's
+transition in the seed's buffer with its agent index), exploration noise per seed,
+then ``gradient_steps_per_env_step`` updates. Transitions bootstrap through
+truncation but not termination; an AV's transitions stop when it leaves the episode,
+and the autoreset step (a new episode's first observation) is never stored.
+
+This is the learner core of issue 4; sharing modes besides ``shared``, checkpoints,
+logging and the ``safeplan train`` CLI build on it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from safeplan.agents.ddpg import DDPGConfig, SeedBatchedDDPG
+from safeplan.agents.noise import GaussianNoise, OUNoise
+from safeplan.agents.replay import SeedReplay
+from safeplan.envs import BatchedEmergencyEnv, EnvConfig
+
+ENV_SEED_STRIDE = 1000  # env copy k of seed s is seeded 1000 * s + k
+
+
+@dataclass
+class EpisodeLog:
+    """Finished episodes per seed: lists of (return per AV summed, AV collided)."""
+
+    returns: list[list[float]] = field(default_factory=list)
+    collisions: list[list[bool]] = field(default_factory=list)
+
+
+def train(
+    env_config: EnvConfig,
+    seeds: list[int],
+    env_steps: int,
+    config: DDPGConfig,
+    envs_per_seed: int = 1,
+) -> tuple[SeedBatchedDDPG, EpisodeLog]:
+    """Train ``len(seeds)`` independent learners for ``env_steps`` steps of their envs."""
+    torch.set_num_threads(1)
+    n_seeds, m = len(seeds), envs_per_seed
+    env = BatchedEmergencyEnv(
+        num_envs=n_seeds * m, scenario=env_config.scenario, mode=env_config.mode,
+        neighbours=env_config.neighbours, reward=env_config.reward, params=env_config.params,
+        **dict(env_config.fields),
+    )  # fmt: skip
+    env_seeds = [ENV_SEED_STRIDE * s + k for s in seeds for k in range(m)]
+    obs, _ = env.reset(seed=env_seeds)
+    n_avs = env.n_avs
+    learner = SeedBatchedDDPG(config, env_config.obs_dim, seeds)
+    replay = SeedReplay(n_seeds, config.buffer_size, env_config.obs_dim)
+    shape = (n_seeds, m * n_avs, 3)
+    noise_cls = OUNoise if config.noise == "ou" else GaussianNoise
+    noise = noise_cls(shape, learner.noise_rngs, sigma=config.noise_sigma)
+    log = EpisodeLog(returns=[[] for _ in seeds], collisions=[[] for _ in seeds])
+    episode_return = np.zeros((n_seeds * m, n_avs))
+    agent_index = np.tile(np.arange(n_avs), m)
+    grad_credit = 0.0
+    for step in range(env_steps):
+        active = env.core.active.copy()  # (E, A) AVs in the episode before this step
+        per_seed_obs = obs.reshape(n_seeds, m * n_avs, -1)
+        if step < config.warmup_steps:
+            action = _uniform_actions(learner.noise_rngs, shape)
+        else:
+            action = np.clip(learner.act(per_seed_obs) + noise.sample(), [-1, 0, 0], [1, 1, 1])
+        next_obs, reward, terminated, _truncated, info = env.step(
+            action.reshape(n_seeds * m, n_avs, 3)
+        )
+        stored = active & ~info["autoreset"][:, None]
+        _store(
+            replay, per_seed_obs, action, reward, next_obs, terminated, stored, agent_index, n_seeds
+        )
+        episode_return += reward * stored
+        done_env = env.core.episode_over & ~info["autoreset"]
+        _log_episodes(log, done_env, episode_return, info, m)
+        episode_return[done_env] = 0.0
+        noise.reset(np.repeat(done_env.reshape(n_seeds, m), n_avs, axis=1))
+        obs = next_obs
+        if step >= config.warmup_steps and replay.size.min() >= config.batch_size:
+            grad_credit += config.gradient_steps_per_env_step
+            while grad_credit >= 1.0:
+                learner.update(replay.sample(config.batch_size, learner.sample_rngs))
+                grad_credit -= 1.0
+    return learner, log
+
+
+def _uniform_actions(rngs: list[np.random.Generator], shape: tuple[int, ...]) -> np.ndarray:
+    low, high = np.array([-1.0, 0.0, 0.0]), np.ones(3)
+    return np.stack([low + (high - low) * rng.random(shape[1:]) for rng in rngs])
+
+
+def _store(
+    replay, per_seed_obs, action, reward, next_obs, terminated, stored, agent_index, n_seeds
+) -> None:
+    per_seed = lambda a: a.reshape(n_seeds, -1, *a.shape[2:])  # noqa: E731  (E, A, ...) -> (S, M*A, ...)
+    keep = per_seed(stored)
+    next_seed = per_seed(next_obs)
+    rew, term = per_seed(reward), per_seed(terminated.astype(np.float32))
+    for s in range(n_seeds):
+        k = keep[s]
+        replay.add(
+            s,
+            per_seed_obs[s][k],
+            action[s][k],
+            rew[s][k],
+            next_seed[s][k],
+            term[s][k],
+            agent_index[k],
+        )
+
+
+def _log_episodes(log: EpisodeLog, done_env, episode_return, info, envs_per_seed: int) -> None:
+    for e in np.flatnonzero(done_env):
+        s = e // envs_per_seed
+        log.returns[s].append(float(episode_return[e].sum()))
+        log.collisions[s].append(bool(info["collision"][e].any()))

@@ -1,0 +1,139 @@
+"""The seed-batched DDPG / TD3 core."""
+
+import numpy as np
+import pytest
+import torch
+
+from safeplan.agents.ddpg import PRESETS, SeedBatchedDDPG, preset
+from safeplan.agents.replay import SeedReplay
+from safeplan.agents.trainer import train
+from safeplan.envs import EnvConfig
+from safeplan.errors import ConfigError
+
+SMALL = {"hidden": (32, 24), "batch_size": 16, "warmup_steps": 50, "buffer_size": 2000}
+OBS = 78
+
+
+def random_batch(rng, seeds: int, batch: int) -> dict[str, np.ndarray]:
+    return {
+        "obs": rng.random((seeds, batch, OBS), dtype=np.float32),
+        "action": rng.random((seeds, batch, 3), dtype=np.float32),
+        "reward": rng.random((seeds, batch), dtype=np.float32),
+        "next_obs": rng.random((seeds, batch, OBS), dtype=np.float32),
+        "terminal": (rng.random((seeds, batch)) < 0.1).astype(np.float32),
+    }
+
+
+def params_of(learner, seed_slot: int) -> list[torch.Tensor]:
+    nets = [learner.actor, learner.critic]
+    return [p.detach()[seed_slot].clone() for net in nets for p in net.parameters()]
+
+
+@pytest.mark.parametrize("td3", [False, True])
+def test_each_seed_trains_as_it_would_alone(td3):
+    cfg = preset("default", td3=td3, **SMALL)
+    together = SeedBatchedDDPG(cfg, OBS, seeds=[3, 5])
+    alone = SeedBatchedDDPG(cfg, OBS, seeds=[5])
+    for a, b in zip(params_of(together, 1), params_of(alone, 0), strict=True):
+        assert torch.equal(a, b)  # identical initial weights
+    replay_t, replay_a = SeedReplay(2, 500, OBS), SeedReplay(1, 500, OBS)
+    rng = np.random.default_rng(0)
+    data = random_batch(rng, 2, 300)
+    for s in range(2):
+        replay_t.add(
+            s,
+            data["obs"][s],
+            data["action"][s],
+            data["reward"][s],
+            data["next_obs"][s],
+            data["terminal"][s],
+            np.zeros(300, int),
+        )
+    replay_a.add(
+        0,
+        data["obs"][1],
+        data["action"][1],
+        data["reward"][1],
+        data["next_obs"][1],
+        data["terminal"][1],
+        np.zeros(300, int),
+    )
+    for _ in range(6):
+        bt = replay_t.sample(16, together.sample_rngs)
+        ba = replay_a.sample(16, alone.sample_rngs)
+        assert np.array_equal(bt["obs"][1], ba["obs"][0])  # identical batches
+        together.update(bt)
+        alone.update(ba)
+    # the same computation, batched: equal to float rounding
+    for a, b in zip(params_of(together, 1), params_of(alone, 0), strict=True):
+        assert torch.allclose(a, b, atol=1e-6, rtol=1e-5)
+
+
+def test_target_networks_move_by_tau():
+    cfg = preset("default", tau=0.1, **SMALL)
+    learner = SeedBatchedDDPG(cfg, OBS, seeds=[0])
+    old_target = [p.clone() for p in learner.actor_target.parameters()]
+    learner.update(random_batch(np.random.default_rng(1), 1, 16))
+    for old, new, online in zip(
+        old_target, learner.actor_target.parameters(), learner.actor.parameters(), strict=True
+    ):
+        assert torch.allclose(new, 0.9 * old + 0.1 * online, atol=1e-7)
+    assert not torch.equal(old_target[0], next(learner.actor_target.parameters()))
+
+
+def test_final_layers_start_small_and_actions_are_in_the_box():
+    learner = SeedBatchedDDPG(preset("default"), OBS, seeds=[0, 1])
+    assert learner.actor.out.weight.abs().max() <= 3e-3
+    assert learner.critic.out.weight.abs().max() <= 3e-3
+    action = learner.act(np.random.default_rng(0).normal(size=(2, 50, OBS)).astype(np.float32) * 5)
+    assert action.shape == (2, 50, 3)
+    assert np.all(action[..., 0] >= -1) and np.all(action[..., 0] <= 1)
+    assert np.all(action[..., 1:] >= 0) and np.all(action[..., 1:] <= 1)
+
+
+def test_replay_wraps_around():
+    replay = SeedReplay(1, 5, 2)
+    for k in range(7):
+        replay.add(
+            0,
+            np.full((1, 2), k),
+            np.zeros((1, 3)),
+            np.array([k]),
+            np.zeros((1, 2)),
+            np.zeros(1),
+            np.zeros(1, int),
+        )
+    assert replay.size[0] == 5 and replay.position[0] == 2
+    assert sorted(replay.reward[0].tolist()) == [2, 3, 4, 5, 6]  # the two oldest overwritten
+
+
+def test_presets_are_documented_values():
+    assert PRESETS["paper"].actor_lr == PRESETS["paper"].critic_lr == 1e-6
+    assert PRESETS["paper"].batch_size == 32 and PRESETS["paper"].hidden == (400, 300)
+    assert (PRESETS["default"].actor_lr, PRESETS["default"].critic_lr) == (1e-4, 1e-3)
+    assert (PRESETS["default"].gamma, PRESETS["default"].tau) == (0.99, 0.005)
+    with pytest.raises(ConfigError, match="unknown preset"):
+        preset("fast")
+    with pytest.raises(ConfigError, match=r"ddpg\.tau"):
+        preset("default", tau=0.0)
+
+
+@pytest.mark.parametrize(("name", "td3"), [("default", False), ("paper", False), ("default", True)])
+def test_tiny_learn_runs(name, td3):
+    cfg = preset(name, td3=td3, **SMALL)
+    learner, log = train(EnvConfig.make("sudden-slowdown"), seeds=[0, 1], env_steps=150, config=cfg)
+    assert learner.updates > 0
+    assert all(torch.isfinite(p.detach()).all() for p in learner.critic.parameters())
+    assert any(len(r) for r in log.returns)
+
+
+def test_same_seed_same_weights_and_seed_alone_matches_warmup():
+    cfg = preset("default", **SMALL)
+    env = EnvConfig.make("sudden-slowdown")
+    a, _log_a = train(env, seeds=[4], env_steps=120, config=cfg)
+    b, _log_b = train(env, seeds=[4], env_steps=120, config=cfg)
+    for p, q in zip(params_of(a, 0), params_of(b, 0), strict=True):
+        assert torch.equal(p, q)  # bit for bit on the CPU
+    _both, log_both = train(env, seeds=[9, 4], env_steps=50, config=cfg)  # warm-up only
+    _alone, log_alone = train(env, seeds=[4], env_steps=50, config=cfg)
+    assert log_both.returns[1] == log_alone.returns[0]

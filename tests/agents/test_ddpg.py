@@ -137,3 +137,17 @@ def test_same_seed_same_weights_and_seed_alone_matches_warmup():
     _both, log_both = train(env, seeds=[9, 4], env_steps=50, config=cfg)  # warm-up only
     _alone, log_alone = train(env, seeds=[4], env_steps=50, config=cfg)
     assert log_both.returns[1] == log_alone.returns[0]
+
+
+def test_a_learned_actor_runs_through_the_evaluation_suite():
+    from safeplan.agents.policies import LearnedPolicy
+    from safeplan.experiments.evaluate import run_policy
+
+    learner = SeedBatchedDDPG(preset("default", **SMALL), OBS, seeds=[0, 1])
+    policy = LearnedPolicy(learner, seed_slot=1)
+    out = run_policy(policy, "sudden-slowdown", episodes=4, seed=10_000)
+    assert out.collided.shape == (4, 1)
+    obs = np.zeros((3, 1, OBS), dtype=np.float32)
+    assert np.allclose(
+        policy.act(obs), learner.act(np.zeros((2, 3, OBS), np.float32))[1].reshape(3, 1, 3)
+    )

@@ -89,6 +89,20 @@ class ConstantPolicy(Policy):
         return action
 
 
+class LearnedPolicy(Policy):
+    """One seed's actor from a :class:`~safeplan.agents.ddpg.SeedBatchedDDPG`, acting
+    deterministically."""
+
+    def __init__(self, learner, seed_slot: int = 0):
+        self.learner, self.slot = learner, seed_slot
+        self.name = f"ddpg-seed-{learner.seeds[seed_slot]}"
+
+    def act(self, obs: np.ndarray, view=None) -> np.ndarray:
+        flat = obs.reshape(1, -1, obs.shape[-1])
+        stacked = np.repeat(flat, self.learner.num_seeds, axis=0)
+        return self.learner.act(stacked)[self.slot].reshape(*obs.shape[:-1], 3)
+
+
 def _registry() -> dict:
     from safeplan.agents.rule_based import IDMMobil, StagedBraking
 

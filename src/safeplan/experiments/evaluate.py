@@ -56,13 +56,12 @@ class Outcomes:
     off_road: np.ndarray  # (E, A) bool: ended by leaving the road
 
 
-def run_policy(
-    policy_name: str, scenario: str, episodes: int, seed: int, **fields: Any
-) -> Outcomes:
-    """``episodes`` episodes of one policy, batched: env copy e is episode e."""
+def run_policy(policy, scenario: str, episodes: int, seed: int, **fields: Any) -> Outcomes:
+    """``episodes`` episodes of one policy (a name or a Policy), batched: env copy e is
+    episode e."""
     config = EnvConfig.make(scenario, **fields)
     core = EmergencyCore(config, num_envs=episodes, seed=seed)
-    policy = make_policy(policy_name)
+    policy = make_policy(policy) if isinstance(policy, str) else policy
     obs = core.observe()
     policy.reset(obs, view=sense(core.state, config.params))
     shape = (episodes, core.n_avs)

@@ -1,0 +1,85 @@
+"""Does the default DDPG learn on sudden-slowdown with 1 AV? Trains S seeds at once
+(seed-batched), then evaluates each seed's final actor and the no-op floor on the same
+held-out episodes. Prints wall time, episodes trained and collision rates; writes
+benchmarks/results/learning_curve.json.
+
+    python benchmarks/learning_curve.py [--seeds 3] [--env-steps 30000] [--envs-per-seed 4]
+
+The issue's protocol is 500 training episodes per seed; ``--env-steps`` sets the
+budget in vectorized env steps (each one is ``envs-per-seed`` episodes' worth of steps).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(var, "1")
+
+import numpy as np  # noqa: E402
+
+from safeplan.agents.ddpg import preset  # noqa: E402
+from safeplan.agents.policies import LearnedPolicy  # noqa: E402
+from safeplan.agents.trainer import train  # noqa: E402
+from safeplan.envs import EnvConfig  # noqa: E402
+from safeplan.experiments.evaluate import run_policy  # noqa: E402
+
+RESULTS = Path(__file__).parent / "results" / "learning_curve.json"
+HELD_OUT_SEED = 10_000
+EVAL_EPISODES = 200
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--env-steps", type=int, default=30_000)
+    parser.add_argument("--envs-per-seed", type=int, default=4)
+    parser.add_argument("--preset", default="default")
+    args = parser.parse_args()
+    env = EnvConfig.make("sudden-slowdown")
+    seeds = list(range(args.seeds))
+    start = time.perf_counter()
+    learner, log = train(
+        env, seeds, args.env_steps, preset(args.preset), envs_per_seed=args.envs_per_seed
+    )
+    wall = time.perf_counter() - start
+    noop = run_policy("no-op", "sudden-slowdown", EVAL_EPISODES, HELD_OUT_SEED)
+    rows = []
+    for slot, seed in enumerate(seeds):
+        out = run_policy(
+            LearnedPolicy(learner, slot), "sudden-slowdown", EVAL_EPISODES, HELD_OUT_SEED
+        )
+        collisions = log.collisions[slot]
+        rows.append({
+            "seed": seed,
+            "episodes_trained": len(collisions),
+            "train_collision_rate_first_50": float(np.mean(collisions[:50])) if collisions else None,
+            "train_collision_rate_last_50": float(np.mean(collisions[-50:])) if collisions else None,
+            "eval_collision_rate": float(out.collided.mean()),
+            "eval_off_road_rate": float(out.off_road.mean()),
+        })  # fmt: skip
+    noop_rate = float(noop.collided.mean())
+    for row in rows:
+        print(
+            f"seed {row['seed']}: {row['episodes_trained']} episodes; train collisions first/last 50: "
+            f"{row['train_collision_rate_first_50']:.2f}/{row['train_collision_rate_last_50']:.2f}; "
+            f"eval collision rate {row['eval_collision_rate']:.2f} (no-op {noop_rate:.2f}), "
+            f"off-road {row['eval_off_road_rate']:.2f}"
+        )
+    print(
+        f"wall time {wall:.0f} s for {args.seeds} seeds x {args.env_steps} steps x {args.envs_per_seed} envs"
+    )
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    meta = {"preset": args.preset, "seeds": args.seeds, "env_steps": args.env_steps,
+            "envs_per_seed": args.envs_per_seed, "wall_s": wall, "machine": platform.machine(),
+            "noop_eval_collision_rate": noop_rate, "eval_episodes": EVAL_EPISODES}  # fmt: skip
+    RESULTS.write_text(json.dumps({"meta": meta, "seeds": rows}, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -89,6 +89,7 @@ class SeedBatchedDDPG:
     def __init__(self, config: DDPGConfig, obs_dim: int, seeds: list[int]):
         self.config = config
         self.seeds = list(seeds)
+        self.obs_dim = int(obs_dim)
         init = [torch.Generator().manual_seed(int(s)) for s in self.seeds]
         self.actor = Actor(init, obs_dim, config.hidden)
         self.critic = Critic(init, obs_dim, 3, config.hidden, n_q=2 if config.td3 else 1)

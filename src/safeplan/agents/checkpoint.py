@@ -1,0 +1,88 @@
+"""Checkpoints of a seed-batched learner: tensors and JSON only.
+
+A checkpoint is a ``torch.save`` of a dict holding state dicts (tensors), plain
+numbers and a JSON string; it is read back with ``torch.load(weights_only=True)``,
+which refuses anything else a pickle could carry, so loading a file someone hands
+you runs none of its content. A ``format`` tag and a ``version`` say what it is.
+Any problem (missing, truncated, corrupt, foreign, pickled objects, newer version)
+raises :class:`CheckpointError` with one line naming the file and the problem.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import torch
+
+from safeplan.agents.ddpg import DDPGConfig, SeedBatchedDDPG
+from safeplan.errors import ConfigError
+
+FORMAT = "safeplan-ddpg"
+VERSION = 1
+
+
+class CheckpointError(ConfigError):
+    """A checkpoint that cannot be used."""
+
+
+def save_learner(learner: SeedBatchedDDPG, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    config = dataclasses.asdict(learner.config)
+    payload = {
+        "format": FORMAT,
+        "version": VERSION,
+        "meta": json.dumps(
+            {
+                "config": config,
+                "seeds": learner.seeds,
+                "obs_dim": learner.obs_dim,
+                "updates": learner.updates,
+            }
+        ),
+        "actor": learner.actor.state_dict(),
+        "critic": learner.critic.state_dict(),
+        "actor_target": learner.actor_target.state_dict(),
+        "critic_target": learner.critic_target.state_dict(),
+        "actor_opt": learner.actor_opt.state_dict(),
+        "critic_opt": learner.critic_opt.state_dict(),
+    }
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save(payload, tmp)
+    tmp.replace(path)  # a crash mid-write never leaves a half checkpoint under the name
+    return path
+
+
+def load_learner(path: str | Path) -> SeedBatchedDDPG:
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {path}: no such file")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # torch raises many kinds for bad files; none may escape
+        reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise CheckpointError(
+            f"checkpoint {path}: not a readable tensors-only file ({reason[:120]})"
+        ) from None
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        raise CheckpointError(f"checkpoint {path}: not a safeplan learner checkpoint")
+    if payload.get("version") != VERSION:
+        raise CheckpointError(
+            f"checkpoint {path}: format version {payload.get('version')!r}, this safeplan reads {VERSION}"
+        )
+    try:
+        meta = json.loads(payload["meta"])
+        config = DDPGConfig(
+            **{k: tuple(v) if k == "hidden" else v for k, v in meta["config"].items()}
+        )
+        learner = SeedBatchedDDPG(config, int(meta["obs_dim"]), [int(s) for s in meta["seeds"]])
+        for name in ("actor", "critic", "actor_target", "critic_target", "actor_opt", "critic_opt"):
+            getattr(learner, name).load_state_dict(payload[name])
+        learner.updates = int(meta["updates"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as err:
+        raise CheckpointError(
+            f"checkpoint {path}: damaged contents ({type(err).__name__})"
+        ) from None
+    return learner

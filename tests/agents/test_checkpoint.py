@@ -1,0 +1,92 @@
+"""Checkpoints hold tensors and JSON only; bad files are refused without running them."""
+
+import pickle
+
+import numpy as np
+import pytest
+import torch
+
+from safeplan.agents.checkpoint import CheckpointError, load_learner, save_learner
+from safeplan.agents.ddpg import SeedBatchedDDPG, preset
+
+OBS = 78
+
+
+def trained_learner() -> SeedBatchedDDPG:
+    learner = SeedBatchedDDPG(
+        preset("default", hidden=(32, 24), batch_size=8, td3=True), OBS, seeds=[1, 2]
+    )
+    rng = np.random.default_rng(0)
+    batch = {
+        "obs": rng.random((2, 8, OBS), dtype=np.float32), "action": rng.random((2, 8, 3), dtype=np.float32),
+        "reward": rng.random((2, 8), dtype=np.float32), "next_obs": rng.random((2, 8, OBS), dtype=np.float32),
+        "terminal": np.zeros((2, 8), np.float32),
+    }  # fmt: skip
+    for _ in range(3):
+        learner.update(batch)
+    return learner
+
+
+def test_save_load_gives_identical_actions_and_state(tmp_path):
+    learner = trained_learner()
+    path = save_learner(learner, tmp_path / "ckpt.pt")
+    loaded = load_learner(path)
+    obs = np.random.default_rng(1).normal(size=(2, 10, OBS)).astype(np.float32)
+    assert np.array_equal(learner.act(obs), loaded.act(obs))
+    assert loaded.seeds == [1, 2] and loaded.updates == 3 and loaded.config.td3
+    for a, b in zip(
+        learner.critic_target.parameters(), loaded.critic_target.parameters(), strict=True
+    ):
+        assert torch.equal(a, b)
+    assert (
+        loaded.actor_opt.state_dict()["state"].keys()
+        == learner.actor_opt.state_dict()["state"].keys()
+    )
+
+
+def test_truncated_corrupt_and_foreign_files_are_refused(tmp_path):
+    good = save_learner(trained_learner(), tmp_path / "good.pt").read_bytes()
+    cases = {
+        "truncated.pt": good[: len(good) // 2],
+        "corrupt.pt": bytes(b ^ 0x5A for b in good[:4000]) + good[4000:],
+        "text.pt": b"hello, this is not a checkpoint",
+    }
+    for name, data in cases.items():
+        (tmp_path / name).write_bytes(data)
+        with pytest.raises(CheckpointError, match=name):
+            load_learner(tmp_path / name)
+    torch.save({"weights": torch.zeros(3)}, tmp_path / "foreign.pt")
+    with pytest.raises(CheckpointError, match="not a safeplan learner checkpoint"):
+        load_learner(tmp_path / "foreign.pt")
+    with pytest.raises(CheckpointError, match="no such file"):
+        load_learner(tmp_path / "missing.pt")
+
+
+def test_a_pickle_whose_payload_writes_a_file_is_refused_and_writes_nothing(tmp_path):
+    marker = tmp_path / "pwned.txt"
+
+    class Evil:
+        def __reduce__(self):
+            import builtins
+
+            return (builtins.exec, (f"open({str(marker)!r}, 'w').write('x')",))
+
+    path = tmp_path / "evil.pt"
+    with open(path, "wb") as fh:
+        pickle.dump({"format": "safeplan-ddpg", "version": 1, "payload": Evil()}, fh)
+    with pytest.raises(CheckpointError, match=r"evil\.pt"):
+        load_learner(path)
+    assert not marker.exists()
+    torch.save({"format": "safeplan-ddpg", "version": 1, "payload": Evil()}, tmp_path / "evil2.pt")
+    with pytest.raises(CheckpointError, match=r"evil2\.pt"):
+        load_learner(tmp_path / "evil2.pt")
+    assert not marker.exists()
+
+
+def test_newer_format_version_is_named(tmp_path):
+    path = save_learner(trained_learner(), tmp_path / "ckpt.pt")
+    payload = torch.load(path, weights_only=True)
+    payload["version"] = 99
+    torch.save(payload, path)
+    with pytest.raises(CheckpointError, match="format version 99"):
+        load_learner(path)

@@ -79,6 +79,24 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_train(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from safeplan.experiments.train import parse_seeds, run_training
+
+    seeds = parse_seeds(args.seeds if args.seeds is not None else str(args.seed))
+    if args.episodes < 1 or args.envs_per_seed < 1:
+        raise ConfigError("--episodes and --envs-per-seed: must be >= 1")
+    fields = dict(parse_field(item) for item in args.set)
+    folders = run_training(
+        Path(args.out), args.scenario, args.mode, args.n_avs, args.episodes, seeds,
+        args.preset, args.td3, args.envs_per_seed, **fields,
+    )  # fmt: skip
+    for folder in folders:
+        print(f"wrote {folder}/ (config.json, progress.csv, final.pt)")
+    return 0
+
+
 def cmd_evaluate(args: argparse.Namespace) -> int:
     from safeplan.experiments.evaluate import evaluate, format_markdown, format_text
     from safeplan.sim import SCENARIO_NAMES
@@ -137,6 +155,28 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     sim.add_argument("--json", action="store_true", help="print JSON instead of a table")
     sim.set_defaults(func=cmd_simulate)
+    tr = sub.add_parser(
+        "train",
+        help="train DDPG (or TD3) AVs, several seeds at once, one run folder per seed",
+        description="Seed-batched DDPG training; writes OUT/seed_K/{config.json,progress.csv,final.pt}.",
+    )
+    tr.add_argument("--scenario", default="sudden-slowdown", help="scenario name")
+    tr.add_argument("--mode", default="cooperative", help="cooperative, competitive or selfish")
+    tr.add_argument("--n-avs", type=int, default=1, help="AVs per env copy (parameters shared)")
+    tr.add_argument("--episodes", type=int, default=500, help="training episodes per seed")
+    tr.add_argument("--seed", type=int, default=0, help="one seed")
+    tr.add_argument("--seeds", default=None, help="several seeds trained at once: A-B or A,B,C")
+    tr.add_argument("--preset", default="default", help="default or paper")
+    tr.add_argument(
+        "--td3", action="store_true", help="TD3: twin critics, delayed actor, smoothing"
+    )
+    tr.add_argument("--envs-per-seed", type=int, default=4, help="env copies per seed")
+    tr.add_argument("--out", default="runs/ddpg", help="output folder")
+    tr.add_argument(
+        "--set", action="append", default=[], metavar="FIELD=VALUE",
+        help="override a scenario field: a number or low,high (repeatable)",
+    )  # fmt: skip
+    tr.set_defaults(func=cmd_train)
     ev = sub.add_parser(
         "evaluate",
         help="the safety evaluation table of policies on the same episodes",

@@ -110,6 +110,20 @@ class SeedBatchedDDPG:
         return len(self.seeds)
 
     @torch.no_grad()
+    def single(self, slot: int) -> SeedBatchedDDPG:
+        """The learner of one seed alone (weights, targets and counters copied)."""
+        one = SeedBatchedDDPG(self.config, self.obs_dim, [self.seeds[slot]])
+        n = self.num_seeds
+        for net_name in ("actor", "actor_target", "critic", "critic_target"):
+            src, dst = getattr(self, net_name), getattr(one, net_name)
+            n_q = getattr(src, "n_q", 1)
+            rows = [q * n + slot for q in range(n_q)]  # critics stack twins q-major
+            for p_src, p_dst in zip(src.parameters(), dst.parameters(), strict=True):
+                p_dst.copy_(p_src[rows])
+        one.updates = self.updates
+        return one
+
+    @torch.no_grad()
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Deterministic actions (S, N, 3) for observations (S, N, obs_dim)."""
         return self.actor(torch.as_tensor(obs, dtype=torch.float32)).numpy()

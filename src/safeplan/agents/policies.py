@@ -127,9 +127,18 @@ POLICY_NAMES = (
 
 def make_policy(name: str) -> Policy:
     """A policy by name; ``rss-shield`` or ``rss-shield:NAME`` wraps ``NAME`` (default
-    ``constant``) in the RSS safety shield."""
+    ``constant``) in the RSS safety shield; a run folder (``OUT/seed_K``) or a
+    checkpoint file loads a trained actor."""
+    from pathlib import Path
+
     from safeplan.agents.rule_based import RSSShield
 
+    path = Path(name)
+    if path.is_dir() or path.suffix == ".pt":
+        from safeplan.agents.checkpoint import load_learner
+
+        learner = load_learner(path / "final.pt" if path.is_dir() else path)
+        return LearnedPolicy(learner, 0)
     registry = _registry()
     if name == "rss-shield" or name.startswith("rss-shield:"):
         base = name.partition(":")[2] or "constant"

@@ -30,10 +30,29 @@ ENV_SEED_STRIDE = 1000  # env copy k of seed s is seeded 1000 * s + k
 
 @dataclass
 class EpisodeLog:
-    """Finished episodes per seed: lists of (return per AV summed, AV collided)."""
+    """Finished episodes per seed: their returns (summed over AVs), whether an AV
+    collided, and one record of every logged figure (see ``episode_record``)."""
 
     returns: list[list[float]] = field(default_factory=list)
     collisions: list[list[bool]] = field(default_factory=list)
+    records: list[list[dict]] = field(default_factory=list)
+
+
+def episode_record(e: int, episode_return, term_sums, info, step: int) -> dict:
+    """The progress.csv row of env copy ``e``'s finished episode."""
+    arrived = info["arrived"][e]
+    row = {
+        "env_step": step,
+        "return": float(episode_return[e].sum()),
+        **{f"reward_{name}": float(total[e].sum()) for name, total in term_sums.items()},
+        "collisions": int(info["collisions"][e, 0]),
+        "chain_collisions": int(info["chain_collisions"][e, 0]),
+        "av_collided": int(info["collision"][e].any()),
+        "mean_delta_v": float(info["delta_v"][e].mean()),
+        "min_ttc": float(info["min_ttc"][e].min()),
+        "arrived": float(arrived.mean()),
+    }
+    return row
 
 
 def train(
@@ -42,8 +61,10 @@ def train(
     env_steps: int,
     config: DDPGConfig,
     envs_per_seed: int = 1,
+    episodes: int | None = None,
 ) -> tuple[SeedBatchedDDPG, EpisodeLog]:
-    """Train ``len(seeds)`` independent learners for ``env_steps`` steps of their envs."""
+    """Train ``len(seeds)`` independent learners for ``env_steps`` steps of their envs,
+    or (with ``episodes``) until every seed has finished that many episodes."""
     torch.set_num_threads(1)
     n_seeds, m = len(seeds), envs_per_seed
     env = BatchedEmergencyEnv(
@@ -59,11 +80,15 @@ def train(
     shape = (n_seeds, m * n_avs, 3)
     noise_cls = OUNoise if config.noise == "ou" else GaussianNoise
     noise = noise_cls(shape, learner.noise_rngs, sigma=config.noise_sigma)
-    log = EpisodeLog(returns=[[] for _ in seeds], collisions=[[] for _ in seeds])
+    log = EpisodeLog(
+        returns=[[] for _ in seeds], collisions=[[] for _ in seeds], records=[[] for _ in seeds]
+    )
     episode_return = np.zeros((n_seeds * m, n_avs))
+    term_sums: dict[str, np.ndarray] = {}
     agent_index = np.tile(np.arange(n_avs), m)
     grad_credit = 0.0
-    for step in range(env_steps):
+    step = 0
+    while (step < env_steps) if episodes is None else min(len(r) for r in log.returns) < episodes:
         active = env.core.active.copy()  # (E, A) AVs in the episode before this step
         per_seed_obs = obs.reshape(n_seeds, m * n_avs, -1)
         if step < config.warmup_steps:
@@ -78,9 +103,14 @@ def train(
             replay, per_seed_obs, action, reward, next_obs, terminated, stored, agent_index, n_seeds
         )
         episode_return += reward * stored
+        for name, value in info["reward_terms"].items():
+            term_sums.setdefault(name, np.zeros_like(episode_return))
+            term_sums[name] += value * stored
         done_env = env.core.episode_over & ~info["autoreset"]
-        _log_episodes(log, done_env, episode_return, info, m)
+        _log_episodes(log, done_env, episode_return, term_sums, info, m, step)
         episode_return[done_env] = 0.0
+        for total in term_sums.values():
+            total[done_env] = 0.0
         noise.reset(np.repeat(done_env.reshape(n_seeds, m), n_avs, axis=1))
         obs = next_obs
         if step >= config.warmup_steps and replay.size.min() >= config.batch_size:
@@ -88,6 +118,7 @@ def train(
             while grad_credit >= 1.0:
                 learner.update(replay.sample(config.batch_size, learner.sample_rngs))
                 grad_credit -= 1.0
+        step += 1
     return learner, log
 
 
@@ -116,8 +147,11 @@ def _store(
         )
 
 
-def _log_episodes(log: EpisodeLog, done_env, episode_return, info, envs_per_seed: int) -> None:
+def _log_episodes(
+    log: EpisodeLog, done_env, episode_return, term_sums, info, envs_per_seed: int, step: int
+) -> None:
     for e in np.flatnonzero(done_env):
         s = e // envs_per_seed
         log.returns[s].append(float(episode_return[e].sum()))
         log.collisions[s].append(bool(info["collision"][e].any()))
+        log.records[s].append(episode_record(e, episode_return, term_sums, info, step))

@@ -3,10 +3,10 @@
 held-out episodes. Prints wall time, episodes trained and collision rates; writes
 benchmarks/results/learning_curve.json.
 
-    python benchmarks/learning_curve.py [--seeds 3] [--env-steps 30000] [--envs-per-seed 4]
+    python benchmarks/learning_curve.py [--seeds 3] [--episodes 500] [--envs-per-seed 4]
 
-The issue's protocol is 500 training episodes per seed; ``--env-steps`` sets the
-budget in vectorized env steps (each one is ``envs-per-seed`` episodes' worth of steps).
+The issue's protocol is 500 training episodes per seed (the default); ``--env-steps``
+sets a budget in vectorized env steps instead.
 """
 
 from __future__ import annotations
@@ -37,7 +37,12 @@ EVAL_EPISODES = 200
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=3)
-    parser.add_argument("--env-steps", type=int, default=30_000)
+    parser.add_argument(
+        "--episodes", type=int, default=500, help="training episodes per seed (the protocol)"
+    )
+    parser.add_argument(
+        "--env-steps", type=int, default=None, help="a step budget instead of --episodes"
+    )
     parser.add_argument("--envs-per-seed", type=int, default=4)
     parser.add_argument("--preset", default="default")
     args = parser.parse_args()
@@ -75,7 +80,8 @@ def main() -> None:
         f"wall time {wall:.0f} s for {args.seeds} seeds x {args.env_steps} steps x {args.envs_per_seed} envs"
     )
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    meta = {"preset": args.preset, "seeds": args.seeds, "env_steps": args.env_steps,
+    meta = {"preset": args.preset, "seeds": args.seeds, "episodes": args.episodes if not args.env_steps else None,
+            "env_steps": args.env_steps,
             "envs_per_seed": args.envs_per_seed, "wall_s": wall, "machine": platform.machine(),
             "noop_eval_collision_rate": noop_rate, "eval_episodes": EVAL_EPISODES}  # fmt: skip
     RESULTS.write_text(json.dumps({"meta": meta, "seeds": rows}, indent=2) + "\n")

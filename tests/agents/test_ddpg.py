@@ -151,3 +151,13 @@ def test_a_learned_actor_runs_through_the_evaluation_suite():
     assert np.allclose(
         policy.act(obs), learner.act(np.zeros((2, 3, OBS), np.float32))[1].reshape(3, 1, 3)
     )
+
+
+def test_with_an_episode_budget_each_seed_ends_as_it_would_alone():
+    cfg = preset("default", **SMALL)
+    env = EnvConfig.make("sudden-slowdown")
+    _, together = train(env, seeds=[2, 6], env_steps=0, config=cfg, episodes=3)
+    _, alone = train(env, seeds=[6], env_steps=0, config=cfg, episodes=3)
+    assert together.records[1][:3] == alone.records[0][:3]
+    for a, b in zip(params_of(together.final[1], 0), params_of(alone.final[0], 0), strict=True):
+        assert torch.allclose(a, b, atol=1e-5, rtol=1e-4)

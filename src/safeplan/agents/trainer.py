@@ -31,11 +31,14 @@ ENV_SEED_STRIDE = 1000  # env copy k of seed s is seeded 1000 * s + k
 @dataclass
 class EpisodeLog:
     """Finished episodes per seed: their returns (summed over AVs), whether an AV
-    collided, and one record of every logged figure (see ``episode_record``)."""
+    collided, and one record of every logged figure (see ``episode_record``). With an
+    episode budget, ``final[s]`` is seed s's learner as it stood when its own budget
+    was reached (seeds finish at different env steps; the others go on)."""
 
     returns: list[list[float]] = field(default_factory=list)
     collisions: list[list[bool]] = field(default_factory=list)
     records: list[list[dict]] = field(default_factory=list)
+    final: list = field(default_factory=list)
 
 
 def episode_record(e: int, episode_return, term_sums, info, step: int) -> dict:
@@ -81,7 +84,10 @@ def train(
     noise_cls = OUNoise if config.noise == "ou" else GaussianNoise
     noise = noise_cls(shape, learner.noise_rngs, sigma=config.noise_sigma)
     log = EpisodeLog(
-        returns=[[] for _ in seeds], collisions=[[] for _ in seeds], records=[[] for _ in seeds]
+        returns=[[] for _ in seeds],
+        collisions=[[] for _ in seeds],
+        records=[[] for _ in seeds],
+        final=[None for _ in seeds],
     )
     episode_return = np.zeros((n_seeds * m, n_avs))
     term_sums: dict[str, np.ndarray] = {}
@@ -113,7 +119,13 @@ def train(
             total[done_env] = 0.0
         noise.reset(np.repeat(done_env.reshape(n_seeds, m), n_avs, axis=1))
         obs = next_obs
-        if step >= config.warmup_steps and replay.size.min() >= config.batch_size:
+        if episodes is not None:
+            for slot, done in enumerate(log.returns):
+                if log.final[slot] is None and len(done) >= episodes:
+                    log.final[slot] = learner.single(slot)  # as it would end alone
+        # learning starts after the warm-up whatever the other seeds hold (step 0 put
+        # every seed's first transitions in its buffer)
+        if step >= max(config.warmup_steps, 1):
             grad_credit += config.gradient_steps_per_env_step
             while grad_credit >= 1.0:
                 learner.update(replay.sample(config.batch_size, learner.sample_rngs))

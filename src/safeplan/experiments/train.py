@@ -42,7 +42,7 @@ def run_training(
     env_config = EnvConfig.make(scenario, mode=mode, n_avs=n_avs, **fields)
     config = preset(preset_name, td3=td3)
     started = time.perf_counter()
-    learner, log = train(
+    _, log = train(
         env_config,
         seeds,
         env_steps=0,
@@ -68,6 +68,6 @@ def run_training(
             writer.writeheader()
             for k, row in enumerate(rows):
                 writer.writerow({"episode": k, **row})
-        save_learner(learner.single(slot), folder / "final.pt")
+        save_learner(log.final[slot], folder / "final.pt")
         folders.append(folder)
     return folders

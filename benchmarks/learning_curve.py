@@ -37,53 +37,59 @@ EVAL_EPISODES = 200
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=3)
-    parser.add_argument(
-        "--episodes", type=int, default=500, help="training episodes per seed (the protocol)"
-    )
-    parser.add_argument(
-        "--env-steps", type=int, default=None, help="a step budget instead of --episodes"
-    )
+    parser.add_argument("--episodes", type=int, default=500, help="training episodes per seed")
+    parser.add_argument("--env-steps", type=int, default=None, help="a step budget instead")
     parser.add_argument("--envs-per-seed", type=int, default=4)
     parser.add_argument("--preset", default="default")
     args = parser.parse_args()
     env = EnvConfig.make("sudden-slowdown")
     seeds = list(range(args.seeds))
+    if args.env_steps:
+        budget = {"env_steps": args.env_steps, "episodes": None}
+        budget_text = f"{args.env_steps} env steps"
+    else:
+        budget = {"env_steps": 0, "episodes": args.episodes}
+        budget_text = f"{args.episodes} episodes"
     start = time.perf_counter()
     learner, log = train(
-        env, seeds, args.env_steps, preset(args.preset), envs_per_seed=args.envs_per_seed
+        env, seeds, config=preset(args.preset), envs_per_seed=args.envs_per_seed, **budget
     )
     wall = time.perf_counter() - start
     noop = run_policy("no-op", "sudden-slowdown", EVAL_EPISODES, HELD_OUT_SEED)
+    noop_rate = float(noop.collided.mean())
     rows = []
     for slot, seed in enumerate(seeds):
-        out = run_policy(
-            LearnedPolicy(learner, slot), "sudden-slowdown", EVAL_EPISODES, HELD_OUT_SEED
+        final = log.final[slot] if log.final[slot] is not None else learner.single(slot)
+        out = run_policy(LearnedPolicy(final, 0), "sudden-slowdown", EVAL_EPISODES, HELD_OUT_SEED)
+        collisions = (
+            log.collisions[slot][: args.episodes] if not args.env_steps else log.collisions[slot]
         )
-        collisions = log.collisions[slot]
         rows.append({
             "seed": seed,
             "episodes_trained": len(collisions),
-            "train_collision_rate_first_50": float(np.mean(collisions[:50])) if collisions else None,
-            "train_collision_rate_last_50": float(np.mean(collisions[-50:])) if collisions else None,
+            "train_collision_rate_first_50": float(np.mean(collisions[:50])),
+            "train_collision_rate_last_50": float(np.mean(collisions[-50:])),
             "eval_collision_rate": float(out.collided.mean()),
             "eval_off_road_rate": float(out.off_road.mean()),
+            "collision_reduction_vs_noop": 1.0 - float(out.collided.mean()) / max(noop_rate, 1e-9),
         })  # fmt: skip
-    noop_rate = float(noop.collided.mean())
     for row in rows:
         print(
             f"seed {row['seed']}: {row['episodes_trained']} episodes; train collisions first/last 50: "
             f"{row['train_collision_rate_first_50']:.2f}/{row['train_collision_rate_last_50']:.2f}; "
-            f"eval collision rate {row['eval_collision_rate']:.2f} (no-op {noop_rate:.2f}), "
-            f"off-road {row['eval_off_road_rate']:.2f}"
+            f"eval collision rate {row['eval_collision_rate']:.2f} (no-op {noop_rate:.2f}, "
+            f"{100 * row['collision_reduction_vs_noop']:.0f}% fewer), off-road {row['eval_off_road_rate']:.2f}"
         )
     print(
-        f"wall time {wall:.0f} s for {args.seeds} seeds x {args.env_steps} steps x {args.envs_per_seed} envs"
+        f"wall time {wall:.0f} s for {args.seeds} seeds x {budget_text} ({args.envs_per_seed} envs per seed), one process"
     )
+    meta = {
+        "preset": args.preset, "seeds": args.seeds, "budget": budget_text,
+        "envs_per_seed": args.envs_per_seed, "wall_s": wall, "machine": platform.machine(),
+        "noop_eval_collision_rate": noop_rate, "eval_episodes": EVAL_EPISODES,
+        "held_out_seeds": f"{HELD_OUT_SEED}..{HELD_OUT_SEED + EVAL_EPISODES - 1}",
+    }  # fmt: skip
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    meta = {"preset": args.preset, "seeds": args.seeds, "episodes": args.episodes if not args.env_steps else None,
-            "env_steps": args.env_steps,
-            "envs_per_seed": args.envs_per_seed, "wall_s": wall, "machine": platform.machine(),
-            "noop_eval_collision_rate": noop_rate, "eval_episodes": EVAL_EPISODES}  # fmt: skip
     RESULTS.write_text(json.dumps({"meta": meta, "seeds": rows}, indent=2) + "\n")
 
 

@@ -129,6 +129,14 @@ def cmd_render(args: argparse.Namespace) -> int:
     return 0
 
 
+def add_field_overrides(parser: argparse.ArgumentParser) -> None:
+    """The ``--set FIELD=VALUE`` option every scenario-running command takes."""
+    parser.add_argument(
+        "--set", action="append", default=[], metavar="FIELD=VALUE",
+        help="override a scenario field: a number or low,high (repeatable)",
+    )  # fmt: skip
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="safeplan",
@@ -149,10 +157,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument(
         "--av", nargs="+", default=["no-op", "cw-brake"], help="AV behaviours: no-op, cw-brake"
     )
-    sim.add_argument(
-        "--set", action="append", default=[], metavar="FIELD=VALUE",
-        help="override a scenario field: a number or low,high (repeatable)",
-    )  # fmt: skip
+    add_field_overrides(sim)
     sim.add_argument("--json", action="store_true", help="print JSON instead of a table")
     sim.set_defaults(func=cmd_simulate)
     tr = sub.add_parser(
@@ -172,10 +177,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     tr.add_argument("--envs-per-seed", type=int, default=4, help="env copies per seed")
     tr.add_argument("--out", default="runs/ddpg", help="output folder")
-    tr.add_argument(
-        "--set", action="append", default=[], metavar="FIELD=VALUE",
-        help="override a scenario field: a number or low,high (repeatable)",
-    )  # fmt: skip
+    add_field_overrides(tr)
     tr.set_defaults(func=cmd_train)
     ev = sub.add_parser(
         "evaluate",
@@ -193,10 +195,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ev.add_argument("--episodes", type=int, default=200, help="episodes per scenario and policy")
     ev.add_argument("--seed", type=int, default=10_000, help="episode e uses seed SEED + e")
-    ev.add_argument(
-        "--set", action="append", default=[], metavar="FIELD=VALUE",
-        help="override a scenario field: a number or low,high (repeatable)",
-    )  # fmt: skip
+    add_field_overrides(ev)
     fmt = ev.add_mutually_exclusive_group()
     fmt.add_argument("--json", action="store_true", help="print JSON")
     fmt.add_argument("--markdown", action="store_true", help="print Markdown tables")
@@ -210,10 +209,7 @@ def build_parser() -> argparse.ArgumentParser:
     ren.add_argument("--policy", default="no-op", help="policy name (see safeplan evaluate --help)")
     ren.add_argument("--seed", type=int, default=0, help="episode seed")
     ren.add_argument("--out", default="episode.gif", help="output file (.gif or .mp4)")
-    ren.add_argument(
-        "--set", action="append", default=[], metavar="FIELD=VALUE",
-        help="override a scenario field: a number or low,high (repeatable)",
-    )  # fmt: skip
+    add_field_overrides(ren)
     ren.set_defaults(func=cmd_render)
     scen = sub.add_parser("scenarios", help="list the scenarios and their fields")
     scen.set_defaults(func=cmd_scenarios)

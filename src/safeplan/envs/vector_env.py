@@ -21,15 +21,17 @@ from safeplan.envs.spaces import action_space, observation_space
 from safeplan.errors import ConfigError
 from safeplan.sim import SimParams
 
+VECTOR_METADATA = {
+    "autoreset_mode": AutoresetMode.NEXT_STEP,
+    "render_modes": ["rgb_array"],
+    "render_fps": 10,  # = 1 / dt
+}
+
 
 class BatchedEmergencyEnv:
     """``num_envs`` copies x ``n_avs`` agents; observations (E, A, obs_dim)."""
 
-    metadata = {
-        "autoreset_mode": AutoresetMode.NEXT_STEP,
-        "render_modes": ["rgb_array"],
-        "render_fps": 10,
-    }
+    metadata = VECTOR_METADATA
 
     def __init__(
         self,
@@ -90,11 +92,7 @@ class EmergencyVectorEnv(VectorEnv):
     """Gymnasium vector env of ``num_envs`` one-AV copies (the ids' vector entry point).
     Keyword arguments besides the named ones are scenario fields."""
 
-    metadata = {
-        "autoreset_mode": AutoresetMode.NEXT_STEP,
-        "render_modes": ["rgb_array"],
-        "render_fps": 10,
-    }
+    metadata = VECTOR_METADATA
 
     def __init__(
         self,

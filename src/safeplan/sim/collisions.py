@@ -95,11 +95,15 @@ def candidate_pairs(state: SimState, before: Pose | None = None, moving: np.ndar
     if before is not None:
         reach_of = radius + np.abs(state.x_m - before.x_m) + np.abs(state.y_m - before.y_m)
     state.x_order = flat_order = x_order(state)
-    order = flat_order % num_vehicles
+    # flattened sorted arrays: long contiguous loops instead of E short rows; a pair
+    # at ``offset`` is inside one env when the first's column is below V - offset
+    order = (flat_order % num_vehicles).ravel()
+    flat_order = flat_order.ravel()
     # absent vehicles sort last at FAR_X_M, each to its own spot, so they pair with none
-    far = FAR_X_M + 1e4 * np.arange(num_vehicles)
+    far = np.tile(FAR_X_M + 1e4 * np.arange(num_vehicles), state.num_envs)
     xs = np.where(present.ravel()[flat_order], state.x_m.ravel()[flat_order], far)
     rs = reach_of.ravel()[flat_order]
+    column = np.tile(np.arange(num_vehicles), state.num_envs)
     reach = 2.0 * float(reach_of.max(initial=0.0))
     # a pair in which neither box moved cannot change its contact: skip it here
     if moving is None:
@@ -107,18 +111,20 @@ def candidate_pairs(state: SimState, before: Pose | None = None, moving: np.ndar
     moving_s = moving.ravel()[flat_order]
     envs, firsts, seconds = [], [], []
     for offset in range(1, num_vehicles):
-        dx = np.abs(xs[:, offset:] - xs[:, :-offset])
-        involved = moving_s[:, offset:] | moving_s[:, :-offset]
+        dx = np.abs(xs[offset:] - xs[:-offset])
+        involved = (moving_s[offset:] | moving_s[:-offset]) & (
+            column[:-offset] < num_vehicles - offset
+        )
         # exact exit: a pair at a larger offset with a moving member is farther apart
         # than the pair at this offset that shares that member
         if not ((dx <= reach) & involved).any():
             break
-        close = (dx <= rs[:, offset:] + rs[:, :-offset]) & involved
-        e, k = np.nonzero(close)
-        if e.size:
-            envs.append(e)
-            firsts.append(order[e, k])
-            seconds.append(order[e, k + offset])
+        close = (dx <= rs[offset:] + rs[:-offset]) & involved
+        k = np.flatnonzero(close)
+        if k.size:
+            envs.append(k // num_vehicles)
+            firsts.append(order[k])
+            seconds.append(order[k + offset])
     if not envs:
         empty = np.zeros(0, dtype=np.int64)
         return empty, empty, empty

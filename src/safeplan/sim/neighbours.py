@@ -61,6 +61,23 @@ def x_order(state: SimState) -> np.ndarray:
     return order + num_vehicles * np.arange(num_envs)[:, None]
 
 
+def nearest_marked_ahead(marked: np.ndarray, num_vehicles: int) -> np.ndarray:
+    """For each slot of the flattened front-to-back order (envs one after another,
+    ``num_vehicles`` slots each), the flat slot of the nearest ``marked`` slot strictly
+    in front of it in the same env; -1 where there is none.
+
+    One running maximum over the whole flattened array (a long contiguous loop, far
+    cheaper than E short rows): a maximum that reaches into an earlier env lies below
+    this env's first slot and is read as none."""
+    size = marked.size
+    env_start = np.repeat(np.arange(0, size, num_vehicles), num_vehicles)
+    last_seen = np.maximum.accumulate(np.where(marked, np.arange(size), -1))
+    ahead = np.empty(size, dtype=np.intp)
+    ahead[:1] = -1
+    ahead[1:] = last_seen[:-1]
+    return np.where(ahead >= env_start, ahead, -1)
+
+
 def find_leaders(
     state: SimState,
     road: RoadParams,
@@ -74,25 +91,19 @@ def find_leaders(
     cumulative maximum of positions; a vehicle's leader is the nearest of those
     over the lanes its own box touches. Cost O(n_lanes V) per env after the sort."""
     num_envs, num_vehicles = state.x_m.shape
-    order = x_order(state) if order is None else order
+    flat_order = (x_order(state) if order is None else order).ravel()
     low, high = lane_span(state, road, half_y)
-    low_s, high_s = low.ravel()[order], high.ravel()[order]
-    positions = np.arange(num_vehicles, dtype=np.int16)
-    none = np.int16(-1)
-    nearest = np.full((num_envs, num_vehicles), none, dtype=np.int16)  # position in order
+    low_s, high_s = low.ravel()[flat_order], high.ravel()[flat_order]
+    nearest = np.full(flat_order.size, -1)  # flat slot of the leader in the sorted order
     for lane in range(int(max(low_s.min(initial=0), 0)), int(high_s.max(initial=-1)) + 1):
         touches = (low_s <= lane) & (lane <= high_s)
-        if not touches.any():
-            continue
-        seen = np.maximum.accumulate(np.where(touches, positions, none), axis=1)
-        # the nearest in front of k is the last one seen up to k - 1
-        np.maximum(nearest[:, 1:], seen[:, :-1], out=nearest[:, 1:], where=touches[:, 1:])
-    rows = num_vehicles * np.arange(num_envs)[:, None]
-    leader_s = np.where(
-        nearest >= 0, order.ravel()[np.maximum(nearest, 0) + rows] - rows, NO_VEHICLE
-    )
-    leader = np.empty(num_envs * num_vehicles, dtype=np.int64)
-    leader[order.ravel()] = leader_s.ravel()
+        ahead = nearest_marked_ahead(touches, num_vehicles)
+        np.maximum(nearest, np.where(touches, ahead, -1), out=nearest)
+    # flat_order holds flat vehicle indices: subtract the env's offset for the column
+    env_offset = flat_order - flat_order % num_vehicles
+    leader_s = np.where(nearest >= 0, flat_order[nearest] - env_offset, NO_VEHICLE)
+    leader = np.empty(flat_order.size, dtype=np.int64)
+    leader[flat_order] = leader_s
     return leader.reshape(num_envs, num_vehicles)
 
 
@@ -131,23 +142,17 @@ def collision_warnings(
     sender &= present
     if not sender.any():
         return sender, np.zeros_like(sender), np.zeros_like(state.x_m)
-    order = x_order(state) if order is None else order
-    positions = np.arange(num_vehicles)
-    # nearest sender strictly in front in the front-to-back order: cumulative max
-    seen = np.maximum.accumulate(np.where(sender.ravel()[order], positions, -1), axis=1)
-    next_pos = np.empty_like(seen)
-    next_pos[:, 0] = -1
-    next_pos[:, 1:] = seen[:, :-1]
-    has = next_pos >= 0
-    rows = num_vehicles * np.arange(num_envs)[:, None]
-    sender_flat = order.ravel()[np.maximum(next_pos, 0) + rows]
-    x_s, y_s = state.x_m.ravel()[order], state.y_m.ravel()[order]
+    flat_order = (x_order(state) if order is None else order).ravel()
+    sender_slot = nearest_marked_ahead(sender.ravel()[flat_order], num_vehicles)
+    has = sender_slot >= 0
+    sender_flat = flat_order[np.maximum(sender_slot, 0)]
+    x_s, y_s = state.x_m.ravel()[flat_order], state.y_m.ravel()[flat_order]
     dx = state.x_m.ravel()[sender_flat] - x_s
     dy = state.y_m.ravel()[sender_flat] - y_s
     dist = np.sqrt(dx * dx + dy * dy)
-    hears = has & (dx > 0.0) & (dist <= v2v.comm_range_m) & present.ravel()[order]
+    hears = has & (dx > 0.0) & (dist <= v2v.comm_range_m) & present.ravel()[flat_order]
     received = np.empty(num_envs * num_vehicles, dtype=bool)
-    received[order.ravel()] = hears.ravel()
+    received[flat_order] = hears
     range_m = np.empty(num_envs * num_vehicles)
-    range_m[order.ravel()] = np.where(hears, dist, 0.0).ravel()
+    range_m[flat_order] = np.where(hears, dist, 0.0)
     return sender, received.reshape(num_envs, num_vehicles), range_m.reshape(num_envs, num_vehicles)

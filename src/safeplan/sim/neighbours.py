@@ -87,18 +87,25 @@ def find_leaders(
     """(E, V) int: index of the nearest present vehicle ahead (larger x) whose box
     shares a lane with this one's box; NO_VEHICLE where there is none.
 
-    Per lane: walking from the front, the last vehicle seen touching the lane is a
-    cumulative maximum of positions; a vehicle's leader is the nearest of those
-    over the lanes its own box touches. Cost O(n_lanes V) per env after the sort."""
+    Per lane: among the vehicles touching the lane in front-to-back order, each one's
+    nearest ahead in that lane is the previous of them; a vehicle's leader is the
+    nearest of those over the lanes its own box touches. Cost O(n_lanes V) per env
+    after the sort."""
     num_envs, num_vehicles = state.x_m.shape
     flat_order = (x_order(state) if order is None else order).ravel()
     low, high = lane_span(state, road, half_y)
     low_s, high_s = low.ravel()[flat_order], high.ravel()[flat_order]
+    env_start = np.repeat(np.arange(0, flat_order.size, num_vehicles), num_vehicles)
     nearest = np.full(flat_order.size, -1)  # flat slot of the leader in the sorted order
     for lane in range(int(max(low_s.min(initial=0), 0)), int(high_s.max(initial=-1)) + 1):
-        touches = (low_s <= lane) & (lane <= high_s)
-        ahead = nearest_marked_ahead(touches, num_vehicles)
-        np.maximum(nearest, np.where(touches, ahead, -1), out=nearest)
+        # the slots touching this lane, front to back; each one's nearest in the lane
+        # ahead is the previous of them, unless that one belongs to an earlier env
+        slots = np.flatnonzero((low_s <= lane) & (lane <= high_s))
+        ahead = np.empty_like(slots)
+        ahead[:1] = -1
+        ahead[1:] = slots[:-1]
+        ahead[ahead < env_start[slots]] = -1
+        nearest[slots] = np.maximum(nearest[slots], ahead)
     # flat_order holds flat vehicle indices: subtract the env's offset for the column
     env_offset = flat_order - flat_order % num_vehicles
     leader_s = np.where(nearest >= 0, flat_order[nearest] - env_offset, NO_VEHICLE)

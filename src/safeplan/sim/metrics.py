@@ -20,20 +20,22 @@ def injury_risk_mais3(delta_v_mps: np.ndarray) -> np.ndarray:
     return 1.0 / (1.0 + np.exp(-(MAIS3_INTERCEPT + MAIS3_SLOPE_PER_MPH * dv_mph)))
 
 
+def _capped_ratio(gap_m: np.ndarray, rate: np.ndarray, cap_s: float) -> np.ndarray:
+    """``max(gap, 0) / rate`` where ``rate > 1e-9``, else ``cap_s``; capped at ``cap_s``."""
+    gap_m, rate = np.broadcast_arrays(np.asarray(gap_m, dtype=float), np.asarray(rate))
+    ratio = np.full(gap_m.shape, float(cap_s))
+    np.divide(np.maximum(gap_m, 0.0), rate, out=ratio, where=rate > 1e-9)
+    return np.minimum(ratio, cap_s, out=ratio)
+
+
 def time_to_collision(gap_m: np.ndarray, closing_speed_mps: np.ndarray, cap_s: float):
     """Gap over closing speed [s]; ``cap_s`` where not closing; 0 where already touching."""
-    closing = closing_speed_mps > 1e-9
-    ttc = np.where(
-        closing, np.maximum(gap_m, 0.0) / np.where(closing, closing_speed_mps, 1.0), cap_s
-    )
-    return np.minimum(ttc, cap_s)
+    return _capped_ratio(gap_m, closing_speed_mps, cap_s)
 
 
 def time_headway(gap_m: np.ndarray, speed_mps: np.ndarray, cap_s: float) -> np.ndarray:
     """Gap over own speed [s], capped (``cap_s`` when standing still)."""
-    moving = speed_mps > 1e-9
-    headway = np.where(moving, np.maximum(gap_m, 0.0) / np.where(moving, speed_mps, 1.0), cap_s)
-    return np.minimum(headway, cap_s)
+    return _capped_ratio(gap_m, speed_mps, cap_s)
 
 
 def deceleration_to_avoid_crash(gap_m: np.ndarray, closing_speed_mps: np.ndarray):

@@ -43,9 +43,14 @@ def lane_span(
     on a lane line does not occupy the next lane. Absent vehicles touch no lane.
     ``half_y``: :func:`box_half_extent_y` if already computed."""
     half = box_half_extent_y(state) if half_y is None else half_y
-    top = road.n_lanes - 1
-    low = np.clip(np.floor((state.y_m - half + 1e-6) / road.lane_width_m), 0, top).astype(np.int8)
-    high = np.clip(np.floor((state.y_m + half - 1e-6) / road.lane_width_m), 0, top).astype(np.int8)
+    top = float(road.n_lanes - 1)
+
+    def lane_of(y_m: np.ndarray) -> np.ndarray:
+        # truncation after clipping to [0, top] is the floor, clipped
+        return np.minimum(np.maximum(y_m / road.lane_width_m, 0.0), top).astype(np.int8)
+
+    low = lane_of(state.y_m - half + 1e-6)
+    high = lane_of(state.y_m + half - 1e-6)
     absent = ~state.present
     low[absent] = road.n_lanes
     high[absent] = -1
@@ -85,7 +90,18 @@ def find_leaders(
     half_y: np.ndarray | None = None,
 ) -> np.ndarray:
     """(E, V) int: index of the nearest present vehicle ahead (larger x) whose box
-    shares a lane with this one's box; NO_VEHICLE where there is none.
+    shares a lane with this one's box; NO_VEHICLE where there is none."""
+    return leaders_with_flat(state, road, order, half_y)[0]
+
+
+def leaders_with_flat(
+    state: SimState,
+    road: RoadParams,
+    order: np.ndarray | None = None,
+    half_y: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`find_leaders` and the same leaders as flat indices into (E, V) arrays
+    (a vehicle's own flat index where it has none), both (E, V).
 
     Per lane: among the vehicles touching the lane in front-to-back order, each one's
     nearest ahead in that lane is the previous of them; a vehicle's leader is the
@@ -106,12 +122,14 @@ def find_leaders(
         ahead[1:] = slots[:-1]
         ahead[ahead < env_start[slots]] = -1
         nearest[slots] = np.maximum(nearest[slots], ahead)
-    # flat_order holds flat vehicle indices: subtract the env's offset for the column
-    env_offset = flat_order - flat_order % num_vehicles
-    leader_s = np.where(nearest >= 0, flat_order[nearest] - env_offset, NO_VEHICLE)
-    leader = np.empty(flat_order.size, dtype=np.int64)
-    leader[flat_order] = leader_s
-    return leader.reshape(num_envs, num_vehicles)
+    # flat_order holds flat vehicle indices; slot k's env starts at env_start[k]
+    has = nearest >= 0
+    leader_flat_s = np.where(has, flat_order[nearest], flat_order)
+    leader, leader_flat = np.empty(flat_order.size, dtype=np.int64), np.empty_like(flat_order)
+    leader[flat_order] = np.where(has, leader_flat_s - env_start, NO_VEHICLE)
+    leader_flat[flat_order] = leader_flat_s
+    shape = (num_envs, num_vehicles)
+    return leader.reshape(shape), leader_flat.reshape(shape)
 
 
 def neighbour_table(state: SimState, range_m: float) -> np.ndarray:

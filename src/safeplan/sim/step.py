@@ -39,7 +39,12 @@ from safeplan.sim.metrics import (
     time_headway,
     time_to_collision,
 )
-from safeplan.sim.neighbours import box_half_extent_y, collision_warnings, find_leaders, x_order
+from safeplan.sim.neighbours import (
+    box_half_extent_y,
+    collision_warnings,
+    leaders_with_flat,
+    x_order,
+)
 from safeplan.sim.params import SimParams
 from safeplan.sim.state import NO_VEHICLE, SimState
 
@@ -245,10 +250,7 @@ def refresh_surroundings(state: SimState, params: SimParams, order: np.ndarray |
         order = x_order(state)
     state.x_order = order
     half_y = box_half_extent_y(state)
-    state.leader = find_leaders(state, params.road, order, half_y)
-    rows = state.num_vehicles * np.arange(state.num_envs)[:, None]
-    own = np.arange(state.num_vehicles) + rows
-    state.leader_flat = np.where(state.leader != NO_VEHICLE, state.leader + rows, own)
+    state.leader, state.leader_flat = leaders_with_flat(state, params.road, order, half_y)
     link = LeaderLink.of(state)
     has = link.has
     gap = link.gap_m(state)

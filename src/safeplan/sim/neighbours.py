@@ -169,15 +169,17 @@ def collision_warnings(
         return sender, np.zeros_like(sender), np.zeros_like(state.x_m)
     flat_order = (x_order(state) if order is None else order).ravel()
     sender_slot = nearest_marked_ahead(sender.ravel()[flat_order], num_vehicles)
-    has = sender_slot >= 0
-    sender_flat = flat_order[np.maximum(sender_slot, 0)]
-    x_s, y_s = state.x_m.ravel()[flat_order], state.y_m.ravel()[flat_order]
-    dx = state.x_m.ravel()[sender_flat] - x_s
-    dy = state.y_m.ravel()[sender_flat] - y_s
+    # back from sorted slots to vehicles: each vehicle's nearest sender (own index: none)
+    nearest_sender = np.empty_like(flat_order)
+    nearest_sender[flat_order] = np.where(
+        sender_slot >= 0, flat_order[np.maximum(sender_slot, 0)], flat_order
+    )
+    x, y = state.x_m.ravel(), state.y_m.ravel()
+    dx = x[nearest_sender] - x
+    dy = y[nearest_sender] - y
     dist = np.sqrt(dx * dx + dy * dy)
-    hears = has & (dx > 0.0) & (dist <= v2v.comm_range_m) & present.ravel()[flat_order]
-    received = np.empty(num_envs * num_vehicles, dtype=bool)
-    received[flat_order] = hears
-    range_m = np.empty(num_envs * num_vehicles)
-    range_m[flat_order] = np.where(hears, dist, 0.0)
-    return sender, received.reshape(num_envs, num_vehicles), range_m.reshape(num_envs, num_vehicles)
+    # own index (no sender) gives dx = 0: not heard
+    hears = (dx > 0.0) & (dist <= v2v.comm_range_m) & present.ravel()
+    received = hears.reshape(num_envs, num_vehicles)
+    range_m = np.where(hears, dist, 0.0).reshape(num_envs, num_vehicles)
+    return sender, received, range_m

@@ -99,8 +99,9 @@ def candidate_pairs(state: SimState, before: Pose | None = None, moving: np.ndar
     # at ``offset`` is inside one env when the first's column is below V - offset
     order = (flat_order % num_vehicles).ravel()
     flat_order = flat_order.ravel()
-    # absent vehicles sort last at FAR_X_M, each to its own spot, so they pair with none
-    far = np.tile(FAR_X_M + 1e4 * np.arange(num_vehicles), state.num_envs)
+    # absent vehicles sort last, each to its own spot far behind, so they pair with none
+    # and every xs[k] - xs[k + offset] inside an env is positive (no abs needed)
+    far = np.tile(-FAR_X_M - 1e4 * np.arange(num_vehicles), state.num_envs)
     xs = np.where(present.ravel()[flat_order], state.x_m.ravel()[flat_order], far)
     rs = reach_of.ravel()[flat_order]
     column = np.tile(np.arange(num_vehicles), state.num_envs)
@@ -111,20 +112,20 @@ def candidate_pairs(state: SimState, before: Pose | None = None, moving: np.ndar
     moving_s = moving.ravel()[flat_order]
     envs, firsts, seconds = [], [], []
     for offset in range(1, num_vehicles):
-        dx = np.abs(xs[offset:] - xs[:-offset])
+        dx = xs[:-offset] - xs[offset:]
         involved = (moving_s[offset:] | moving_s[:-offset]) & (
             column[:-offset] < num_vehicles - offset
         )
-        # exact exit: a pair at a larger offset with a moving member is farther apart
-        # than the pair at this offset that shares that member
-        if not ((dx <= reach) & involved).any():
-            break
         close = (dx <= rs[offset:] + rs[:-offset]) & involved
         k = np.flatnonzero(close)
         if k.size:
             envs.append(k // num_vehicles)
             firsts.append(order[k])
             seconds.append(order[k + offset])
+        # exact exit: a pair at a larger offset with a moving member is farther apart
+        # than the pair at this offset that shares that member
+        elif not ((dx <= reach) & involved).any():
+            break
     if not envs:
         empty = np.zeros(0, dtype=np.int64)
         return empty, empty, empty

@@ -67,9 +67,10 @@ class EnvDraws:
 
     def unit(self, k: int = 1) -> np.ndarray:
         """(E, k) uniforms in [0, 1)."""
-        if not self.rngs:
-            return np.zeros((0, k))
-        return np.stack([rng.random(k) for rng in self.rngs])
+        out = np.empty((len(self.rngs), k))
+        for row, rng in zip(out, self.rngs, strict=True):
+            rng.random(k, out=row)
+        return out
 
     def uniform(self, bounds: tuple[float, float], k: int = 1) -> np.ndarray:
         low, high = bounds

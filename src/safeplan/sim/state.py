@@ -135,8 +135,9 @@ class SimState:
     def assign(self, env_mask: np.ndarray, other: SimState) -> None:
         """Overwrite the env copies where ``env_mask`` is True with ``other``'s rows
         (``other`` holds exactly ``env_mask.sum()`` envs)."""
-        for f in dataclasses.fields(self):
-            getattr(self, f.name)[env_mask] = getattr(other, f.name)
+        ids = np.flatnonzero(env_mask)  # integer rows: cheaper than a mask per field
+        for name in _FIELD_NAMES:
+            getattr(self, name)[ids] = getattr(other, name)
         self.reindex_flat()
 
     @staticmethod
@@ -166,6 +167,9 @@ class SimState:
             if np.issubdtype(value.dtype, np.floating):
                 out[f.name] = value
         return out
+
+
+_FIELD_NAMES = tuple(f.name for f in dataclasses.fields(SimState))
 
 
 def empty_state(num_envs: int, num_vehicles: int, n_avs: int, params: SimParams) -> SimState:

@@ -52,6 +52,16 @@ def test_every_output_is_written(micro_run):
     table = (out / "evaluation.md").read_text()
     for name in ("DDPG cooperative, 2 AV (2 seeds)", "staged-braking", "idm-mobil", "no-op"):
         assert name in table
+    # every task's time is recorded and listed in the report
+    timed = {p.stem for p in (out / "timings").glob("*.json")}
+    assert timed == {f"ddpg_{m}_{n}av" for m in ("cooperative", "competitive") for n in (1, 2)} | {
+        "1av",
+        "2av",
+    }
+    report = (out / "report.md").read_text()
+    for line in ("DDPG competitive, 2 AV: ", "evaluation, 1 AV: "):
+        assert line in report
+    assert "not recorded" not in report
 
 
 def test_rerun_skips_finished_work_and_other_workers_give_the_same_numbers(

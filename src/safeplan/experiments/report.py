@@ -167,7 +167,7 @@ def _scaling_claims(out: Path, protocol) -> list[dict[str, Any]]:
         }
         value = bootstrap_ci(lambda two, one: float(np.mean(two - one)), rates[2], rates[1])
         claims.append(_claim(
-            f"scales:{mode}", f"The scheme scales from 1 to 2 AVs ({mode}): held-out collision rate per AV does not rise",
+            f"scales:{mode}", f"The scheme scales from 1 to 2 AVs ({mode}): held-out collision rate per AV does not rise significantly",
             "scales", value, "change in rate", holds=value[1] <= 0,
             detail=f"held-out AV collision rate: 1 AV {rates[1].mean():.3f}, 2 AVs {rates[2].mean():.3f}",
         ))  # fmt: skip
@@ -184,8 +184,10 @@ def claims_markdown(claims: list[dict[str, Any]]) -> str:
     lines = [
         "# The paper's claims, checked",
         "",
-        "Ours: mean across seeds [95% bootstrap interval over seeds]. A claim holds when the "
-        "interval lies on the paper's side of no difference.",
+        "Ours: mean across seeds [95% bootstrap interval over seeds]. A claim of a "
+        "difference holds when the interval lies on the paper's side of no difference; "
+        "a claim of no change (scaling) holds when the interval reaches no change, which "
+        "is the absence of evidence against it, not evidence for it.",
         "",
         "| claim | paper | ours | holds | how measured |",
         "|---|---|---|---|---|",
@@ -333,14 +335,28 @@ def write_report(out: Path, protocol, train_tasks, wall_s: float, gifs: bool, lo
     return {"claims": claims}
 
 
+def task_times(out: Path, train_tasks) -> tuple[list[str], float]:
+    """Report lines of each task's recorded time (``OUT/timings``; for DDPG runs from
+    before those records, the run's own ``done.json``), and their sum [s]."""
+    lines, total = [], 0.0
+    names = {task.name: label(task) for task in train_tasks}
+    recorded = {p.stem: p for p in sorted((out / "timings").glob("*.json"))}
+    for name in [*names, *sorted(set(recorded) - set(names))]:
+        source = recorded.get(name, out / "runs" / name / "done.json")
+        title = names.get(name, f"evaluation, {name.replace('av', ' AV')}")
+        if source.is_file():
+            seconds = float(json.loads(source.read_text())["wall_s"])
+            total += seconds
+            lines.append(f"  - {title}: {seconds:.0f} s")
+        else:
+            lines.append(f"  - {title}: not recorded (run before timings were kept)")
+    return lines, total
+
+
 def _report_text(out, protocol, train_tasks, claims, wall_s, gif_paths) -> str:
     import torch
 
-    train_wall = []
-    for task in train_tasks:
-        done = out / "runs" / task.name / "done.json"
-        if done.is_file():
-            train_wall.append(f"- {label(task)}: {json.loads(done.read_text())['wall_s']:.0f} s")
+    task_lines, total_s = task_times(out, train_tasks)
     held = sum(c["holds"] for c in claims)
     gif_lines = [f"- `{p.name}`: one held-out episode, seed 0's policy" for p in gif_paths]
     return "\n".join(
@@ -369,7 +385,9 @@ def _report_text(out, protocol, train_tasks, claims, wall_s, gif_paths) -> str:
             "",
             "## Time and machine",
             f"- this invocation: {wall_s:.0f} s wall (tasks finished earlier were skipped)",
-            *train_wall,
+            f"- time spent on each task, summed over the invocations that ran it (tasks run "
+            f"side by side, so they add up to more than the wall time): {total_s:.0f} s in all",
+            *task_lines,
             f"- machine: {platform.platform()}, {os.cpu_count()} CPU cores, Python {platform.python_version()}, "
             f"torch {torch.__version__}",
             "",

@@ -123,8 +123,28 @@ def grid(protocol: Protocol) -> tuple[list[Task], list[Task]]:
 
 # -- running one task -------------------------------------------------------------
 def run_task(task: Task, out: str) -> str:
-    """Run (or resume, or skip when finished) one task; returns its name."""
+    """Run (or resume, or skip when finished) one task; returns its name. The time it
+    took is added to ``OUT/timings/<task>.json`` (summed over resumed invocations)."""
     root = Path(out)
+    if task_done(task, root):
+        return task.name
+    start = time.perf_counter()
+    _run_task_body(task, root)
+    add_task_time(root, task.name, time.perf_counter() - start)
+    return task.name
+
+
+def add_task_time(root: Path, name: str, seconds: float) -> None:
+    """One file per task: tasks run in parallel processes and never share one."""
+    path = root / "timings" / f"{name}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    spent = json.loads(path.read_text())["wall_s"] if path.is_file() else 0.0
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps({"wall_s": spent + seconds}))
+    tmp.replace(path)
+
+
+def _run_task_body(task: Task, root: Path) -> None:
     if task.kind == "ddpg":
         from safeplan.experiments.train import TrainSpec, run_training
 
@@ -162,7 +182,6 @@ def run_task(task: Task, out: str) -> str:
             tmp.replace(target)
     else:
         raise ConfigError(f"unknown task kind {task.kind!r}")
-    return task.name
 
 
 def task_done(task: Task, out: Path) -> bool:

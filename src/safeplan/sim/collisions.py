@@ -188,10 +188,16 @@ def _moving_overlaps(state: SimState, before: Pose | None, e, i, j):
         narrow = 0.5 * np.minimum(width[fi], width[fj])
         samples = np.ceil(sweep / narrow).astype(np.int64)
         samples = np.clip(samples, 1, MAX_SWEEP_SAMPLES)
-        for k in range(1, int(samples.max(initial=1))):
-            todo = ~hit & (k < samples)
-            if todo.any():
-                hit[todo] = _overlap_at(state, before, fi[todo], fj[todo], k / samples[todo])
+        # the inner samples k / n, k = 1 .. n - 1, of every pair not touching at the
+        # end, all in one SAT call (one call per sample round costs more on few pairs)
+        todo = np.flatnonzero(~hit & (samples > 1))
+        inner = samples[todo] - 1
+        if inner.size:
+            pair = np.repeat(todo, inner)
+            first = np.cumsum(inner) - inner  # where each pair's run starts
+            k = np.arange(pair.size) - np.repeat(first, inner) + 1
+            touched = _overlap_at(state, before, fi[pair], fj[pair], k / samples[pair])
+            hit[pair[touched]] = True
     return e[hit], i[hit], j[hit], at_end[hit]
 
 

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from safeplan.sim import (
@@ -289,6 +289,10 @@ def test_plastic_impact_conserves_momentum(m, vx, vy, offset):
         {"x": 100.0 + offset[0], "y": LANE_Y + offset[1], "heading": offset[2], "mass": m[1]},
     ]
     state = hand_state(cars)
+    # at the far corners of that range the boxes do not touch (4 m ahead, 1.5 m across,
+    # turned 0.5 rad: 0.39 m apart); those examples test nothing here
+    boxes = np.stack([state.x_m, state.y_m, state.heading_rad, state.length_m, state.width_m], -1)
+    assume(bool(rectangles_overlap(boxes[0, 0], boxes[0, 1])))
     state.vx_mps[0] = vx
     state.vy_mps[0] = vy
     state.speed_mps[0] = np.hypot(vx, vy)

@@ -220,7 +220,7 @@ class EmergencyCore:
         so that ``restore`` continues exactly where this left off."""
         arrays = {f"state.{f.name}": getattr(self.state, f.name) for f in fields(SimState)}
         arrays.update({name: getattr(self, name) for name in self._CORE_ARRAYS})
-        return arrays, {"rngs": [rng.bit_generator.state for rng in self.sim.rngs]}
+        return arrays, {"rngs": self.sim.rng_states()}
 
     def restore(self, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> None:
         """Load a ``snapshot`` of a core with the same config and number of copies;
@@ -234,8 +234,7 @@ class EmergencyCore:
             raise ValueError(
                 f"snapshot has {len(meta['rngs'])} env generators, need {self.num_envs}"
             )
-        for rng, value in zip(self.sim.rngs, meta["rngs"], strict=True):
-            rng.bit_generator.state = value
+        self.sim.set_rng_states(meta["rngs"])
 
     @property
     def episode_over(self) -> np.ndarray:

@@ -60,6 +60,9 @@ class Simulator:
         self.num_envs = int(num_envs)
         self.rngs = env_generators(seed, self.num_envs)
         self.state = self._build(self.rngs)
+        self._next: SimState | None = None  # next episodes drawn ahead (see _draw_next)
+        self._next_ready = np.zeros(self.num_envs, dtype=bool)
+        self._rng_before_next: dict[int, dict] = {}
 
     def _build(self, rngs: list[np.random.Generator]) -> SimState:
         return self.scenario.build(rngs, self.params)  # complete, surroundings included
@@ -72,17 +75,60 @@ class Simulator:
         if env_mask is None:
             if seed is not None:
                 self.rngs = env_generators(seed, self.num_envs)
-            self.state = self._build(self.rngs)
-            return self.state
+                self._drop_next()
+            if not self._next_ready.any():
+                self.state = self._build(self.rngs)
+                return self.state
+            env_mask = np.ones(self.num_envs, dtype=bool)  # use the episodes drawn ahead
         env_mask = np.asarray(env_mask, dtype=bool)
         ids = np.flatnonzero(env_mask)
         if seed is not None:  # copy e still gets seed s + e (or seed[e])
             fresh = env_generators(seed, self.num_envs)
             for e in ids:
                 self.rngs[e] = fresh[e]
+            self._next_ready[ids] = False
         if ids.size:
-            self.state.assign(env_mask, self._build([self.rngs[e] for e in ids]))
+            if not self._next_ready[ids].all():
+                self._draw_next()
+            self.state.assign(env_mask, self._next.select(ids))
+            self._next_ready[ids] = False
         return self.state
+
+    # Partial resets build their episodes ahead, for every copy that needs one at
+    # once: one build has a fixed cost of ~100 NumPy calls, and a vector env resets a
+    # few copies nearly every step. Copy e's next episode is drawn from its own
+    # generator either way (nothing else draws from it), so the numbers are the same
+    # as building on demand; ``rng_states`` reports each stream as it was before the
+    # episode drawn ahead, so snapshots do not depend on this cache.
+    def _draw_next(self) -> None:
+        todo = np.flatnonzero(~self._next_ready)
+        self._rng_before_next.update({int(e): self.rngs[e].bit_generator.state for e in todo})
+        built = self._build([self.rngs[e] for e in todo])
+        if self._next is None:
+            self._next = self.state.copy()
+        mask = np.zeros(self.num_envs, dtype=bool)
+        mask[todo] = True
+        self._next.assign(mask, built)
+        self._next_ready[todo] = True
+
+    def _drop_next(self) -> None:
+        self._next_ready[:] = False
+        self._rng_before_next.clear()
+
+    def rng_states(self) -> list[dict]:
+        """Each copy's generator state, not counting an episode drawn ahead."""
+        return [
+            self._rng_before_next[e] if self._next_ready[e] else rng.bit_generator.state
+            for e, rng in enumerate(self.rngs)
+        ]
+
+    def set_rng_states(self, states: list[dict]) -> None:
+        """Restore ``rng_states``; episodes drawn ahead are dropped (drawn again)."""
+        if len(states) != self.num_envs:
+            raise ValueError(f"{len(states)} generator states for {self.num_envs} env copies")
+        for rng, value in zip(self.rngs, states, strict=True):
+            rng.bit_generator.state = value
+        self._drop_next()
 
     def step(self, av_action: np.ndarray) -> ImpactEvents:
         """Advance all copies one decision step; ``av_action`` is (num_envs, n_avs, 3)."""

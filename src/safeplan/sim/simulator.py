@@ -90,7 +90,7 @@ class Simulator:
         if ids.size:
             if not self._next_ready[ids].all():
                 self._draw_next()
-            self.state.assign(env_mask, self._next.select(ids))
+            self.state.copy_rows(ids, self._next)
             self._next_ready[ids] = False
         return self.state
 

@@ -140,6 +140,12 @@ class SimState:
             getattr(self, name)[ids] = getattr(other, name)
         self.reindex_flat()
 
+    def copy_rows(self, env_ids: np.ndarray, source: SimState) -> None:
+        """Overwrite rows ``env_ids`` with the same rows of ``source``, a state of the
+        same shape (so flat indices need no re-indexing)."""
+        for name in _FIELD_NAMES:
+            getattr(self, name)[env_ids] = getattr(source, name)[env_ids]
+
     @staticmethod
     def concatenate(states: list[SimState]) -> SimState:
         out = SimState(

@@ -12,7 +12,7 @@ import pytest
 
 from safeplan.errors import ConfigError
 from safeplan.experiments.report import blocks, bootstrap_ci, episodes_to_zero
-from safeplan.experiments.reproduce import Protocol, grid, reproduce
+from safeplan.experiments.reproduce import Protocol, grid, reproduce, task_progress
 
 MICRO = dict(
     seeds=2, episodes=4, eval_episodes=6, envs_per_seed=1, ppo=False,
@@ -101,6 +101,14 @@ def test_two_workers_train_the_same_weights_as_one(micro_run, tmp_path):
 def test_another_protocol_in_the_same_folder_is_refused(micro_run):
     with pytest.raises(ConfigError, match="another protocol"):
         reproduce(micro_run, Protocol.quick(**{**MICRO, "episodes": 5}), workers=1, log=quiet)
+
+
+def test_status_tells_a_started_ppo_task_from_a_queued_one(tmp_path):
+    ppo = next(t for t in grid(Protocol.quick(seeds=2))[0] if t.kind == "long2018-ppo")
+    assert task_progress(ppo, tmp_path) is None  # queued
+    (tmp_path / "timings").mkdir()
+    (tmp_path / "timings" / f"{ppo.name}.started").touch()
+    assert task_progress(ppo, tmp_path) == f"{ppo.name} started"  # first seed running
 
 
 def test_grid_is_modes_by_avs_plus_ppo_and_evaluates_on_held_out_seeds():

@@ -129,6 +129,9 @@ def run_task(task: Task, out: str) -> str:
     if task_done(task, root):
         return task.name
     start = time.perf_counter()
+    started = root / "timings" / f"{task.name}.started"  # for the status line
+    started.parent.mkdir(parents=True, exist_ok=True)
+    started.touch()
     _run_task_body(task, root)
     add_task_time(root, task.name, time.perf_counter() - start)
     return task.name
@@ -207,7 +210,8 @@ def task_progress(task: Task, out: Path) -> str | None:
         if csv_path.is_file():
             counts.append(max(csv_path.read_text().count("\n") - 1, 0))
     if not counts:
-        return None
+        started = (out / "timings" / f"{task.name}.started").is_file()
+        return f"{task.name} started" if started else None
     if task.kind == "long2018-ppo":  # seeds in turn, each written when finished
         return f"{task.name} seeds done {len(counts)}/{len(task.args['seeds'])}"
     return f"{task.name} ep {min(counts)}/{task.args['episodes']}"

@@ -39,5 +39,9 @@ def is_off_road(
     road: RoadParams,
 ) -> np.ndarray:
     """True where any part of the box lies outside ``0 <= y <= road width``."""
-    half = half_extent_y(length_m, width_m, heading_rad)
-    return (y_m - half < 0.0) | (y_m + half > road.width_m)
+    return outside_road(y_m, half_extent_y(length_m, width_m, heading_rad), road)
+
+
+def outside_road(y_m: np.ndarray, half_y_m: np.ndarray, road: RoadParams) -> np.ndarray:
+    """:func:`is_off_road` for boxes whose half extent across the road is known."""
+    return (y_m - half_y_m < 0.0) | (y_m + half_y_m > road.width_m)

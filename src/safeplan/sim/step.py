@@ -46,6 +46,7 @@ from safeplan.sim.neighbours import (
     x_order,
 )
 from safeplan.sim.params import SimParams
+from safeplan.sim.road import outside_road
 from safeplan.sim.state import NO_VEHICLE, SimState
 
 ACTION_LOW = np.array([-1.0, 0.0, 0.0])  # steer, throttle, brake
@@ -267,9 +268,7 @@ def refresh_surroundings(state: SimState, params: SimParams, order: np.ndarray |
     rss = rss_safe_distance(vx, lead_vx, params.rss) * has
     state.rss_distance_m = rss
     state.rss_violation = has & (gap < rss)
-    state.off_road = state.present & (
-        (state.y_m - half_y < 0.0) | (state.y_m + half_y > params.road.width_m)
-    )
+    state.off_road = state.present & outside_road(state.y_m, half_y, params.road)
     state.cw_sender, state.cw_received, state.cw_range_m = collision_warnings(
         state, params.v2v, order
     )

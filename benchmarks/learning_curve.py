@@ -6,6 +6,7 @@ trained, collision, off-road and arrival rates; writes
 benchmarks/results/learning_curve.json.
 
     python benchmarks/learning_curve.py [--presets default paper] [--seeds 3] [--episodes 500]
+        [--envs-per-seed 4] [--tag NAME]   # NAME: writes learning_curve_NAME.json
 
 The issue's protocol is 500 training episodes per seed (the default); ``--env-steps``
 sets a budget in vectorized env steps instead.
@@ -43,6 +44,7 @@ def main() -> None:
     parser.add_argument("--env-steps", type=int, default=None, help="a step budget instead")
     parser.add_argument("--envs-per-seed", type=int, default=4)
     parser.add_argument("--presets", nargs="+", default=["default", "paper"])
+    parser.add_argument("--tag", default="", help="results file suffix (for variant runs)")
     args = parser.parse_args()
     floors = {name: run_policy(name, "sudden-slowdown", EVAL_EPISODES, HELD_OUT_SEED)
               for name in ("no-op", "staged-braking")}  # fmt: skip
@@ -55,8 +57,9 @@ def main() -> None:
         "held_out_seeds": f"{HELD_OUT_SEED}..{HELD_OUT_SEED + EVAL_EPISODES - 1}",
         **{f"{k}_eval_collision_rate": float(v.collided.mean()) for k, v in floors.items()},
     }  # fmt: skip
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps({"meta": meta, "presets": results}, indent=2) + "\n")
+    path = RESULTS.with_name(f"learning_curve{'_' + args.tag if args.tag else ''}.json")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"meta": meta, "presets": results}, indent=2) + "\n")
 
 
 def learn(args, preset_name: str, floors) -> dict:

@@ -6,7 +6,8 @@ trained, collision, off-road and arrival rates; writes
 benchmarks/results/learning_curve.json.
 
     python benchmarks/learning_curve.py [--presets default paper] [--seeds 3] [--episodes 500]
-        [--envs-per-seed 4] [--tag NAME]   # NAME: writes learning_curve_NAME.json
+        [--envs-per-seed 4] [--set batch_size=64 ...] [--tag NAME]
+        # --set overrides preset settings; NAME: writes learning_curve_NAME.json
 
 The issue's protocol is 500 training episodes per seed (the default); ``--env-steps``
 sets a budget in vectorized env steps instead.
@@ -45,7 +46,10 @@ def main() -> None:
     parser.add_argument("--envs-per-seed", type=int, default=4)
     parser.add_argument("--presets", nargs="+", default=["default", "paper"])
     parser.add_argument("--tag", default="", help="results file suffix (for variant runs)")
+    parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                        help="override preset settings, e.g. batch_size=64")  # fmt: skip
     args = parser.parse_args()
+    args.overrides = {k: json.loads(v) for k, v in (item.split("=", 1) for item in args.set)}
     floors = {name: run_policy(name, "sudden-slowdown", EVAL_EPISODES, HELD_OUT_SEED)
               for name in ("no-op", "staged-braking")}  # fmt: skip
     results = {}
@@ -53,6 +57,7 @@ def main() -> None:
         results[name] = learn(args, name, floors)
     meta = {
         "seeds": args.seeds, "episodes": args.episodes, "envs_per_seed": args.envs_per_seed,
+        "overrides": args.overrides,
         "machine": platform.machine(), "eval_episodes": EVAL_EPISODES,
         "held_out_seeds": f"{HELD_OUT_SEED}..{HELD_OUT_SEED + EVAL_EPISODES - 1}",
         **{f"{k}_eval_collision_rate": float(v.collided.mean()) for k, v in floors.items()},
@@ -73,7 +78,11 @@ def learn(args, preset_name: str, floors) -> dict:
         budget_text = f"{args.episodes} episodes"
     start = time.perf_counter()
     learner, log = train(
-        env, seeds, config=preset(preset_name), envs_per_seed=args.envs_per_seed, **budget
+        env,
+        seeds,
+        config=preset(preset_name, **args.overrides),
+        envs_per_seed=args.envs_per_seed,
+        **budget,
     )
     wall = time.perf_counter() - start
     noop_rate = float(floors["no-op"].collided.mean())

@@ -20,6 +20,7 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 import torch
 
+from safeplan.agents.cpu import flushed_denormals
 from safeplan.agents.networks import Actor, Critic, action_bounds
 from safeplan.errors import ConfigError
 from safeplan.sim.params import check_range
@@ -196,29 +197,38 @@ class SeedBatchedDDPG:
 
     def update(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """One gradient step for every seed on its own batch (arrays (S, B, ...));
-        returns per-seed losses."""
+        returns per-seed losses. Gradients come from the networks' hand-written
+        backward passes (``networks.py``), checked against autograd in the tests;
+        denormals are flushed to zero during the step (``cpu.flushed_denormals``)."""
+        with flushed_denormals():
+            return self._update(batch)
+
+    @torch.no_grad()
+    def _update(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         cfg = self.config
         obs = torch.as_tensor(batch["obs"])
         action = torch.as_tensor(batch["action"])
         reward = torch.as_tensor(batch["reward"])
         next_obs = torch.as_tensor(batch["next_obs"])
         terminal = torch.as_tensor(batch["terminal"])
-        with torch.no_grad():
-            target = reward + cfg.gamma * (1.0 - terminal) * self._target_q(next_obs)
-        q = self.critic(obs, action)  # (n_q, S, B)
-        critic_loss = ((q - target) ** 2).mean(dim=-1).sum(dim=0)  # (S,): own mean per seed
-        self.critic_opt.zero_grad(set_to_none=True)
-        critic_loss.sum().backward()
+        batch_size = obs.shape[1]
+        target = reward + cfg.gamma * (1.0 - terminal) * self._target_q(next_obs)
+        # critic loss per seed: sum over twins of mean_b (Q - y)^2, so dL/dQ = 2 (Q - y) / B
+        q, critic_pass = self.critic.forward_cached(obs, action)  # (n_q, S, B)
+        error = q - target
+        self.critic.backward(critic_pass, error * (2.0 / batch_size))
         self.critic_opt.step()
-        losses = {"critic_loss": critic_loss.detach().numpy()}
+        losses = {"critic_loss": (error * error).mean(dim=-1).sum(dim=0).numpy()}
         self.updates += 1
         if not cfg.td3 or self.updates % cfg.policy_delay == 0:
-            actor_loss = -self.critic(obs, self.actor(obs))[0].mean(dim=-1)  # (S,)
-            self.actor_opt.zero_grad(set_to_none=True)
-            actor_loss.sum().backward()
+            # actor loss per seed: -mean_b Q_1(s, mu(s)) with the critic just updated
+            actor_pass = self.actor.forward_cached(obs)
+            q_first, first_pass = self.critic.forward_cached(obs, actor_pass.out, twins=1)
+            d_q = torch.full_like(q_first, -1.0 / batch_size)
+            self.actor.backward(actor_pass, self.critic.action_gradient(first_pass, d_q))
             self.actor_opt.step()
             self._soft_update()
-            losses["actor_loss"] = actor_loss.detach().numpy()
+            losses["actor_loss"] = -q_first[0].mean(dim=-1).numpy()
         return losses
 
     def _target_q(self, next_obs: torch.Tensor) -> torch.Tensor:

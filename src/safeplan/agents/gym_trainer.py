@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
-import torch
 
+from safeplan.agents.cpu import configure_cpu
 from safeplan.agents.ddpg import DDPGConfig, SeedBatchedDDPG
 from safeplan.agents.noise import GaussianNoise, OUNoise
 from safeplan.agents.replay import SeedReplay
@@ -25,7 +25,7 @@ class GymTrainer:
     """S independent runs of one Gymnasium env id, trained in one process."""
 
     def __init__(self, env_id: str, seeds: list[int], config: DDPGConfig, **env_kwargs):
-        torch.set_num_threads(1)
+        configure_cpu()
         self.envs = [gym.make(env_id, **env_kwargs) for _ in seeds]
         space = self.envs[0].action_space
         if not isinstance(space, gym.spaces.Box):

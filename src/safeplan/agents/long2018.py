@@ -76,7 +76,8 @@ Seeding: SB3 ``seed=`` (initial weights, action sampling; SB3 seeds Python's, Nu
 and torch's global generators); the minibatch shuffles draw from a generator seeded
 with the same seed; env copy k is seeded ``1000 * seed + k``
 in stage 2 (the DDPG trainer's episodes) and ``1000 * seed + 500 + k`` in stage 1;
-``torch.set_num_threads(1)``. Same seed, same weights on CPU (tested).
+``configure_cpu()`` (one thread); PPO learns with denormals flushed to zero
+(``cpu.flushed_denormals``). Same seed, same weights on CPU (tested).
 
 Checkpoints hold tensors and JSON only (``format`` "safeplan-ppo", ``version`` 1),
 read with ``torch.load(weights_only=True)``; :class:`Long2018Policy` acts with a plain
@@ -101,6 +102,7 @@ import torch
 from torch import nn
 
 from safeplan.agents.checkpoint import CheckpointError
+from safeplan.agents.cpu import configure_cpu, flushed_denormals
 from safeplan.agents.policies import Policy
 from safeplan.agents.trainer import ENV_SEED_STRIDE, episode_record
 from safeplan.envs import BatchedEmergencyEnv, EnvConfig
@@ -506,7 +508,7 @@ def train_long2018(
     keys (``return``: the env's own reward summed over AVs) + ``long2018_return``."""
     config = config or Long2018Config()
     seed, episodes, envs_per_seed = _check_run(seed, episodes, envs_per_seed)
-    torch.set_num_threads(1)
+    configure_cpu()
     model = None
     records: list[dict] = []
     stages_meta: list[dict] = []
@@ -516,11 +518,12 @@ def train_long2018(
             stage.env_config, envs_per_seed, stage.env_seed_base, config.reward, env_steps
         )
         model = _enter_stage(model, adapter, stage, config, seed)
-        model.learn(
-            NO_STEP_LIMIT,
-            callback=_sb3_classes()["StopAfterEpisodes"](adapter, stage.episodes),
-            reset_num_timesteps=not stages_meta,
-        )
+        with flushed_denormals():
+            model.learn(
+                NO_STEP_LIMIT,
+                callback=_sb3_classes()["StopAfterEpisodes"](adapter, stage.episodes),
+                reset_num_timesteps=not stages_meta,
+            )
         records += adapter.records[: stage.episodes]
         env_steps += adapter.env_steps
         stages_meta.append(_stage_meta(stage, adapter, model))

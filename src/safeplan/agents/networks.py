@@ -9,11 +9,21 @@ then the action joins, ``-> 300 -> 1``; ReLU; hidden layers initialised in
 steer output is tanh (in [-1, 1]); throttle and brake are sigmoids (in [0, 1])
 (``squash="driving"``). For other continuous-control envs (``squash="symmetric"``)
 every output is tanh, to be scaled to the env's box by the caller.
+
+Hand-written backward passes. Besides ``forward`` (autograd), each network has
+``forward_cached`` (the forward pass, keeping what its backward needs) and
+``backward`` (the gradients of a loss from the gradient at the output, written into
+each parameter's ``.grad``). The DDPG update uses these: on a CPU at the batch sizes of
+DDPG, autograd's bookkeeping costs as much as the matmuls, and the actor's loss needs
+the critic's gradient with respect to the action only, not its weights
+(benchmarks/update_step.py measures both). ``tests/agents/test_networks.py`` checks
+every gradient against autograd.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import torch
 from torch import nn
@@ -53,6 +63,28 @@ class SeedLinear(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return torch.baddbmm(self.bias, x, self.weight)
 
+    def set_grads(self, x: torch.Tensor, d_out: torch.Tensor) -> None:
+        """Gradients of the weight and bias for input x and output gradient d_out."""
+        self.weight.grad = torch.bmm(x.transpose(1, 2), d_out)
+        self.bias.grad = d_out.sum(dim=1, keepdim=True)
+
+
+@dataclass
+class _Pass:
+    """What one forward pass keeps for its backward: each layer's input and the
+    network's output (ReLU masks are read back from the layer inputs, which are
+    post-ReLU activations)."""
+
+    x0: torch.Tensor
+    x1: torch.Tensor
+    x2: torch.Tensor
+    out: torch.Tensor
+
+
+def _relu_backward(d: torch.Tensor, activation: torch.Tensor) -> torch.Tensor:
+    """ReLU's gradient, read from its output (as autograd: zero where the input <= 0)."""
+    return d * (activation > 0)
+
 
 class Actor(nn.Module):
     """Deterministic policy for S seeds: obs (S, B, obs_dim) -> action (S, B, act_dim)."""
@@ -76,9 +108,33 @@ class Actor(nn.Module):
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         z = self.out(torch.relu(self.l2(torch.relu(self.l1(obs)))))
+        return self._squash(z)
+
+    def _squash(self, z: torch.Tensor) -> torch.Tensor:
         if self.squash == "symmetric":
             return torch.tanh(z)
         return torch.cat([torch.tanh(z[..., :1]), torch.sigmoid(z[..., 1:])], dim=-1)
+
+    @torch.no_grad()
+    def forward_cached(self, obs: torch.Tensor) -> _Pass:
+        h1 = torch.relu(self.l1(obs))
+        h2 = torch.relu(self.l2(h1))
+        return _Pass(obs, h1, h2, self._squash(self.out(h2)))
+
+    @torch.no_grad()
+    def backward(self, cache: _Pass, d_action: torch.Tensor) -> None:
+        """Parameter gradients from the gradient at the (squashed) action."""
+        a = cache.out
+        if self.squash == "symmetric":
+            d_z = d_action * (1 - a * a)
+        else:  # tanh'(z) = 1 - tanh^2 for steer, sigmoid'(z) = s (1 - s) for the rest
+            slope = torch.cat([1 - a[..., :1] * a[..., :1], a[..., 1:] * (1 - a[..., 1:])], -1)
+            d_z = d_action * slope
+        self.out.set_grads(cache.x2, d_z)
+        d_h2 = _relu_backward(torch.bmm(d_z, self.out.weight.transpose(1, 2)), cache.x2)
+        self.l2.set_grads(cache.x1, d_h2)
+        d_h1 = _relu_backward(torch.bmm(d_h2, self.l2.weight.transpose(1, 2)), cache.x1)
+        self.l1.set_grads(cache.x0, d_h1)
 
 
 class Critic(nn.Module):
@@ -95,7 +151,7 @@ class Critic(nn.Module):
     ):
         super().__init__()
         h1, h2 = hidden
-        self.n_q = n_q
+        self.n_q, self.act_dim = n_q, act_dim
         stacked = [g for _ in range(n_q) for g in generators]  # q-major: twin k of seed s
         self.l1 = SeedLinear(stacked, obs_dim, h1)
         self.l2 = SeedLinear(stacked, h1 + act_dim, h2)
@@ -109,3 +165,40 @@ class Critic(nn.Module):
         h = torch.relu(self.l1(obs))
         h = torch.relu(self.l2(torch.cat([h, action], dim=-1)))
         return self.out(h).view(self.n_q, seeds, batch)
+
+    @torch.no_grad()
+    def forward_cached(self, obs: torch.Tensor, action: torch.Tensor, twins: int | None = None):
+        """Q of the first ``twins`` critics (all by default) as (twins, S, B), with the
+        pass kept for ``backward``."""
+        twins = self.n_q if twins is None else twins
+        seeds, batch = obs.shape[0], obs.shape[1]
+        rows = twins * seeds
+        if twins > 1:
+            obs, action = obs.repeat(twins, 1, 1), action.repeat(twins, 1, 1)
+        h1 = torch.relu(torch.baddbmm(self.l1.bias[:rows], obs, self.l1.weight[:rows]))
+        x1 = torch.cat([h1, action], dim=-1)
+        h2 = torch.relu(torch.baddbmm(self.l2.bias[:rows], x1, self.l2.weight[:rows]))
+        q = torch.baddbmm(self.out.bias[:rows], h2, self.out.weight[:rows])
+        return q.view(twins, seeds, batch), _Pass(obs, x1, h2, q)
+
+    @torch.no_grad()
+    def backward(self, cache: _Pass, d_q: torch.Tensor) -> None:
+        """Parameter gradients of every twin from d_q (n_q, S, B)."""
+        g = d_q.reshape(cache.out.shape)
+        self.out.set_grads(cache.x2, g)
+        d_h2 = _relu_backward(torch.bmm(g, self.out.weight.transpose(1, 2)), cache.x2)
+        self.l2.set_grads(cache.x1, d_h2)
+        hidden = cache.x1.shape[-1] - self.act_dim
+        w_hidden = self.l2.weight[:, :hidden, :]
+        d_h1 = _relu_backward(torch.bmm(d_h2, w_hidden.transpose(1, 2)), cache.x1[..., :hidden])
+        self.l1.set_grads(cache.x0, d_h1)
+
+    @torch.no_grad()
+    def action_gradient(self, cache: _Pass, d_q: torch.Tensor) -> torch.Tensor:
+        """dLoss/daction (S, B, act_dim) for the critics of ``cache`` (one twin: the
+        actor's loss uses the first critic only); no parameter gradients."""
+        rows = cache.out.shape[0]
+        g = d_q.reshape(cache.out.shape)
+        d_h2 = _relu_backward(torch.bmm(g, self.out.weight[:rows].transpose(1, 2)), cache.x2)
+        w_action = self.l2.weight[:rows, -self.act_dim :, :]
+        return torch.bmm(d_h2, w_action.transpose(1, 2))

@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from safeplan.agents.cpu import configure_cpu
 from safeplan.agents.ddpg import DDPGConfig, SeedBatchedDDPG
 from safeplan.agents.networks import Actor
 from safeplan.agents.noise import GaussianNoise, OUNoise
@@ -199,7 +200,7 @@ class Trainer:
         check_range("train", "envs_per_seed", envs_per_seed, 1, 4096)
         if (episodes is None) == (env_steps is None):
             raise ConfigError("train: give exactly one budget, episodes or env_steps")
-        torch.set_num_threads(1)  # the batched matmuls are small; threads only contend
+        configure_cpu()
         self.config, self.seeds, self.episodes, self.env_steps = (
             config,
             list(seeds),

@@ -1,0 +1,88 @@
+"""The networks' hand-written backward passes against autograd on the same losses."""
+
+import pytest
+import torch
+
+from safeplan.agents.networks import Actor, Critic
+
+OBS, ACT, SEEDS, BATCH = 7, 3, 2, 5
+
+
+def _generators():
+    return [torch.Generator().manual_seed(s) for s in range(SEEDS)]
+
+
+def _inputs(act_dim: int = ACT):
+    gen = torch.Generator().manual_seed(99)
+    obs = torch.randn(SEEDS, BATCH, OBS, generator=gen)
+    action = torch.rand(SEEDS, BATCH, act_dim, generator=gen)
+    return obs, action
+
+
+def _grads(module) -> list[torch.Tensor]:
+    grads = [p.grad.clone() for p in module.parameters()]
+    module.zero_grad(set_to_none=True)
+    return grads
+
+
+def _assert_close(manual, auto):
+    assert len(manual) == len(auto)
+    for m, a in zip(manual, auto, strict=True):
+        assert m.shape == a.shape
+        torch.testing.assert_close(m, a, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("n_q", [1, 2])
+def test_critic_backward_matches_autograd(n_q):
+    critic = Critic(_generators(), OBS, ACT, hidden=(16, 12), n_q=n_q)
+    obs, action = _inputs()
+    target = torch.randn(SEEDS, BATCH)
+    q = critic(obs, action)
+    ((q - target) ** 2).mean(dim=-1).sum().backward()
+    auto = _grads(critic)
+    q_manual, cache = critic.forward_cached(obs, action)
+    torch.testing.assert_close(q_manual, q.detach())
+    critic.backward(cache, (q_manual - target) * (2.0 / BATCH))
+    _assert_close(_grads(critic), auto)
+
+
+@pytest.mark.parametrize("squash", ["driving", "symmetric"])
+def test_actor_loss_gradient_through_the_critic_matches_autograd(squash):
+    actor = Actor(_generators(), OBS, hidden=(16, 12), act_dim=ACT, squash=squash)
+    critic = Critic(_generators(), OBS, ACT, hidden=(16, 12), n_q=2)
+    with torch.no_grad():  # larger final layers so that the squash slopes matter
+        actor.out.weight.mul_(300.0)
+    obs, _ = _inputs()
+    (-critic(obs, actor(obs))[0].mean(dim=-1)).sum().backward()
+    auto = _grads(actor)
+    critic.zero_grad(set_to_none=True)
+    actor_pass = actor.forward_cached(obs)
+    q_first, first_pass = critic.forward_cached(obs, actor_pass.out, twins=1)
+    torch.testing.assert_close(q_first[0], critic(obs, actor(obs))[0].detach())
+    d_action = critic.action_gradient(first_pass, torch.full_like(q_first, -1.0 / BATCH))
+    actor.backward(actor_pass, d_action)
+    _assert_close(_grads(actor), auto)
+    assert all(p.grad is None for p in critic.parameters())  # the actor's loss leaves them
+
+
+def test_relu_masks_zero_the_gradient_of_dead_units():
+    critic = Critic(_generators(), OBS, ACT, hidden=(16, 12))
+    with torch.no_grad():
+        critic.l1.bias[:, :, :8] = -1e3  # half the first layer's units never fire
+    obs, action = _inputs()
+    _, cache = critic.forward_cached(obs, action)
+    critic.backward(cache, torch.ones(1, SEEDS, BATCH))
+    assert torch.count_nonzero(critic.l1.weight.grad[:, :, :8]) == 0
+    assert torch.count_nonzero(critic.l1.weight.grad[:, :, 8:]) > 0
+
+
+def test_an_update_flushes_denormals_inside_and_restores_the_setting():
+    from safeplan.agents.cpu import denormals_flushed, flushed_denormals
+
+    assert not denormals_flushed()
+    with flushed_denormals():
+        assert denormals_flushed()
+        tiny = torch.tensor([1e-39]) * 1.0  # a float32 denormal
+        assert tiny.item() == 0.0
+    assert not denormals_flushed()
+    assert (torch.tensor([1e-39]) * 1.0).item() != 0.0

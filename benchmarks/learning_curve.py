@@ -27,7 +27,7 @@ for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import numpy as np  # noqa: E402
 
-from safeplan.agents.ddpg import preset  # noqa: E402
+from safeplan.agents.ddpg import SeedBatchedDDPG, preset  # noqa: E402
 from safeplan.agents.policies import LearnedPolicy  # noqa: E402
 from safeplan.agents.trainer import train  # noqa: E402
 from safeplan.envs import EnvConfig  # noqa: E402
@@ -86,10 +86,17 @@ def learn(args, preset_name: str, floors) -> dict:
     )
     wall = time.perf_counter() - start
     noop_rate = float(floors["no-op"].collided.mean())
+    # the same actors before training (initial weights come from the seed): sigmoid
+    # outputs of 0.5 for throttle and brake already brake, so an untrained actor
+    # collides far less than no-op; learning has to beat this, not only no-op
+    untrained = SeedBatchedDDPG(learner.config, learner.obs_dim, seeds)
     rows = []
     for slot, seed in enumerate(seeds):
         final = log.final[slot] if log.final[slot] is not None else learner.single(slot)
         out = run_policy(LearnedPolicy(final, 0), "sudden-slowdown", EVAL_EPISODES, HELD_OUT_SEED)
+        start_out = run_policy(
+            LearnedPolicy(untrained, slot), "sudden-slowdown", EVAL_EPISODES, HELD_OUT_SEED
+        )
         collisions = (
             log.collisions[slot][: args.episodes] if not args.env_steps else log.collisions[slot]
         )
@@ -102,6 +109,8 @@ def learn(args, preset_name: str, floors) -> dict:
             "eval_off_road_rate": float(out.off_road.mean()),
             "eval_arrival_rate": float(np.isfinite(out.arrival_s).mean()),
             "collision_reduction_vs_noop": 1.0 - float(out.collided.mean()) / max(noop_rate, 1e-9),
+            "untrained_eval_collision_rate": float(start_out.collided.mean()),
+            "untrained_eval_off_road_rate": float(start_out.off_road.mean()),
         })  # fmt: skip
     for row in rows:
         print(
@@ -109,7 +118,8 @@ def learn(args, preset_name: str, floors) -> dict:
             f"{row['train_collision_rate_first_50']:.2f}/{row['train_collision_rate_last_50']:.2f}; "
             f"eval collision rate {row['eval_collision_rate']:.2f} (no-op {noop_rate:.2f}, "
             f"{100 * row['collision_reduction_vs_noop']:.0f}% fewer), off-road {row['eval_off_road_rate']:.2f}, "
-            f"arrived {row['eval_arrival_rate']:.2f}"
+            f"arrived {row['eval_arrival_rate']:.2f}; untrained actor: collision "
+            f"{row['untrained_eval_collision_rate']:.2f}, off-road {row['untrained_eval_off_road_rate']:.2f}"
         )
     print(
         f"{preset_name}: wall time {wall:.0f} s for {args.seeds} seeds x {budget_text} "

@@ -13,10 +13,10 @@ every output is tanh, to be scaled to the env's box by the caller.
 Hand-written backward passes. Besides ``forward`` (autograd), each network has
 ``forward_cached`` (the forward pass, keeping what its backward needs) and
 ``backward`` (the gradients of a loss from the gradient at the output, written into
-each parameter's ``.grad``). The DDPG update uses these: on a CPU at the batch sizes of
-DDPG, autograd's bookkeeping costs as much as the matmuls, and the actor's loss needs
-the critic's gradient with respect to the action only, not its weights
-(benchmarks/update_step.py measures both). ``tests/agents/test_networks.py`` checks
+each parameter's ``.grad``). The DDPG update uses these: they skip autograd's graph
+bookkeeping, and the actor's loss needs the critic's gradient with respect to the
+action only, not its weights, which autograd computes and drops (1.1-1.2x faster
+updates, benchmarks/update_step.py). ``tests/agents/test_networks.py`` checks
 every gradient against autograd.
 """
 
@@ -184,6 +184,8 @@ class Critic(nn.Module):
     @torch.no_grad()
     def backward(self, cache: _Pass, d_q: torch.Tensor) -> None:
         """Parameter gradients of every twin from d_q (n_q, S, B)."""
+        if cache.out.shape[0] != self.out.weight.shape[0]:
+            raise ValueError("critic backward: the forward pass must cover every twin")
         g = d_q.reshape(cache.out.shape)
         self.out.set_grads(cache.x2, g)
         d_h2 = _relu_backward(torch.bmm(g, self.out.weight.transpose(1, 2)), cache.x2)

@@ -188,3 +188,15 @@ def test_killing_the_runner_mid_grid_loses_and_recomputes_nothing_finished(tmp_p
         if path.parent.parent in finished_runs:
             assert path.stat().st_mtime_ns == mtime, f"{path} was recomputed"
     assert json.loads((out / "claims.json").read_text())
+
+
+def test_one_worker_reports_the_tasks_still_to_run(monkeypatch, tmp_path):
+    import safeplan.experiments.reproduce as reproduce_module
+
+    ran, reported = [], []
+    monkeypatch.setattr(reproduce_module, "run_task", lambda task, out: ran.append(task))
+    tasks = ["a", "b", "c"]
+    reproduce_module.run_local(tasks, tmp_path, 1, lambda pending, all_tasks: reported.append(
+        len(all_tasks) - len(pending)))  # fmt: skip
+    assert ran == tasks
+    assert reported == [1, 2, 3]  # done counts after each task, not "all done" at once

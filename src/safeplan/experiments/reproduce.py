@@ -221,9 +221,9 @@ def task_progress(task: Task, out: Path) -> str | None:
 def run_local(tasks: list[Task], out: Path, workers: int, status: Callable) -> None:
     """A process pool (spawned workers: no torch state is forked)."""
     if workers == 1:
-        for task in tasks:
+        for k, task in enumerate(tasks):
             run_task(task, str(out))
-            status([], tasks)
+            status(tasks[k + 1 :], tasks)  # the tasks still to run
         return
     with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
         pending = {pool.submit(run_task, task, str(out)): task for task in tasks}

@@ -582,6 +582,9 @@ def _make_ppo(
             policy_kwargs={
                 "net_arch": {"pi": list(config.hidden), "vf": list(config.hidden)},
                 "activation_fn": nn.ReLU, "log_std_init": config.log_std_init,
+                # SB3's Adam (eps 1e-5) as one fused kernel: on CPU torch otherwise
+                # steps parameter by parameter, a third of PPO's update time here
+                "optimizer_kwargs": {"eps": 1e-5, "fused": True},
             },
             seed=seed, device="cpu", verbose=0,
         )  # fmt: skip

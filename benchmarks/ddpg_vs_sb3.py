@@ -7,8 +7,10 @@ random actions for the first 100 steps, one gradient step per env step, replay 2
 batch 32 and 256. Both run on 1 torch thread (equal conditions; safeplan's design is
 one thread per process, seeds batched on it).
 
-Rows: SB3 one seed at a time; safeplan one seed; safeplan 3 seeds at once (the returns
-compared); safeplan 10 seeds at once (throughput over a shorter window).
+Rows: SB3 one seed at a time; SB3 seed 0 again with denormals flushed to zero (as
+safeplan's updates run, ``safeplan.agents.cpu``; SB3 does not do it, so this row shows
+how much of the gap is that one setting); safeplan one seed; safeplan 3 seeds at once
+(the returns compared); safeplan 10 seeds at once (throughput over a shorter window).
 
     python benchmarks/ddpg_vs_sb3.py                  # -> benchmarks/results/ddpg_vs_sb3.json
     python benchmarks/ddpg_vs_sb3.py --steps 5000     # a shorter check
@@ -18,6 +20,7 @@ compared); safeplan 10 seeds at once (throughput over a shorter window).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import platform
 import time
@@ -28,6 +31,7 @@ import numpy as np
 import torch
 
 import safeplan  # noqa: F401  (registers safeplan/ ids)
+from safeplan.agents.cpu import flushed_denormals
 from safeplan.agents.ddpg import preset
 from safeplan.agents.gym_trainer import GymTrainer
 
@@ -42,8 +46,14 @@ def safeplan_config(batch: int):
                   warmup_steps=WARMUP)  # fmt: skip
 
 
-def run_safeplan(env_id: str, seeds: list[int], batch: int, steps: int, evaluate: bool) -> dict:
+def run_safeplan(
+    env_id: str, seeds: list[int], batch: int, steps: int, evaluate: bool, window: bool = False
+) -> dict:
+    """``window``: time ``steps`` steps after the warm-up (a throughput window that
+    would otherwise count the update-free warm-up steps)."""
     trainer = GymTrainer(env_id, seeds, safeplan_config(batch))
+    if window:
+        trainer.run(WARMUP)
     start_wall, start_cpu = time.perf_counter(), time.process_time()
     trainer.run(steps)
     wall, cpu = time.perf_counter() - start_wall, time.process_time() - start_cpu
@@ -55,7 +65,7 @@ def run_safeplan(env_id: str, seeds: list[int], batch: int, steps: int, evaluate
     return row
 
 
-def run_sb3(env_id: str, seed: int, batch: int, steps: int) -> dict:
+def run_sb3(env_id: str, seed: int, batch: int, steps: int, flush_denormals: bool = False) -> dict:
     from stable_baselines3 import DDPG
     from stable_baselines3.common.evaluation import evaluate_policy
     from stable_baselines3.common.noise import NormalActionNoise
@@ -68,12 +78,14 @@ def run_sb3(env_id: str, seed: int, batch: int, steps: int) -> dict:
                  train_freq=1, gradient_steps=1, action_noise=noise,
                  policy_kwargs={"net_arch": [400, 300]}, seed=seed, device="cpu")  # fmt: skip
     start_wall, start_cpu = time.perf_counter(), time.process_time()
-    model.learn(total_timesteps=steps)
+    with flushed_denormals() if flush_denormals else contextlib.nullcontext():
+        model.learn(total_timesteps=steps)
     wall, cpu = time.perf_counter() - start_wall, time.process_time() - start_cpu
     mean, _ = evaluate_policy(model, gym.make(env_id), n_eval_episodes=EVAL_EPISODES)
     return {"impl": "sb3", "seed": seed, "batch": batch, "steps": steps,
             "env_steps_per_s": steps / wall, "cpu_s": cpu, "wall_s": wall,
-            "eval_return": float(mean), "torch_threads": torch.get_num_threads()}  # fmt: skip
+            "eval_return": float(mean), "torch_threads": torch.get_num_threads(),
+            "denormals_flushed": flush_denormals}  # fmt: skip
 
 
 def _shown(row: dict) -> dict:
@@ -86,9 +98,12 @@ def compare(env_id: str, steps: int, batches: list[int], throughput_steps: int) 
     rows = []
     for batch in batches:
         sb3 = [_shown(run_sb3(env_id, seed, batch, steps)) for seed in range(3)]
+        sb3_flushed = _shown(run_sb3(env_id, 0, batch, steps, flush_denormals=True))
         one = _shown(run_safeplan(env_id, [0], batch, steps, evaluate=False))
         three = _shown(run_safeplan(env_id, [0, 1, 2], batch, steps, evaluate=True))
-        ten = _shown(run_safeplan(env_id, list(range(10)), batch, throughput_steps, evaluate=False))
+        ten = _shown(
+            run_safeplan(env_id, list(range(10)), batch, throughput_steps, False, window=True)
+        )
         sb3_rate = float(np.mean([r["env_steps_per_s"] for r in sb3]))
         summary = {
             "env": env_id, "batch": batch, "steps": steps,
@@ -97,7 +112,10 @@ def compare(env_id: str, steps: int, batches: list[int], throughput_steps: int) 
             "safeplan_eval_return_mean": float(np.mean(three["eval_return_per_seed"])),
             "single_run_speedup_vs_sb3": one["env_steps_per_s"] / sb3_rate,
             "ten_seeds_speedup_vs_one_sb3_run": ten["env_steps_per_s"] / sb3_rate,
-            "runs": [*sb3, one, three, ten],
+            "sb3_flushed_env_steps_per_s": sb3_flushed["env_steps_per_s"],
+            "single_run_speedup_vs_sb3_flushed": one["env_steps_per_s"]
+            / sb3_flushed["env_steps_per_s"],
+            "runs": [*sb3, sb3_flushed, one, three, ten],
         }  # fmt: skip
         print(json.dumps({k: v for k, v in summary.items() if k != "runs"}), flush=True)
         rows.append(summary)

@@ -200,3 +200,24 @@ def test_one_worker_reports_the_tasks_still_to_run(monkeypatch, tmp_path):
         len(all_tasks) - len(pending)))  # fmt: skip
     assert ran == tasks
     assert reported == [1, 2, 3]  # done counts after each task, not "all done" at once
+
+
+def test_an_evaluation_of_other_policies_is_redone(micro_run, tmp_path):
+    out = tmp_path / "copy"
+    shutil.copytree(micro_run, out)
+    lines = []
+    reproduce(out, Protocol.quick(**MICRO), workers=1, gifs=False, log=lines.append)
+    assert "evaluation: 2/2 done already, 0 to run" in lines
+    # retrained policies (here: two seeds' files swapped) make the 2-AV evaluation stale
+    run = out / "runs" / "ddpg_cooperative_2av"
+    a, b = run / "seed_0" / "final.pt", run / "seed_1" / "final.pt"
+    a_bytes = a.read_bytes()
+    a.write_bytes(b.read_bytes())
+    b.write_bytes(a_bytes)
+    lines.clear()
+    reproduce(out, Protocol.quick(**MICRO), workers=1, gifs=False, log=lines.append)
+    assert "evaluation: 1/2 done already, 1 to run" in lines
+    redone = json.loads((out / "evaluation" / "2av.json").read_text())
+    before = json.loads((micro_run / "evaluation" / "2av.json").read_text())
+    seeds = [f"runs/ddpg_cooperative_2av/seed_{s}" for s in (0, 1)]
+    assert redone["policies"][seeds[0]] == before["policies"][seeds[1]]

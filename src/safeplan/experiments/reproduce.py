@@ -19,6 +19,7 @@ is deterministic, so the numbers do not depend on the backend or the worker coun
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import time
@@ -172,19 +173,45 @@ def _run_task_body(task: Task, root: Path) -> None:
         from safeplan.experiments.evaluate import evaluate
 
         target = root / "evaluation" / f"{task.name}.json"
-        if not target.is_file():
+        if not task_done(task, root):
             args = task.args
             policies = [str(root / p) if p.startswith("runs/") else p for p in args["policies"]]
             result = evaluate(policies, args["scenario"], args["episodes"], args["seed"],
                               **args["fields"])  # fmt: skip
             named = dict(zip(policies, args["policies"], strict=True))  # back to runs/...
             result["policies"] = {named[k]: metrics for k, metrics in result["policies"].items()}
+            result["policy_files"] = policy_digests(task, root)
             target.parent.mkdir(parents=True, exist_ok=True)
             tmp = target.with_suffix(".tmp")
             tmp.write_text(json.dumps(result, indent=2, default=float))
             tmp.replace(target)
     else:
         raise ConfigError(f"unknown task kind {task.kind!r}")
+
+
+def policy_digests(task: Task, out: Path) -> dict[str, str | None]:
+    """sha256 of every trained policy an evaluation task reads (None: not there yet)."""
+    digests = {}
+    for name in task.args["policies"]:
+        if name.startswith("runs/"):
+            file = out / name / "final.pt"
+            digests[name] = (
+                hashlib.sha256(file.read_bytes()).hexdigest() if file.is_file() else None
+            )
+    return digests
+
+
+def _evaluation_current(task: Task, out: Path) -> bool:
+    """An evaluation is done when its file exists and was made from the policies in the
+    run folders now; one made from other (e.g. earlier, retrained) policies is redone."""
+    path = out / "evaluation" / f"{task.name}.json"
+    if not path.is_file():
+        return False
+    try:
+        recorded = json.loads(path.read_text()).get("policy_files")
+    except (OSError, ValueError):
+        return False  # a torn or foreign file: evaluate again
+    return recorded == policy_digests(task, out)
 
 
 def task_done(task: Task, out: Path) -> bool:
@@ -195,7 +222,7 @@ def task_done(task: Task, out: Path) -> bool:
             (out / "runs" / task.name / f"seed_{s}" / "final.pt").is_file()
             for s in task.args["seeds"]
         )
-    return (out / "evaluation" / f"{task.name}.json").is_file()
+    return _evaluation_current(task, out)
 
 
 def task_progress(task: Task, out: Path) -> str | None:

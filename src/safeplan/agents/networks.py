@@ -107,16 +107,16 @@ class Actor(nn.Module):
         self.out = SeedLinear(generators, h2, act_dim, bound=FINAL_INIT)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        z = self.out(torch.relu(self.l2(torch.relu(self.l1(obs)))))
-        return self._squash(z)
+        return self.forward_cached(obs).out
 
     def _squash(self, z: torch.Tensor) -> torch.Tensor:
         if self.squash == "symmetric":
             return torch.tanh(z)
         return torch.cat([torch.tanh(z[..., :1]), torch.sigmoid(z[..., 1:])], dim=-1)
 
-    @torch.no_grad()
     def forward_cached(self, obs: torch.Tensor) -> _Pass:
+        """The forward pass with what ``backward`` needs (tracked by autograd unless
+        called under ``torch.no_grad``, as the DDPG update does)."""
         h1 = torch.relu(self.l1(obs))
         h2 = torch.relu(self.l2(h1))
         return _Pass(obs, h1, h2, self._squash(self.out(h2)))
@@ -158,18 +158,11 @@ class Critic(nn.Module):
         self.out = SeedLinear(stacked, h2, 1, bound=FINAL_INIT)
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        seeds, batch = obs.shape[0], obs.shape[1]
-        if self.n_q > 1:
-            obs = obs.repeat(self.n_q, 1, 1)
-            action = action.repeat(self.n_q, 1, 1)
-        h = torch.relu(self.l1(obs))
-        h = torch.relu(self.l2(torch.cat([h, action], dim=-1)))
-        return self.out(h).view(self.n_q, seeds, batch)
+        return self.forward_cached(obs, action)[0]
 
-    @torch.no_grad()
     def forward_cached(self, obs: torch.Tensor, action: torch.Tensor, twins: int | None = None):
         """Q of the first ``twins`` critics (all by default) as (twins, S, B), with the
-        pass kept for ``backward``."""
+        pass kept for ``backward`` (tracked by autograd unless under ``torch.no_grad``)."""
         twins = self.n_q if twins is None else twins
         seeds, batch = obs.shape[0], obs.shape[1]
         rows = twins * seeds

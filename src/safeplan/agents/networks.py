@@ -15,7 +15,7 @@ Hand-written backward passes. Besides ``forward`` (autograd), each network has
 ``backward`` (the gradients of a loss from the gradient at the output, written into
 each parameter's ``.grad``). The DDPG update uses these: they skip autograd's graph
 bookkeeping, and the actor's loss needs the critic's gradient with respect to the
-action only, not its weights, which autograd computes and drops (1.1-1.2x faster
+action only, not its weights, which autograd computes and drops (1.25-1.5x faster
 updates, benchmarks/update_step.py). ``tests/agents/test_networks.py`` checks
 every gradient against autograd.
 """

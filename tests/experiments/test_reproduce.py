@@ -12,7 +12,14 @@ import pytest
 
 from safeplan.errors import ConfigError
 from safeplan.experiments.report import blocks, bootstrap_ci, episodes_to_zero
-from safeplan.experiments.reproduce import Protocol, grid, reproduce, task_progress
+from safeplan.experiments.reproduce import (
+    Protocol,
+    Task,
+    grid,
+    reproduce,
+    task_progress,
+    work_units,
+)
 
 MICRO = dict(
     seeds=2, episodes=4, eval_episodes=6, envs_per_seed=1, ppo=False,
@@ -37,29 +44,30 @@ def test_every_output_is_written(micro_run):
                  "evaluation.md", "report.md", "episode_cooperative.gif",
                  "episode_competitive.gif"):  # fmt: skip
         assert (out / name).stat().st_size > 0, name
-    for mode in ("cooperative", "competitive"):
-        for n in (1, 2):
-            folder = out / "runs" / f"ddpg_{mode}_{n}av"
-            assert (folder / "done.json").is_file()
-            for seed in (0, 1):
-                assert (folder / f"seed_{seed}" / "final.pt").is_file()
-                assert any((folder / f"seed_{seed}" / "tb").iterdir())
+    # with one AV the modes coincide: one 1-AV group stands for both
+    trained = ["ddpg_cooperative_1av", "ddpg_cooperative_2av", "ddpg_competitive_2av"]
+    assert sorted(p.name for p in (out / "runs").iterdir()) == sorted(trained)
+    for name in trained:
+        folder = out / "runs" / name
+        assert (folder / "done.json").is_file()
+        for seed in (0, 1):
+            assert (folder / f"seed_{seed}" / "final.pt").is_file()
+            assert any((folder / f"seed_{seed}" / "tb").iterdir())
     claims = json.loads((out / "claims.json").read_text())
     keys = {c["claim"] for c in claims}
     assert {"competitive-collisions", "cooperative-reward", "zero-collisions-sooner",
             "scales:cooperative", "scales:competitive"} <= keys  # fmt: skip
-    assert sum(k.startswith("collisions-fall:") for k in keys) == 4
+    assert sum(k.startswith("collisions-fall:") for k in keys) == 3
     table = (out / "evaluation.md").read_text()
-    for name in ("DDPG cooperative, 2 AV (2 seeds)", "staged-braking", "idm-mobil", "no-op"):
+    for name in ("DDPG cooperative, 2 AV (2 seeds)", "DDPG cooperative = competitive, 1 AV",
+                 "staged-braking", "idm-mobil", "no-op"):  # fmt: skip
         assert name in table
     # every task's time is recorded and listed in the report
     timed = {p.stem for p in (out / "timings").glob("*.json")}
-    assert timed == {f"ddpg_{m}_{n}av" for m in ("cooperative", "competitive") for n in (1, 2)} | {
-        "1av",
-        "2av",
-    }
+    assert timed == set(trained) | {"1av", "2av"}
     report = (out / "report.md").read_text()
-    for line in ("DDPG competitive, 2 AV: ", "evaluation, 1 AV: "):
+    for line in ("DDPG competitive, 2 AV: ", "DDPG cooperative = competitive, 1 AV: ",
+                 "evaluation, 1 AV: ", "the modes coincide"):  # fmt: skip
         assert line in report
     assert "not recorded" not in report
 
@@ -73,7 +81,7 @@ def test_rerun_skips_finished_work_and_other_workers_give_the_same_numbers(
     shutil.copy(micro_run / "protocol.json", out / "protocol.json")
     lines = []
     reproduce(out, Protocol.quick(**MICRO), workers=2, gifs=False, log=lines.append)
-    assert "training: 4/4 done already, 0 to run" in lines
+    assert "training: 3/3 done already, 0 to run" in lines
     assert (out / "claims.json").read_text() == (micro_run / "claims.json").read_text()
     for n in (1, 2):
         ours = json.loads((out / "evaluation" / f"{n}av.json").read_text())
@@ -103,12 +111,13 @@ def test_another_protocol_in_the_same_folder_is_refused(micro_run):
         reproduce(micro_run, Protocol.quick(**{**MICRO, "episodes": 5}), workers=1, log=quiet)
 
 
-def test_status_tells_a_started_ppo_task_from_a_queued_one(tmp_path):
-    ppo = next(t for t in grid(Protocol.quick(seeds=2))[0] if t.kind == "long2018-ppo")
+def test_status_tells_a_started_ppo_seed_from_a_queued_one(tmp_path):
+    units = work_units(grid(Protocol.quick(seeds=2))[0])
+    ppo = next(t for t in units if t.kind == "long2018-ppo")
     assert task_progress(ppo, tmp_path) is None  # queued
     (tmp_path / "timings").mkdir()
-    (tmp_path / "timings" / f"{ppo.name}.started").touch()
-    assert task_progress(ppo, tmp_path) == f"{ppo.name} started"  # first seed running
+    (tmp_path / "timings" / f"{ppo.key}.started").touch()
+    assert task_progress(ppo, tmp_path) == f"{ppo.name} seed_0"  # running
 
 
 def test_grid_is_modes_by_avs_plus_ppo_and_evaluates_on_held_out_seeds():
@@ -117,9 +126,23 @@ def test_grid_is_modes_by_avs_plus_ppo_and_evaluates_on_held_out_seeds():
     assert names == ["ddpg_cooperative_1av", "ddpg_competitive_1av", "long2018-ppo_1av",
                      "ddpg_cooperative_2av", "ddpg_competitive_2av", "long2018-ppo_2av"]  # fmt: skip
     assert all(t.args["seeds"] == list(range(10)) and t.args["episodes"] == 500 for t in train)
+    # one AV: competitive reads the cooperative runs; every other configuration its own
+    assert [t.runs for t in train] == [names[0], names[0], *names[2:]]
     # training env copies are seeded 1000 * seed + copy: all below the held-out seeds
     assert all(e.args["seed"] > 1000 * 9 + 4 for e in evaluate)
-    assert len(evaluate[0].args["policies"]) == 3 * 10 + 5
+    assert len(evaluate[0].args["policies"]) == 2 * 10 + 5  # 1 AV: one DDPG group, PPO
+    assert len(evaluate[1].args["policies"]) == 3 * 10 + 5
+
+
+def test_work_units_run_the_longest_first_and_ppo_seed_by_seed():
+    units = work_units(grid(Protocol(seeds=3))[0])
+    assert [u.key for u in units] == [
+        "ddpg_cooperative_2av", "ddpg_competitive_2av", "ddpg_cooperative_1av",
+        *(f"long2018-ppo_2av.seed_{s}" for s in range(3)),
+        *(f"long2018-ppo_1av.seed_{s}" for s in range(3)),
+    ]  # fmt: skip
+    assert [u.args["seeds"] for u in units[3:]] == [[0], [1], [2]] * 2
+    assert all(isinstance(u, Task) and u.runs == u.name for u in units)
 
 
 def test_ray_backend_without_ray_says_how_to_install(tmp_path, monkeypatch):
@@ -183,7 +206,7 @@ def test_killing_the_runner_mid_grid_loses_and_recomputes_nothing_finished(tmp_p
     assert finished_runs and not (out / "claims.json").exists()
     again = subprocess.run(args, capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stderr
-    assert f"training: {len(finished_runs)}/4 done already" in again.stderr
+    assert f"training: {len(finished_runs)}/3 done already" in again.stderr
     for path, mtime in finished.items():
         if path.parent.parent in finished_runs:
             assert path.stat().st_mtime_ns == mtime, f"{path} was recomputed"
@@ -221,3 +244,22 @@ def test_an_evaluation_of_other_policies_is_redone(micro_run, tmp_path):
     before = json.loads((micro_run / "evaluation" / "2av.json").read_text())
     seeds = [f"runs/ddpg_cooperative_2av/seed_{s}" for s in (0, 1)]
     assert redone["policies"][seeds[0]] == before["policies"][seeds[1]]
+
+
+def test_one_av_trains_the_same_weights_in_every_mode(tmp_path):
+    """Why the grid trains the 1-AV group once: the modes coincide with one AV."""
+    import torch
+
+    from safeplan.agents.checkpoint import load_learner
+    from safeplan.experiments.train import TrainSpec, run_training
+
+    folders = {}
+    for mode in ("cooperative", "competitive"):
+        spec = TrainSpec(scenario="mixed", mode=mode, n_avs=1, episodes=3, seeds=(0,),
+                         envs_per_seed=2, fields={"n_cvs": 2}, ddpg=MICRO["ddpg"])  # fmt: skip
+        folders[mode] = run_training(tmp_path / mode, spec)[0]
+    ours, theirs = (load_learner(folders[m] / "final.pt") for m in ("cooperative", "competitive"))
+    for a, b in zip(ours.actor.parameters(), theirs.actor.parameters(), strict=True):
+        assert torch.equal(a, b)
+    rows = [(folders[m] / "progress.csv").read_text() for m in folders]
+    assert rows[0] == rows[1] and rows[0].count("\n") > 3

@@ -39,8 +39,8 @@ def read_progress(folder: Path) -> list[dict[str, float]]:
 
 
 def group_runs(out: Path, task) -> list[list[dict[str, float]]]:
-    """Each seed's progress rows of one training task."""
-    folder = out / "runs" / task.name
+    """Each seed's progress rows of one training configuration."""
+    folder = out / "runs" / task.runs
     return [read_progress(folder / f"seed_{s}") for s in task.args["seeds"]]
 
 
@@ -48,6 +48,29 @@ def label(task) -> str:
     if task.kind == "ddpg":
         return f"DDPG {task.args['mode']}, {task.args['n_avs']} AV"
     return f"long2018-ppo, {task.args['n_avs']} AV"
+
+
+def run_groups(train_tasks) -> list[tuple[Any, str]]:
+    """One (configuration, label) per runs folder: configurations that coincide (the
+    modes with one AV) share a line, a table row and a claim, labelled with them all."""
+    by_runs: dict[str, list] = {}
+    for task in train_tasks:
+        by_runs.setdefault(task.runs, []).append(task)
+    groups = []
+    for tasks in by_runs.values():
+        owner = next(t for t in tasks if t.runs == t.name)
+        if len(tasks) == 1:
+            groups.append((owner, label(owner)))
+        else:
+            modes = " = ".join(t.args["mode"] for t in tasks)
+            groups.append((owner, f"DDPG {modes}, {owner.args['n_avs']} AV"))
+    return groups
+
+
+def runs_folder(train_tasks, mode: str, n_avs: int) -> str:
+    """The runs folder of the DDPG configuration (mode, AVs)."""
+    return next(t.runs for t in train_tasks if t.kind == "ddpg"
+                and t.args["mode"] == mode and t.args["n_avs"] == n_avs)  # fmt: skip
 
 
 # -- statistics -------------------------------------------------------------------
@@ -131,22 +154,22 @@ def compute_claims(out: Path, protocol, train_tasks) -> list[dict[str, Any]]:
                    f"{comp_z.mean():.0f}; censored runs: cooperative {(coop_z >= budget).sum()}, "
                    f"competitive {(comp_z >= budget).sum()} of {len(coop_z)}",
         ))  # fmt: skip
-    for task in train_tasks:
+    for task, title in run_groups(train_tasks):
         runs = group_runs(out, task)
         first = np.array([blocks(r, block)[0] for r in runs], dtype=np.float64)
         last = np.array([blocks(r, block)[-1] for r in runs], dtype=np.float64)
         value = bootstrap_ci(lambda a, b: float(np.mean(a - b)), first, last)
         claims.append(_claim(
-            f"collisions-fall:{task.name}", f"Collisions fall as training goes on: {label(task)}",
+            f"collisions-fall:{task.name}", f"Collisions fall as training goes on: {title}",
             "falls (every configuration)", value, "fewer per block", holds=value[1] > 0,
             detail=f"AV collisions in the first vs the last {block}-episode block: "
                    f"{first.mean():.1f} -> {last.mean():.1f} (mean over seeds)",
         ))  # fmt: skip
-    claims.extend(_scaling_claims(out, protocol))
+    claims.extend(_scaling_claims(out, protocol, train_tasks))
     return claims
 
 
-def _scaling_claims(out: Path, protocol) -> list[dict[str, Any]]:
+def _scaling_claims(out: Path, protocol, train_tasks) -> list[dict[str, Any]]:
     """Held-out AV collision rate with 2 AVs against 1 AV, per mode: the scheme scales
     if adding an AV does not raise it (the interval of the increase reaches 0 or below)."""
     if not {1, 2} <= set(protocol.n_avs):
@@ -157,9 +180,9 @@ def _scaling_claims(out: Path, protocol) -> list[dict[str, Any]]:
         rates = {
             n: np.array(
                 [
-                    evaluation[n]["policies"][f"runs/ddpg_{mode}_{n}av/seed_{s}"]["collision_rate"][
-                        "value"
-                    ]
+                    evaluation[n]["policies"][f"runs/{runs_folder(train_tasks, mode, n)}/seed_{s}"][
+                        "collision_rate"
+                    ]["value"]
                     for s in range(protocol.seeds)
                 ]
             )
@@ -235,7 +258,7 @@ def _save(fig, ax, path: Path, xlabel: str, ylabel: str, title: str) -> Path:
 
 def figure5(out: Path, protocol, train_tasks) -> Path:
     fig, ax = _axes()
-    for task in train_tasks:
+    for task, title in run_groups(train_tasks):
         runs = group_runs(out, task)
         m = task.args["envs_per_seed"]
         horizon = min((r[-1]["env_step"] + 1) * m for r in runs)
@@ -249,7 +272,7 @@ def figure5(out: Path, protocol, train_tasks) -> Path:
             curves.append(np.interp(steps, x[k - 1 :], smooth))
         mean, low, high = _band(np.array(curves))
         style = "--" if task.kind != "ddpg" else "-"
-        ax.plot(steps, mean, style, label=label(task))
+        ax.plot(steps, mean, style, label=title)
         ax.fill_between(steps, low, high, alpha=0.2)
     return _save(fig, ax, out / "fig5_rewards.png", "training time step (env steps per seed)",
                  f"episode reward (moving mean of {protocol.block})",
@@ -259,12 +282,12 @@ def figure5(out: Path, protocol, train_tasks) -> Path:
 def figure6(out: Path, protocol, train_tasks) -> Path:
     fig, ax = _axes()
     block = protocol.block
-    for task in train_tasks:
+    for task, title in run_groups(train_tasks):
         per_block = np.array([blocks(rows, block) for rows in group_runs(out, task)], dtype=float)
         x = block * (np.arange(per_block.shape[1]) + 1)
         mean, low, high = _band(per_block)
         style = "--" if task.kind != "ddpg" else "-"
-        ax.plot(x, mean, style, marker="o", ms=3, label=label(task))
+        ax.plot(x, mean, style, marker="o", ms=3, label=title)
         ax.fill_between(x, low, high, alpha=0.2)
     return _save(fig, ax, out / "fig6_collisions.png", "training episode",
                  f"AV collisions per {block} episodes",
@@ -288,15 +311,15 @@ def evaluation_markdown(out: Path, protocol, train_tasks) -> str:
             "| policy | " + " | ".join(title for _, title, _ in COLUMNS) + " |",
             "|---|" + "---|" * len(COLUMNS),
         ]
-        for task in (t for t in train_tasks if t.args["n_avs"] == n):
-            seeds = [policies[f"runs/{task.name}/seed_{s}"] for s in task.args["seeds"]]
+        for task, title in (g for g in run_groups(train_tasks) if g[0].args["n_avs"] == n):
+            seeds = [policies[f"runs/{task.runs}/seed_{s}"] for s in task.args["seeds"]]
             cells = []
             for key, _, fmt in COLUMNS:
                 values = np.array([m[key]["value"] for m in seeds], dtype=np.float64)
                 values = values[np.isfinite(values)]
                 mean, low, high = mean_ci(values) if values.size else (math.nan,) * 3
                 cells.append(format_cell({"value": mean, "low": low, "high": high}, fmt))
-            lines.append(f"| {label(task)} ({len(seeds)} seeds) | " + " | ".join(cells) + " |")
+            lines.append(f"| {title} ({len(seeds)} seeds) | " + " | ".join(cells) + " |")
         for name, metrics in policies.items():
             if not name.startswith("runs/"):
                 cells = [format_cell(metrics[k], fmt) for k, _, fmt in COLUMNS]
@@ -306,14 +329,14 @@ def evaluation_markdown(out: Path, protocol, train_tasks) -> str:
 
 
 # -- GIFs and the report ------------------------------------------------------------
-def write_gifs(out: Path, protocol, log) -> list[Path]:
+def write_gifs(out: Path, protocol, train_tasks, log) -> list[Path]:
     from safeplan.experiments.render import episode_frames, write_animation
     from safeplan.experiments.reproduce import EVAL_SEED
 
     n = max(protocol.n_avs)
     paths = []
     for mode in protocol.modes:
-        policy = out / "runs" / f"ddpg_{mode}_{n}av" / "seed_0"
+        policy = out / "runs" / runs_folder(train_tasks, mode, n) / "seed_0"
         frames = episode_frames(protocol.scenario, str(policy), EVAL_SEED, **protocol.fields(n))
         paths += write_animation(frames, out / f"episode_{mode}.gif")
         log(f"wrote {paths[-1]}")
@@ -326,7 +349,7 @@ def write_report(out: Path, protocol, train_tasks, wall_s: float, gifs: bool, lo
     (out / "claims.md").write_text(claims_markdown(claims))
     (out / "evaluation.md").write_text(evaluation_markdown(out, protocol, train_tasks))
     figures = [figure5(out, protocol, train_tasks), figure6(out, protocol, train_tasks)]
-    gif_paths = write_gifs(out, protocol, log) if gifs else []
+    gif_paths = write_gifs(out, protocol, train_tasks, log) if gifs else []
     (out / "report.md").write_text(
         _report_text(out, protocol, train_tasks, claims, wall_s, gif_paths)
     )
@@ -336,20 +359,29 @@ def write_report(out: Path, protocol, train_tasks, wall_s: float, gifs: bool, lo
 
 
 def task_times(out: Path, train_tasks) -> tuple[list[str], float]:
-    """Report lines of each task's recorded time (``OUT/timings``; for DDPG runs from
-    before those records, the run's own ``done.json``), and their sum [s]."""
+    """Report lines of each training group's recorded time (``OUT/timings``, summed
+    over its units: ``NAME.json`` and ``NAME.PART.json``; for DDPG runs from before
+    those records, the run's own ``done.json``), then each evaluation's, and their
+    sum [s]."""
     lines, total = [], 0.0
-    names = {task.name: label(task) for task in train_tasks}
     recorded = {p.stem: p for p in sorted((out / "timings").glob("*.json"))}
-    for name in [*names, *sorted(set(recorded) - set(names))]:
-        source = recorded.get(name, out / "runs" / name / "done.json")
-        title = names.get(name, f"evaluation, {name.replace('av', ' AV')}")
-        if source.is_file():
-            seconds = float(json.loads(source.read_text())["wall_s"])
-            total += seconds
-            lines.append(f"  - {title}: {seconds:.0f} s")
-        else:
+
+    def add(title: str, sources: list[Path]) -> None:
+        nonlocal total
+        if not sources:
             lines.append(f"  - {title}: not recorded (run before timings were kept)")
+            return
+        seconds = sum(float(json.loads(p.read_text())["wall_s"]) for p in sources)
+        total += seconds
+        parts = f" ({len(sources)} units)" if len(sources) > 1 else ""
+        lines.append(f"  - {title}: {seconds:.0f} s{parts}")
+
+    for task, title in run_groups(train_tasks):
+        mine = sorted(k for k in recorded if k == task.name or k.startswith(task.name + "."))
+        done = out / "runs" / task.name / "done.json"
+        add(title, [recorded.pop(k) for k in mine] or ([done] if done.is_file() else []))
+    for name, path in sorted(recorded.items()):
+        add(f"evaluation, {name.replace('av', ' AV')}", [path])
     return lines, total
 
 
@@ -359,6 +391,13 @@ def _report_text(out, protocol, train_tasks, claims, wall_s, gif_paths) -> str:
     task_lines, total_s = task_times(out, train_tasks)
     held = sum(c["holds"] for c in claims)
     gif_lines = [f"- `{p.name}`: one held-out episode, seed 0's policy" for p in gif_paths]
+    shared = [title for _, title in run_groups(train_tasks) if " = " in title]
+    shared_lines = [
+        f"- {title}: with one AV the modes coincide (no other AV to share a reward with or "
+        "to beat), so this group was trained once and stands for each of them, in every "
+        "figure, table and claim; training it again per mode gives the same weights bit "
+        "for bit." for title in shared
+    ]  # fmt: skip
     return "\n".join(
         [
             "# safeplan reproduce: report",
@@ -382,6 +421,7 @@ def _report_text(out, protocol, train_tasks, claims, wall_s, gif_paths) -> str:
             "against the rule-based baselines on the same episodes.",
             *gif_lines,
             "- `runs/`: every run folder (config.json, progress.csv, tb/ TensorBoard logs, final.pt).",
+            *shared_lines,
             "",
             "## Time and machine",
             f"- this invocation: {wall_s:.0f} s wall (tasks finished earlier were skipped)",

@@ -8,6 +8,16 @@ trains its seeds at once (seed-batched), so the grid is a handful of tasks. Afte
 training every final policy, and the rule-based baselines, run on the same held-out
 episodes (seeds ``EVAL_SEED + e``; training envs use seeds below it).
 
+Two things keep the grid short without changing a number:
+
+- With one AV the modes coincide (``envs.reward``: no other AV to share with or to
+  beat), so the 1-AV group of the first mode is trained once and the other modes'
+  1-AV groups read its runs (``Task.runs``); training both would give the same
+  weights bit for bit (tested).
+- PPO has no seed batching, so each PPO seed is its own unit of work
+  (``work_units``), and the units run longest first: the pool's two workers finish
+  together instead of one waiting on a queue of PPO seeds.
+
 Outputs in ``OUT`` (see ``write_report``): ``runs/`` (every run folder),
 ``evaluation/*.json``, ``fig5_rewards.png``, ``fig6_collisions.png``,
 ``claims.{md,json}``, ``evaluation.md``, ``episode_*.gif``, ``report.md``.
@@ -76,15 +86,29 @@ class Protocol:
 
 @dataclass(frozen=True)
 class Task:
-    """One unit of work: plain data, so it travels to a process or a Ray worker."""
+    """A configuration of the grid, or one unit of work of it: plain data, so it
+    travels to a process or a Ray worker."""
 
     kind: str  # "ddpg", "long2018-ppo" or "evaluate"
     name: str  # folder or file name under OUT
     args: dict[str, Any]
+    part: str = ""  # a unit's part of its configuration ("seed_3"), "" for the whole
+
+    @property
+    def runs(self) -> str:
+        """The folder under ``OUT/runs`` holding this configuration's runs: its own,
+        or (``args["runs_of"]``) the one of a configuration it coincides with."""
+        return self.args.get("runs_of", self.name)
+
+    @property
+    def key(self) -> str:
+        """The unit's name, unique in the grid (its time and status files)."""
+        return f"{self.name}.{self.part}" if self.part else self.name
 
 
 def grid(protocol: Protocol) -> tuple[list[Task], list[Task]]:
-    """(training tasks, evaluation tasks)."""
+    """(training configurations, evaluation tasks). ``work_units`` splits the first
+    into what runs."""
     seeds = list(range(protocol.seeds))
     train: list[Task] = []
     for n in protocol.n_avs:
@@ -95,6 +119,8 @@ def grid(protocol: Protocol) -> tuple[list[Task], list[Task]]:
                 "envs_per_seed": protocol.envs_per_seed, "sharing": "shared",
                 "fields": {"n_cvs": protocol.n_cvs}, "ddpg": dict(protocol.ddpg),
             }  # fmt: skip
+            if n == 1 and mode != protocol.modes[0]:  # one AV: the modes coincide
+                spec["runs_of"] = f"ddpg_{protocol.modes[0]}_1av"
             train.append(Task("ddpg", f"ddpg_{mode}_{n}av", spec))
         if protocol.ppo:
             train.append(Task("long2018-ppo", f"long2018-ppo_{n}av", {
@@ -111,9 +137,14 @@ def grid(protocol: Protocol) -> tuple[list[Task], list[Task]]:
                 "episodes": protocol.eval_episodes,
                 "seed": EVAL_SEED,
                 "fields": protocol.fields(n),
-                "policies": [
-                    f"runs/{t.name}/seed_{s}" for t in train if t.args["n_avs"] == n for s in seeds
-                ]
+                "policies": list(
+                    dict.fromkeys(  # a shared runs folder once
+                        f"runs/{t.runs}/seed_{s}"
+                        for t in train
+                        if t.args["n_avs"] == n
+                        for s in seeds
+                    )
+                )
                 + list(BASELINES),
             },
         )
@@ -122,20 +153,36 @@ def grid(protocol: Protocol) -> tuple[list[Task], list[Task]]:
     return train, evaluate
 
 
+def work_units(configurations: list[Task]) -> list[Task]:
+    """What runs for the training configurations, longest first (the DDPG groups,
+    then the PPO seeds; more AVs first within each): a configuration reading another's
+    runs runs nothing, a PPO configuration runs one unit per seed."""
+    units = []
+    for task in configurations:
+        if task.runs != task.name:
+            continue
+        if task.kind == "long2018-ppo":
+            units += [Task(task.kind, task.name, {**task.args, "seeds": [s]}, f"seed_{s}")
+                      for s in task.args["seeds"]]  # fmt: skip
+        else:
+            units.append(task)
+    return sorted(units, key=lambda t: (t.kind != "ddpg", -t.args["n_avs"]))
+
+
 # -- running one task -------------------------------------------------------------
 def run_task(task: Task, out: str) -> str:
-    """Run (or resume, or skip when finished) one task; returns its name. The time it
-    took is added to ``OUT/timings/<task>.json`` (summed over resumed invocations)."""
+    """Run (or resume, or skip when finished) one task; returns its key. The time it
+    took is added to ``OUT/timings/<key>.json`` (summed over resumed invocations)."""
     root = Path(out)
     if task_done(task, root):
-        return task.name
+        return task.key
     start = time.perf_counter()
-    started = root / "timings" / f"{task.name}.started"  # for the status line
+    started = root / "timings" / f"{task.key}.started"  # for the status line
     started.parent.mkdir(parents=True, exist_ok=True)
     started.touch()
     _run_task_body(task, root)
-    add_task_time(root, task.name, time.perf_counter() - start)
-    return task.name
+    add_task_time(root, task.key, time.perf_counter() - start)
+    return task.key
 
 
 def add_task_time(root: Path, name: str, seconds: float) -> None:
@@ -164,7 +211,7 @@ def _run_task_body(task: Task, root: Path) -> None:
 
         args = task.args
         folder = root / "runs" / task.name
-        for seed in args["seeds"]:  # one seed at a time: a finished seed is kept
+        for seed in args["seeds"]:  # one seed at a time (a unit has one): a finished seed is kept
             if not (folder / f"seed_{seed}" / "final.pt").is_file():
                 run_long2018_training(folder, args["scenario"], args["mode"], args["n_avs"],
                                       args["episodes"], [seed], args["envs_per_seed"],
@@ -216,20 +263,23 @@ def _evaluation_current(task: Task, out: Path) -> bool:
 
 def task_done(task: Task, out: Path) -> bool:
     if task.kind == "ddpg":
-        return (out / "runs" / task.name / "done.json").is_file()
+        return (out / "runs" / task.runs / "done.json").is_file()
     if task.kind == "long2018-ppo":
         return all(
-            (out / "runs" / task.name / f"seed_{s}" / "final.pt").is_file()
+            (out / "runs" / task.runs / f"seed_{s}" / "final.pt").is_file()
             for s in task.args["seeds"]
         )
     return _evaluation_current(task, out)
 
 
 def task_progress(task: Task, out: Path) -> str | None:
-    """``name ep K/N`` (the slowest seed's finished episodes; PPO: finished seeds),
-    or None while the task has not started."""
+    """``name ep K/N`` (the slowest seed's finished episodes), ``name seed_K`` for a
+    running PPO unit, or None while the task has not started."""
     if task.kind == "evaluate":
         return task.name
+    started = (out / "timings" / f"{task.key}.started").is_file()
+    if task.kind == "long2018-ppo" and task.part:  # a seed's progress is written at its end
+        return f"{task.name} {task.part}" if started else None
     folder = out / "runs" / task.name
     counts = []
     for seed in task.args["seeds"]:
@@ -237,7 +287,6 @@ def task_progress(task: Task, out: Path) -> str | None:
         if csv_path.is_file():
             counts.append(max(csv_path.read_text().count("\n") - 1, 0))
     if not counts:
-        started = (out / "timings" / f"{task.name}.started").is_file()
         return f"{task.name} started" if started else None
     if task.kind == "long2018-ppo":  # seeds in turn, each written when finished
         return f"{task.name} seeds done {len(counts)}/{len(task.args['seeds'])}"
@@ -303,7 +352,7 @@ def reproduce(
     _check_protocol_file(out, protocol)
     train_tasks, eval_tasks = grid(protocol)
     started = time.perf_counter()
-    for stage, tasks in (("training", train_tasks), ("evaluation", eval_tasks)):
+    for stage, tasks in (("training", work_units(train_tasks)), ("evaluation", eval_tasks)):
         todo = [t for t in tasks if not task_done(t, out)]
         log(f"{stage}: {len(tasks) - len(todo)}/{len(tasks)} done already, {len(todo)} to run")
         if not todo:

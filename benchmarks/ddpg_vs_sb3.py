@@ -10,7 +10,10 @@ one thread per process, seeds batched on it).
 Rows: SB3 one seed at a time; SB3 seed 0 again with denormals flushed to zero (as
 safeplan's updates run, ``safeplan.agents.cpu``; SB3 does not do it, so this row shows
 how much of the gap is that one setting); safeplan one seed; safeplan 3 seeds at once
-(the returns compared); safeplan 10 seeds at once (throughput over a shorter window).
+(the returns compared); safeplan 10 seeds at once (throughput over a shorter window),
+on 1 thread and on 2 (both cores). Beside them, the ceiling the matmuls alone put on
+10 seeds: the update's multiply-adds at the speed of this machine's batched matmul of
+that shape, 1 and 2 threads; no update can be faster than it.
 
     python benchmarks/ddpg_vs_sb3.py                  # -> benchmarks/results/ddpg_vs_sb3.json
     python benchmarks/ddpg_vs_sb3.py --steps 5000     # a shorter check
@@ -47,18 +50,22 @@ def safeplan_config(batch: int):
 
 
 def run_safeplan(
-    env_id: str, seeds: list[int], batch: int, steps: int, evaluate: bool, window: bool = False
-) -> dict:
+    env_id: str, seeds: list[int], batch: int, steps: int, evaluate: bool, window: bool = False,
+    threads: int = 1,
+) -> dict:  # fmt: skip
     """``window``: time ``steps`` steps after the warm-up (a throughput window that
     would otherwise count the update-free warm-up steps)."""
     trainer = GymTrainer(env_id, seeds, safeplan_config(batch))
+    torch.set_num_threads(threads)  # after the trainer, which sets its one thread
     if window:
         trainer.run(WARMUP)
     start_wall, start_cpu = time.perf_counter(), time.process_time()
     trainer.run(steps)
     wall, cpu = time.perf_counter() - start_wall, time.process_time() - start_cpu
+    torch.set_num_threads(1)
     row = {"impl": "safeplan", "seeds_at_once": len(seeds), "batch": batch, "steps": steps,
-           "env_steps_per_s": steps * len(seeds) / wall, "cpu_s": cpu, "wall_s": wall}  # fmt: skip
+           "env_steps_per_s": steps * len(seeds) / wall, "cpu_s": cpu, "wall_s": wall,
+           "torch_threads": threads}  # fmt: skip
     if evaluate:
         returns = trainer.evaluate(EVAL_EPISODES).mean(axis=1)
         row["eval_return_per_seed"] = returns.tolist()
@@ -88,6 +95,38 @@ def run_sb3(env_id: str, seed: int, batch: int, steps: int, flush_denormals: boo
             "denormals_flushed": flush_denormals}  # fmt: skip
 
 
+def update_macs_per_sample(obs_dim: int, act_dim: int) -> int:
+    """Multiply-adds of one DDPG update per batch sample, 400/300 networks: target actor
+    and critic forward; critic forward and backward (weights and inputs, ~2 passes);
+    actor forward, critic forward on its action and backward to the action (~2 passes),
+    actor backward (~2 passes): 4 actor and 6 critic passes in all."""
+    actor = obs_dim * 400 + 400 * 300 + 300 * act_dim
+    critic = obs_dim * 400 + (400 + act_dim) * 300 + 300
+    return 4 * actor + 6 * critic
+
+
+def matmul_ceiling(env_id: str, seeds: int, batch: int, threads: int, sb3_rate: float) -> dict:
+    """Env steps/s that 10 seeds could reach (one update per env step) if the update
+    were nothing but its multiply-adds at the measured batched-matmul speed."""
+    env = gym.make(env_id)
+    obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
+    torch.set_num_threads(threads)
+    x, w = torch.randn(seeds, batch, 400), torch.randn(seeds, 400, 300)
+    for _ in range(20):
+        torch.bmm(x, w)
+    n, start = 300, time.perf_counter()
+    for _ in range(n):
+        torch.bmm(x, w)
+    per_matmul_s = (time.perf_counter() - start) / n
+    torch.set_num_threads(1)
+    gflops = 2 * seeds * batch * 400 * 300 / per_matmul_s / 1e9
+    update_s = 2 * seeds * batch * update_macs_per_sample(obs_dim, act_dim) / (gflops * 1e9)
+    ceiling = seeds / update_s
+    return {"impl": "matmul ceiling", "seeds_at_once": seeds, "batch": batch,
+            "threads": threads, "matmul_gflops": gflops, "update_floor_ms": update_s * 1e3,
+            "ceiling_env_steps_per_s": ceiling, "ceiling_speedup_vs_sb3": ceiling / sb3_rate}  # fmt: skip
+
+
 def _shown(row: dict) -> dict:
     """Print a run's row as soon as it is done (a long benchmark shows its progress)."""
     print(json.dumps(row), flush=True)
@@ -104,7 +143,11 @@ def compare(env_id: str, steps: int, batches: list[int], throughput_steps: int) 
         ten = _shown(
             run_safeplan(env_id, list(range(10)), batch, throughput_steps, False, window=True)
         )
+        ten_two = _shown(  # both cores on the 10 seeds
+            run_safeplan(env_id, list(range(10)), batch, throughput_steps, False, True, threads=2)
+        )
         sb3_rate = float(np.mean([r["env_steps_per_s"] for r in sb3]))
+        ceilings = [_shown(matmul_ceiling(env_id, 10, batch, t, sb3_rate)) for t in (1, 2)]
         summary = {
             "env": env_id, "batch": batch, "steps": steps,
             "sb3_env_steps_per_s": sb3_rate,
@@ -112,10 +155,14 @@ def compare(env_id: str, steps: int, batches: list[int], throughput_steps: int) 
             "safeplan_eval_return_mean": float(np.mean(three["eval_return_per_seed"])),
             "single_run_speedup_vs_sb3": one["env_steps_per_s"] / sb3_rate,
             "ten_seeds_speedup_vs_one_sb3_run": ten["env_steps_per_s"] / sb3_rate,
+            "ten_seeds_two_threads_speedup_vs_one_sb3_run": ten_two["env_steps_per_s"] / sb3_rate,
+            "ten_seeds_matmul_ceiling_speedup_1_2_threads": [
+                c["ceiling_speedup_vs_sb3"] for c in ceilings
+            ],
             "sb3_flushed_env_steps_per_s": sb3_flushed["env_steps_per_s"],
             "single_run_speedup_vs_sb3_flushed": one["env_steps_per_s"]
             / sb3_flushed["env_steps_per_s"],
-            "runs": [*sb3, sb3_flushed, one, three, ten],
+            "runs": [*sb3, sb3_flushed, one, three, ten, ten_two, *ceilings],
         }  # fmt: skip
         print(json.dumps({k: v for k, v in summary.items() if k != "runs"}), flush=True)
         rows.append(summary)

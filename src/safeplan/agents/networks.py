@@ -82,8 +82,10 @@ class _Pass:
 
 
 def _relu_backward(d: torch.Tensor, activation: torch.Tensor) -> torch.Tensor:
-    """ReLU's gradient, read from its output (as autograd: zero where the input <= 0)."""
-    return d * (activation > 0)
+    """ReLU's gradient, read from its output (as autograd: zero where the input <= 0).
+    autograd's own kernel: one pass, where ``d * (activation > 0)`` made a mask and
+    cast it (10% of a 10-seed update; benchmarks/update_step.py)."""
+    return torch.ops.aten.threshold_backward(d, activation, 0.0)
 
 
 class Actor(nn.Module):

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from collections.abc import Sequence
 
@@ -39,7 +40,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from safeplan.experiments.simulate import format_table, run_episodes, summary_row
     from safeplan.sim import SCENARIO_NAMES
 
-    fields = dict(parse_field(item) for item in args.set)
+    fields = scenario_fields(args.set, ("scenario", "episodes", "seed", "behaviour"))
     scenarios = SCENARIO_NAMES if args.scenario == ["all"] else args.scenario
     rows = []
     for scenario in scenarios:
@@ -79,51 +80,103 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
     return 0
 
 
+# ``safeplan train``'s options and defaults; the parser's defaults are None so that
+# what the user gave can be told from what was defaulted (and refused where it would
+# be ignored).
+TRAIN_DEFAULTS = {
+    "algo": "ddpg", "scenario": "sudden-slowdown", "mode": "cooperative", "n_avs": 1,
+    "episodes": 500, "seed": 0, "seeds": None, "preset": "default", "envs_per_seed": 4,
+    "sharing": "shared", "share_every": 10, "out": "runs/ddpg", "checkpoint_every": 50,
+}  # fmt: skip
+DDPG_ONLY = ("resume", "td3", "ddpg", "sharing", "preset", "share_every", "checkpoint_every",
+             "progress")  # fmt: skip
+
+
+def _option(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def parse_fields(items: list[str], option: str = "--set") -> dict[str, object]:
+    """``--set`` / ``--ddpg`` items as a dict; a field given twice is refused."""
+    fields: dict[str, object] = {}
+    for item in items:
+        key, value = parse_field(item)
+        if key in fields:
+            raise ConfigError(f"{option} {key}: given twice ({fields[key]!r} and {value!r})")
+        fields[key] = value
+    return fields
+
+
+def scenario_fields(items: list[str], own: tuple[str, ...]) -> dict[str, object]:
+    """``--set`` items as scenario fields; ``own`` names the command's options, which a
+    field may not shadow (``--set seed=3`` is refused: give ``--seed 3``)."""
+    fields = parse_fields(items)
+    for key in fields.keys() & set(own):
+        raise ConfigError(f"--set {key}: give it as {_option(key)}")
+    return fields
+
+
+def _given_train_options(args: argparse.Namespace) -> set[str]:
+    given = {k for k in TRAIN_DEFAULTS if getattr(args, k) is not None}
+    given |= {k for k in ("td3", "ddpg", "set") if getattr(args, k)}
+    return given | ({"progress"} if args.progress is not None else set())
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     import sys
     from pathlib import Path
 
     from safeplan.experiments.train import TrainSpec, parse_seeds, run_training
 
+    given = _given_train_options(args)
+    opts = argparse.Namespace(**{**vars(args), **{
+        k: default for k, default in TRAIN_DEFAULTS.items() if getattr(args, k) is None
+    }})  # fmt: skip
+    if {"seed", "seeds"} <= given:
+        raise ConfigError("--seed and --seeds: give one of them")
+    if opts.algo == "long2018-ppo":
+        return _train_long2018(opts, given)
+    if opts.algo != "ddpg":
+        raise ConfigError(f"--algo: must be ddpg or long2018-ppo, got {opts.algo!r}")
     progress = sys.stderr.isatty() if args.progress is None else args.progress
-    if args.algo == "long2018-ppo":
-        return _train_long2018(args)
-    if args.algo != "ddpg":
-        raise ConfigError(f"--algo: must be ddpg or long2018-ppo, got {args.algo!r}")
     if args.resume is not None:
+        ignored = sorted(given - {"resume", "progress"})
+        if ignored:
+            raise ConfigError(
+                f"--resume continues the run as its train.json says; drop {', '.join(map(_option, ignored))}"
+            )
         folders = run_training(Path(args.resume), TrainSpec(), progress=progress, resume=True)
     else:
         spec = TrainSpec(
-            scenario=args.scenario, mode=args.mode, n_avs=args.n_avs, episodes=args.episodes,
-            seeds=tuple(parse_seeds(args.seeds if args.seeds is not None else str(args.seed))),
-            preset=args.preset, td3=args.td3, envs_per_seed=args.envs_per_seed,
-            sharing=args.sharing, share_every_steps=args.share_every,
-            checkpoint_every=args.checkpoint_every,
-            fields=dict(parse_field(item) for item in args.set),
-            ddpg=dict(parse_field(item) for item in args.ddpg),
+            scenario=opts.scenario, mode=opts.mode, n_avs=opts.n_avs, episodes=opts.episodes,
+            seeds=tuple(parse_seeds(opts.seeds if opts.seeds is not None else str(opts.seed))),
+            preset=opts.preset, td3=opts.td3, envs_per_seed=opts.envs_per_seed,
+            sharing=opts.sharing, share_every_steps=opts.share_every,
+            checkpoint_every=opts.checkpoint_every, fields=parse_fields(opts.set),
+            ddpg=parse_fields(opts.ddpg, "--ddpg"),
         )  # fmt: skip
-        folders = run_training(Path(args.out), spec, progress=progress)
+        folders = run_training(Path(opts.out), spec, progress=progress)
     for folder in folders:
         print(f"wrote {folder}/ (config.json, progress.csv, tb/, final.pt)")
     return 0
 
 
-def _train_long2018(args: argparse.Namespace) -> int:
+def _train_long2018(opts: argparse.Namespace, given: set[str]) -> int:
     """The PPO baseline: seeds in turn, no checkpoints (its runs are short)."""
     from pathlib import Path
 
-    from safeplan.experiments.train import parse_seeds
+    from safeplan.experiments.train import OWN_OPTIONS, parse_seeds
     from safeplan.experiments.train_ppo import run_long2018_training
 
-    ddpg_only = {"--resume": args.resume is not None, "--td3": args.td3, "--ddpg": bool(args.ddpg),
-                 "--sharing": args.sharing != "shared", "--preset": args.preset != "default"}  # fmt: skip
-    given = [name for name, used in ddpg_only.items() if used]
-    if given:
-        raise ConfigError(f"--algo long2018-ppo: {', '.join(given)} apply to ddpg only")
-    seeds = parse_seeds(args.seeds if args.seeds is not None else str(args.seed))
-    fields = dict(parse_field(item) for item in args.set)
-    folders = run_long2018_training(Path(args.out), args.scenario, args.mode, args.n_avs,
-                                    args.episodes, seeds, args.envs_per_seed, **fields)  # fmt: skip
+    refused = [_option(name) for name in DDPG_ONLY if name in given]
+    if refused:
+        raise ConfigError(f"--algo long2018-ppo: {', '.join(refused)} apply to ddpg only")
+    seeds = parse_seeds(opts.seeds if opts.seeds is not None else str(opts.seed))
+    fields = parse_fields(opts.set)
+    for key in fields.keys() & OWN_OPTIONS.keys():
+        raise ConfigError(f"--set {key}: give it as {OWN_OPTIONS[key]}")
+    folders = run_long2018_training(Path(opts.out), opts.scenario, opts.mode, opts.n_avs,
+                                    opts.episodes, seeds, opts.envs_per_seed, **fields)  # fmt: skip
     for folder in folders:
         print(f"wrote {folder}/ (config.json, progress.csv, final.pt)")
     return 0
@@ -145,7 +198,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     }  # fmt: skip
     overrides["preset"] = args.preset
     overrides["ppo"] = not args.no_ppo
-    overrides["ddpg"] = dict(parse_field(item) for item in args.ddpg)
+    overrides["ddpg"] = parse_fields(args.ddpg, "--ddpg")
     protocol = Protocol.quick(**overrides) if args.quick else Protocol(**overrides)
     log = lambda text: print(text, file=sys.stderr, flush=True)  # noqa: E731
     result = reproduce(Path(args.out), protocol, args.workers, args.backend, args.address,
@@ -162,16 +215,30 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from safeplan.experiments.evaluate import evaluate, format_markdown, format_text
     from safeplan.sim import SCENARIO_NAMES
 
-    fields = dict(parse_field(item) for item in args.set)
+    fields = scenario_fields(args.set, ("scenario", "episodes", "seed", "policies", "policy"))
     scenarios = SCENARIO_NAMES if args.scenario == ["all"] else args.scenario
     results = [evaluate(args.policy, s, args.episodes, args.seed, **fields) for s in scenarios]
     if args.json:
-        print(json.dumps(results if len(results) > 1 else results[0], indent=2, default=float))
+        out = results if len(results) > 1 else results[0]
+        print(json.dumps(strict_json(out), indent=2, allow_nan=False))
     elif args.markdown:
         print("\n\n".join(format_markdown(r) for r in results))
     else:
         print("\n\n".join(format_text(r) for r in results))
     return 0
+
+
+def strict_json(value):
+    """``value`` with NaN and infinities as null (JSON has no such numbers) and NumPy
+    scalars as Python ones."""
+    if isinstance(value, dict):
+        return {k: strict_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [strict_json(v) for v in value]
+    number = value.item() if hasattr(value, "item") else value  # NumPy scalars
+    if isinstance(number, float) and not math.isfinite(number):
+        return None
+    return number
 
 
 def cmd_render(args: argparse.Namespace) -> int:
@@ -183,7 +250,7 @@ def cmd_render(args: argparse.Namespace) -> int:
     if Path(args.out).suffix.lower() not in (".gif", ".mp4"):
         raise ConfigError(f"--out: give a .gif or .mp4 file name, got {Path(args.out).name!r}")
     make_policy(args.policy)  # an unknown name fails before any work
-    fields = dict(parse_field(item) for item in args.set)
+    fields = scenario_fields(args.set, ("scenario", "policy", "seed"))
     frames = episode_frames(args.scenario, args.policy, args.seed, **fields)
     for path in write_animation(frames, Path(args.out)):
         print(f"wrote {path} ({len(frames)} frames, {(len(frames) - 1) * 0.1:.1f} s of driving)")
@@ -235,39 +302,40 @@ def build_parser() -> argparse.ArgumentParser:
         description="Seed-batched DDPG training; writes OUT/seed_K/{config.json,progress.csv,final.pt}.",
     )
     tr.add_argument(
-        "--algo", default="ddpg",
-        help="ddpg (the paper's method; --td3 for TD3) or long2018-ppo (Long et al. 2018: one "
-        "shared PPO policy, two-stage training; the baseline)",
+        "--algo", default=None,
+        help="ddpg (the paper's method; --td3 for TD3; the default) or long2018-ppo (Long et "
+        "al. 2018: one shared PPO policy, two-stage training; the baseline)",
     )  # fmt: skip
-    tr.add_argument("--scenario", default="sudden-slowdown", help="scenario name")
-    tr.add_argument("--mode", default="cooperative", help="cooperative, competitive or selfish")
-    tr.add_argument("--n-avs", type=int, default=1, help="AVs per env copy (see --sharing)")
-    tr.add_argument("--episodes", type=int, default=500, help="training episodes per seed")
-    tr.add_argument("--seed", type=int, default=0, help="one seed")
-    tr.add_argument("--seeds", default=None, help="several seeds trained at once: A-B or A,B,C")
-    tr.add_argument("--preset", default="default", help="default or paper")
+    tr.add_argument("--scenario", help="scenario name (default: sudden-slowdown)")
+    tr.add_argument("--mode", help="cooperative (default), competitive or selfish")
+    tr.add_argument("--n-avs", type=int, help="AVs per env copy (default: 1; see --sharing)")
+    tr.add_argument("--episodes", type=int, help="training episodes per seed (default: 500)")
+    tr.add_argument("--seed", type=int, help="one seed in [0, 99] (default: 0)")
+    tr.add_argument("--seeds", help="several seeds trained at once: A-B or A,B,C")
+    tr.add_argument("--preset", help="default (the default) or paper")
     tr.add_argument(
         "--td3", action="store_true", help="TD3: twin critics, delayed actor, smoothing"
     )
     add_ddpg_overrides(tr)
-    tr.add_argument("--envs-per-seed", type=int, default=4, help="env copies per seed")
+    tr.add_argument("--envs-per-seed", type=int, help="env copies per seed (default: 4)")
     tr.add_argument(
-        "--sharing", default="shared",
-        help="how several AVs learn: shared (one actor and critic), leader-follower (the "
+        "--sharing",
+        help="how several AVs learn: shared (one actor and critic; the default), leader-follower (the "
         "paper: the front AV learns and sends its actor to followers in V2V range every "
         "--share-every steps), independent (one learner per AV)",
     )  # fmt: skip
     tr.add_argument(
-        "--share-every", type=int, default=10, help="leader-follower: steps between broadcasts"
+        "--share-every", type=int, help="leader-follower: steps between broadcasts (default: 10)"
     )
-    tr.add_argument("--out", default="runs/ddpg", help="output folder")
+    tr.add_argument("--out", help="output folder (default: runs/ddpg)")
     tr.add_argument(
-        "--checkpoint-every", type=int, default=50,
-        help="episodes (of the slowest seed) between checkpoints for --resume",
+        "--checkpoint-every", type=int,
+        help="episodes (of the slowest seed) between checkpoints for --resume (default: 50)",
     )  # fmt: skip
     tr.add_argument(
         "--resume", metavar="OUT", default=None,
-        help="continue the interrupted run in OUT from its last checkpoint (other options ignored)",
+        help="continue the interrupted run in OUT from its last checkpoint, as its train.json "
+        "says (give no other training option)",
     )  # fmt: skip
     bar = tr.add_mutually_exclusive_group()
     bar.add_argument("--progress", dest="progress", action="store_true", default=None,
@@ -301,18 +369,23 @@ def build_parser() -> argparse.ArgumentParser:
         "evaluate",
         help="the safety evaluation table of policies on the same episodes",
         description="Run policies on the same scenario episodes and print safety metrics "
-        "with 95%% confidence intervals.",
+        "with 95% confidence intervals.",
     )
     ev.add_argument(
         "--policy", action="append", required=True, metavar="NAME",
-        help="policy name (repeatable): no-op, constant, staged-braking, staged-braking-ttc, "
-        "idm-mobil, rss-shield, rss-shield:NAME",
+        help="policy (repeatable): no-op, constant, staged-braking, staged-braking-ttc, "
+        "idm-mobil, rss-shield, rss-shield:NAME, or a trained run: a run folder (OUT/seed_K) "
+        "or a checkpoint file (.pt)",
     )  # fmt: skip
     ev.add_argument(
         "--scenario", nargs="+", default=["sudden-slowdown"], help="scenario names or all"
     )
     ev.add_argument("--episodes", type=int, default=200, help="episodes per scenario and policy")
-    ev.add_argument("--seed", type=int, default=10_000, help="episode e uses seed SEED + e")
+    ev.add_argument(
+        "--seed", type=int, default=100_000,
+        help="episode e uses seed SEED + e (default 100000: the held-out episodes, above every "
+        "training episode's seed)",
+    )  # fmt: skip
     add_field_overrides(ev)
     fmt = ev.add_mutually_exclusive_group()
     fmt.add_argument("--json", action="store_true", help="print JSON")

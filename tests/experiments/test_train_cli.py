@@ -102,7 +102,7 @@ def test_tensorboard_has_sb3_names_and_safety_scalars(tmp_path):
 
     out = tmp_path / "tb"
     done = run("train", "--episodes", "3", "--envs-per-seed", "1", "--out", str(out),
-               "--set", "n_cvs=1", *TINY_DDPG, "--ddpg", "warmup_steps=5")  # fmt: skip
+               "--set", "n_cvs=1", *TINY_DDPG[:4], "--ddpg", "warmup_steps=5")  # fmt: skip
     assert done.returncode == 0, done.stderr
     events = EventAccumulator(str(out / "seed_0" / "tb"))
     events.Reload()

@@ -105,7 +105,7 @@ def load_learner_with_layout(path: str | Path) -> tuple[SeedBatchedDDPG, str]:
         layout = meta["layout"]
         if layout not in LAYOUTS:
             raise ValueError(layout)
-    except (KeyError, TypeError, ValueError, RuntimeError) as err:
+    except (KeyError, TypeError, ValueError, RuntimeError, AttributeError, ConfigError) as err:
         raise CheckpointError(
             f"checkpoint {path}: damaged contents ({type(err).__name__})"
         ) from None

@@ -15,6 +15,7 @@ noise), only in one process and one optimizer step.
 from __future__ import annotations
 
 import copy
+import math
 from dataclasses import dataclass, fields, replace
 
 import numpy as np
@@ -23,7 +24,7 @@ import torch
 from safeplan.agents.cpu import flushed_denormals
 from safeplan.agents.networks import Actor, Critic, action_bounds
 from safeplan.errors import ConfigError
-from safeplan.sim.params import check_range
+from safeplan.sim.params import check_range, whole
 
 
 @dataclass(frozen=True)
@@ -60,6 +61,7 @@ class DDPGConfig:
         return np.array([steer, self.noise_sigma, self.noise_sigma])
 
     def __post_init__(self) -> None:
+        self._check_types()
         for name in ("actor_lr", "critic_lr"):
             check_range("ddpg", name, getattr(self, name), 1e-9, 1.0)
         check_range("ddpg", "gamma", self.gamma, 0.0, 1.0)
@@ -80,6 +82,33 @@ class DDPGConfig:
                 f"ddpg.warmup_actions: must be uniform or policy, got {self.warmup_actions!r}"
             )
         check_range("ddpg", "policy_delay", self.policy_delay, 1, 100)
+        check_range("ddpg", "target_noise", self.target_noise, 0.0, 10.0)
+        check_range("ddpg", "target_noise_clip", self.target_noise_clip, 0.0, 10.0)
+
+    def _check_types(self) -> None:
+        """Whole numbers for the counts (2.0 is taken as 2), a pair of layer widths, a
+        true bool for td3: what a ``--ddpg FIELD=VALUE`` or a JSON file may get wrong."""
+        for name in ("batch_size", "buffer_size", "warmup_steps", "policy_delay"):
+            object.__setattr__(self, name, _whole_number(name, getattr(self, name)))
+        hidden = self.hidden
+        if isinstance(hidden, (str, bytes)) or not hasattr(hidden, "__len__") or len(hidden) != 2:
+            raise ConfigError(
+                f"ddpg.hidden: must be two layer widths such as 400,300, got {hidden!r}"
+            )
+        widths = tuple(_whole_number("hidden", w) for w in hidden)
+        for width in widths:
+            check_range("ddpg", "hidden", width, 1, 16_384)
+        object.__setattr__(self, "hidden", widths)
+        if not isinstance(self.td3, bool):
+            raise ConfigError(f"ddpg.td3: must be true or false, got {self.td3!r}")
+
+
+def _whole_number(name: str, value) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ConfigError(f"ddpg.{name}: must be a whole number, got {value!r}")
+    if not math.isfinite(value):
+        raise ConfigError(f"ddpg.{name}: must be a whole number, got {value!r}")
+    return whole("ddpg", name, value)
 
 
 PRESETS = {
@@ -99,8 +128,6 @@ def preset(name: str, **overrides) -> DDPGConfig:
         raise ConfigError(
             f"ddpg: unknown setting {unknown[0]!r}; valid: {', '.join(sorted(known))}"
         )
-    if "hidden" in overrides:
-        overrides["hidden"] = tuple(int(h) for h in overrides["hidden"])
     return replace(PRESETS[name], **overrides)
 
 

@@ -97,8 +97,18 @@ class LearnedPolicy(Policy):
     def __init__(self, learner, seed_slot: int = 0, layout: str = "shared"):
         self.learner, self.slot, self.layout = learner, seed_slot, layout
         self.name = f"ddpg-seed-{learner.seeds[seed_slot]}"
+        if learner.act_dim != 3 or learner.squash != "driving":
+            raise ConfigError(
+                f"{self.name}: trained for {learner.act_dim} actions ({learner.squash} squash), "
+                "not the driving action [steer, throttle, brake]"
+            )
 
     def act(self, obs: np.ndarray, view=None) -> np.ndarray:
+        if obs.shape[-1] != self.learner.obs_dim:
+            raise ConfigError(
+                f"{self.name}: observations have {obs.shape[-1]} floats, the policy was "
+                f"trained on {self.learner.obs_dim} (another neighbours setting?)"
+            )
         if self.layout == "per-agent":
             n_avs, trained = obs.shape[-2], self.learner.num_seeds
             if n_avs != trained:

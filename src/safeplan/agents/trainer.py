@@ -197,7 +197,7 @@ class Trainer:
                 f"sharing: must be one of {', '.join(SHARING_MODES)}, got {sharing!r}"
             )
         check_range("train", "share_every_steps", share_every_steps, 1, 10**6)
-        check_range("train", "envs_per_seed", envs_per_seed, 1, 4096)
+        check_range("train", "envs_per_seed", envs_per_seed, 1, ENV_SEED_STRIDE - 1)
         if (episodes is None) == (env_steps is None):
             raise ConfigError("train: give exactly one budget, episodes or env_steps")
         configure_cpu()

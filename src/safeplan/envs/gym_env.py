@@ -10,7 +10,7 @@ import numpy as np
 from safeplan.envs.core import EmergencyCore, EnvConfig
 from safeplan.envs.render import HumanViewer, render_frame
 from safeplan.envs.reward import RewardConfig
-from safeplan.envs.spaces import action_space, observation_space
+from safeplan.envs.spaces import action_space, checked_action, observation_space
 from safeplan.errors import ConfigError
 from safeplan.sim import SimParams
 
@@ -79,9 +79,7 @@ class EmergencyEnv(gym.Env):
     def step(self, action):
         if self.core is None:
             raise gym.error.ResetNeeded("call reset() before step()")
-        obs, reward, terminated, truncated, info = self.core.step(
-            np.asarray(action, dtype=np.float64).reshape(1, 1, 3)
-        )
+        obs, reward, terminated, truncated, info = self.core.step(checked_action(action, (1, 1, 3)))
         if self._viewer is not None:
             self._viewer.show(self.render_frame())
         return (

@@ -14,7 +14,7 @@ from safeplan.envs.core import EmergencyCore, EnvConfig
 from safeplan.envs.gym_env import scalar_info
 from safeplan.envs.render import render_frame
 from safeplan.envs.reward import RewardConfig
-from safeplan.envs.spaces import action_space, observation_space
+from safeplan.envs.spaces import action_space, checked_action, observation_space
 from safeplan.errors import ConfigError
 from safeplan.sim import SimParams
 
@@ -81,7 +81,7 @@ class EmergencyParallelEnv(ParallelEnv):
             raise ConfigError(f"no action for agents in the episode: {sorted(missing)}")
         batch = np.zeros((1, self.config.n_avs, 3))
         for agent, action in actions.items():
-            batch[0, self._index[agent]] = np.asarray(action, dtype=np.float64).reshape(3)
+            batch[0, self._index[agent]] = checked_action(action, (3,))
         obs, reward, terminated, truncated, info = self.core.step(batch)
         live = self.agents
         observations = {a: obs[0, self._index[a]] for a in live}

@@ -5,12 +5,40 @@ from __future__ import annotations
 import numpy as np
 from gymnasium import spaces
 
+from safeplan.sim import InvalidActionError
+
 ACTION_LOW = np.array([-1.0, 0.0, 0.0], dtype=np.float32)  # steer, throttle, brake
 ACTION_HIGH = np.array([1.0, 1.0, 1.0], dtype=np.float32)
+ACTION_NAMES = ("steer", "throttle", "brake")
 
 
 def action_space() -> spaces.Box:
     return spaces.Box(ACTION_LOW, ACTION_HIGH, dtype=np.float32)
+
+
+def checked_action(action, shape: tuple[int, ...]) -> np.ndarray:
+    """``action`` as a float64 array of ``shape`` (..., 3) inside the action box.
+
+    An env takes actions from its action space: one of another size, or outside the
+    box, is refused rather than reshaped or clipped behind the caller's back (wrap the
+    env in ``gymnasium.wrappers.ClipAction`` to clip). NaN is left to the simulator's
+    own check, which names it."""
+    array = np.asarray(action, dtype=np.float64)
+    if array.size != int(np.prod(shape)):
+        raise InvalidActionError(
+            f"action must have {int(np.prod(shape))} values, shape {shape} "
+            f"([steer, throttle, brake] per AV); got shape {array.shape}"
+        )
+    array = array.reshape(shape)
+    outside = (array < ACTION_LOW) | (array > ACTION_HIGH)
+    if outside.any():
+        where = tuple(int(v[0]) for v in np.nonzero(outside))
+        slot = where[-1]
+        raise InvalidActionError(
+            f"action outside the box at {where[:-1]}: {ACTION_NAMES[slot]} = {array[where]} not in "
+            f"[{ACTION_LOW[slot]:g}, {ACTION_HIGH[slot]:g}] (clip it, e.g. gymnasium.wrappers.ClipAction)"
+        )
+    return array
 
 
 OBS_BOUND = 10.0  # every scaled feature is clipped to [-OBS_BOUND, OBS_BOUND]

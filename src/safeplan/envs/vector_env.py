@@ -17,7 +17,7 @@ from gymnasium.vector.utils import batch_space
 from safeplan.envs.core import EmergencyCore, EnvConfig
 from safeplan.envs.render import render_frame
 from safeplan.envs.reward import RewardConfig
-from safeplan.envs.spaces import action_space, observation_space
+from safeplan.envs.spaces import action_space, checked_action, observation_space
 from safeplan.errors import ConfigError
 from safeplan.sim import SimParams
 
@@ -64,6 +64,7 @@ class BatchedEmergencyEnv:
         """(E, A, 3) actions -> obs (E, A, D), reward, terminated, truncated (E, A), info."""
         if self.core is None:
             raise ConfigError("call reset() before step()")
+        actions = checked_action(actions, (self.num_envs, self.n_avs, 3))
         _, reward, terminated, truncated, info = self.core.step(actions, observe=False)
         restart = self._needs_reset
         if restart.any():
@@ -142,7 +143,7 @@ class EmergencyVectorEnv(VectorEnv):
         return obs[:, 0], {}
 
     def step(self, actions):
-        actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, 1, 3)
+        actions = checked_action(actions, (self.num_envs, 1, 3))
         obs, reward, terminated, truncated, info = self.batched.step(actions)
         return obs[:, 0], reward[:, 0], terminated[:, 0], truncated[:, 0], _per_env_info(info)
 

@@ -66,10 +66,18 @@ class Protocol:
     ddpg: dict[str, Any] = field(default_factory=dict)  # overrides of the preset
 
     def __post_init__(self) -> None:
-        check_range("reproduce", "seeds", self.seeds, 1, 1000)
+        """Every check that can fail, before anything is written (a protocol that
+        fails later would pin its folder: ``protocol.json``)."""
+        from safeplan.agents.ddpg import preset  # here: a bad preset or override fails now
+
+        # seeds 0..S-1 train on env seeds 1000 s + k, all below the held-out EVAL_SEED
+        check_range("reproduce", "seeds", self.seeds, 1, EVAL_SEED // 1000)
         check_range("reproduce", "episodes", self.episodes, 1, 10**6)
         check_range("reproduce", "eval_episodes", self.eval_episodes, 1, 10**6)
-        check_range("reproduce", "envs_per_seed", self.envs_per_seed, 1, 4096)
+        check_range("reproduce", "envs_per_seed", self.envs_per_seed, 1, 999)
+        if "td3" in self.ddpg:
+            raise ConfigError("--ddpg td3: the grid is the paper's DDPG; td3 is not a setting here")
+        preset(self.preset, **self.ddpg)
 
     @staticmethod
     def quick(**overrides) -> Protocol:
@@ -344,7 +352,8 @@ def reproduce(
 ) -> dict[str, Any]:  # fmt: skip
     """Run the grid (resuming), evaluate, and write every output; returns the claims."""
     out = Path(out)
-    workers = workers or os.cpu_count() or 1
+    if workers is None:
+        workers = os.cpu_count() or 1
     check_range("reproduce", "workers", workers, 1, 4096)
     if backend not in ("local", "ray"):
         raise ConfigError(f"--backend: must be local or ray, got {backend!r}")

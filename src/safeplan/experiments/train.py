@@ -34,12 +34,17 @@ import torch
 
 from safeplan.agents.checkpoint import CheckpointError, save_learner
 from safeplan.agents.ddpg import preset
-from safeplan.agents.trainer import SHARING_MODES, Trainer
+from safeplan.agents.trainer import ENV_SEED_STRIDE, SHARING_MODES, Trainer
 from safeplan.envs import EnvConfig
 from safeplan.errors import ConfigError
+from safeplan.experiments.reproduce import EVAL_SEED
 
 TRAINER_FORMAT, TRAINER_VERSION = "safeplan-trainer", 1
 ROLLING_EPISODES = 100  # rollout/ep_rew_mean is a mean over this many episodes, as in SB3
+HELD_OUT_SEED = EVAL_SEED  # first held-out episode seed (evaluate's and reproduce's default)
+MAX_SEED = HELD_OUT_SEED // ENV_SEED_STRIDE - 1  # training episodes stay below held-out ones
+# options of their own, so not scenario fields (--set) or DDPG settings (--ddpg)
+OWN_OPTIONS = {"scenario": "--scenario", "mode": "--mode", "n_avs": "--n-avs"}
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -51,6 +56,11 @@ def parse_seeds(text: str) -> list[int]:
             seeds.extend(range(int(low), int(high) + 1) if high else [int(low)])
     except ValueError:
         raise ConfigError(f"--seeds: give N, A-B or A,B,C (whole numbers), got {text!r}") from None
+    if any(
+        high and int(low) > int(high)
+        for low, _, high in (p.strip().partition("-") for p in text.split(","))
+    ):
+        raise ConfigError(f"--seeds: a range A-B needs A <= B, got {text!r}")
     if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0:
         raise ConfigError(f"--seeds: need distinct non-negative seeds, got {text!r}")
     return seeds
@@ -78,12 +88,35 @@ class TrainSpec:
         return preset(self.preset, td3=self.td3, **self.ddpg)
 
     def __post_init__(self) -> None:
-        if self.episodes < 1 or self.envs_per_seed < 1 or self.checkpoint_every < 1:
-            raise ConfigError("--episodes, --envs-per-seed, --checkpoint-every: must be >= 1")
+        """Every check that can fail, before anything is written or trained."""
+        for name, option, high in (("episodes", "--episodes", 10**9),
+                                   ("envs_per_seed", "--envs-per-seed", ENV_SEED_STRIDE - 1),
+                                   ("checkpoint_every", "--checkpoint-every", 10**9),
+                                   ("share_every_steps", "--share-every", 10**9)):  # fmt: skip
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= high:
+                raise ConfigError(f"{option}: must be a whole number in [1, {high}], got {value!r}")
+        if (not isinstance(self.seeds, tuple) or not self.seeds
+                or any(isinstance(s, bool) or not isinstance(s, int) or not 0 <= s <= MAX_SEED
+                       for s in self.seeds) or len(set(self.seeds)) != len(self.seeds)):  # fmt: skip
+            raise ConfigError(
+                f"--seeds: need distinct whole numbers in [0, {MAX_SEED}] (their episodes stay "
+                f"below the held-out seeds {HELD_OUT_SEED}+), got {self.seeds!r}"
+            )
         if self.sharing not in SHARING_MODES:
             raise ConfigError(
                 f"--sharing: must be one of {', '.join(SHARING_MODES)}, got {self.sharing!r}"
             )
+        if not isinstance(self.td3, bool):
+            raise ConfigError(f"td3: must be true or false, got {self.td3!r}")
+        for option, given in (("--set", self.fields), ("--ddpg", self.ddpg)):
+            if not isinstance(given, dict):
+                raise ConfigError(f"{option}: must be FIELD=VALUE settings, got {given!r}")
+        for key in self.fields.keys() & OWN_OPTIONS.keys():
+            raise ConfigError(f"--set {key}: give it as {OWN_OPTIONS[key]}")
+        if "td3" in self.ddpg:
+            raise ConfigError("--ddpg td3: give it as --td3")
+        self.ddpg_config()  # a bad --ddpg setting fails here
 
     def env_config(self) -> EnvConfig:
         return EnvConfig.make(self.scenario, mode=self.mode, n_avs=self.n_avs, **self.fields)
@@ -97,6 +130,8 @@ class TrainSpec:
         unknown = set(data) - known
         if unknown:
             raise ConfigError(f"train.json: unknown keys {sorted(unknown)}")
+        if not isinstance(data.get("fields"), dict) or not isinstance(data.get("seeds"), list):
+            raise ConfigError("train.json: fields must be an object and seeds a list")
         fields = {k: tuple(v) if isinstance(v, list) else v for k, v in data["fields"].items()}
         return TrainSpec(**{**data, "seeds": tuple(data["seeds"]), "fields": fields})
 
@@ -167,9 +202,14 @@ def load_spec(out: Path) -> TrainSpec:
     if not path.is_file():
         raise ConfigError(f"--resume {out}: no train.json there (not a safeplan run folder)")
     try:
-        return TrainSpec.from_json(json.loads(path.read_text()))
-    except (json.JSONDecodeError, KeyError, TypeError) as err:
+        data = json.loads(path.read_text())
+        if not isinstance(data, dict):
+            raise TypeError("not an object")
+        return TrainSpec.from_json(data)
+    except (json.JSONDecodeError, KeyError, TypeError, AttributeError) as err:
         raise ConfigError(f"--resume {out}: train.json is damaged ({type(err).__name__})") from None
+    except ConfigError as err:
+        raise ConfigError(f"--resume {out}: train.json is damaged ({err})") from None
 
 
 def write_config(folder: Path, spec: TrainSpec, seed: int, env_config, config, wall_s) -> None:

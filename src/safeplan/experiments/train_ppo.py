@@ -18,6 +18,7 @@ from pathlib import Path
 
 from safeplan.agents.long2018 import POLICY_NAME, Long2018Config, save_long2018, train_long2018
 from safeplan.envs import EnvConfig
+from safeplan.errors import ConfigError
 
 
 def run_long2018_training(
@@ -28,6 +29,9 @@ def run_long2018_training(
     of stage 2 (the scenario asked for)."""
     env_config = EnvConfig.make(scenario, mode=mode, n_avs=n_avs, **fields)
     config = ppo_config or Long2018Config()
+    for seed in seeds:  # a finished run is never overwritten
+        if (Path(out) / f"seed_{seed}" / "final.pt").is_file():
+            raise ConfigError(f"--out {out}: seed_{seed} holds a finished run; use another --out")
     folders = []
     for seed in seeds:
         started = time.perf_counter()

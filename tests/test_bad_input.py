@@ -1,0 +1,167 @@
+"""Bad input is refused in one line naming the problem, before anything is written:
+DDPG settings, training specs, CLI options that would be ignored or shadowed, damaged
+run files, foreign checkpoints, a protocol that cannot run."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from safeplan.agents.checkpoint import CheckpointError, load_learner_with_layout, save_learner
+from safeplan.agents.ddpg import SeedBatchedDDPG, preset
+from safeplan.agents.policies import LearnedPolicy
+from safeplan.cli import main
+from safeplan.errors import ConfigError
+from safeplan.experiments.reproduce import Protocol, reproduce
+from safeplan.experiments.train import TrainSpec, load_spec
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ({"td3": "false"}, "ddpg.td3: must be true or false"),
+        ({"hidden": 400}, "ddpg.hidden: must be two layer widths"),
+        ({"hidden": (0, 0)}, "ddpg.hidden: must be in"),
+        ({"batch_size": 2.5}, "ddpg.batch_size: must be a whole number"),
+        ({"warmup_steps": "many"}, "ddpg.warmup_steps: must be a whole number"),
+        ({"policy_delay": 1.5}, "ddpg.policy_delay: must be a whole number"),
+        ({"target_noise": -1.0}, "ddpg.target_noise: must be in"),
+    ],
+)
+def test_bad_ddpg_settings_are_refused(override, message):
+    with pytest.raises(ConfigError, match=message):
+        preset("default", **override)
+
+
+def test_whole_floats_are_taken_as_ints():
+    config = preset("default", batch_size=64.0, hidden=(32.0, 16))
+    assert config.batch_size == 64 and isinstance(config.batch_size, int)
+    assert config.hidden == (32, 16)
+
+
+@pytest.mark.parametrize(
+    ("spec", "message"),
+    [
+        ({"ddpg": {"td3": True}}, "--ddpg td3: give it as --td3"),
+        ({"fields": {"n_avs": 2}}, "--set n_avs: give it as --n-avs"),
+        ({"seeds": (100,)}, "--seeds: need distinct whole numbers in"),
+        ({"seeds": (1, 1)}, "--seeds: need distinct"),
+        ({"envs_per_seed": 1000}, "--envs-per-seed: must be a whole number in"),
+        ({"ddpg": {"batch_size": 2.5}}, "ddpg.batch_size"),
+    ],
+)
+def test_bad_training_specs_are_refused(spec, message):
+    with pytest.raises(ConfigError, match=message):
+        TrainSpec(**spec)
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["train", "--resume", "RUN", "--episodes", "3"],  # would be ignored
+        ["train", "--seed", "1", "--seeds", "0-1"],  # which one?
+        ["train", "--seeds", "5-2"],
+        ["train", "--algo", "long2018-ppo", "--share-every", "5"],  # DDPG only
+        ["train", "--algo", "long2018-ppo", "--set", "n_avs=2"],  # shadows --n-avs
+        ["train", "--ddpg", "batch_size=16", "--ddpg", "batch_size=32"],  # given twice
+        ["evaluate", "--policy", "no-op", "--set", "seed=3"],  # shadows --seed
+    ],
+)
+def test_cli_refuses_in_one_line_and_writes_nothing(argv, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert main([*argv, "--out", "x"] if argv[0] == "train" else argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("safeplan: error: ") and "\n" not in err
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize(
+    "damage", [{"fields": []}, {"seeds": "ab"}, {"seeds": [0, "x"]}, {"ddpg": {"hidden": 3}}]
+)
+def test_a_damaged_train_json_is_refused_on_resume(tmp_path, damage):
+    (tmp_path / "train.json").write_text(json.dumps({**TrainSpec().to_json(), **damage}))
+    with pytest.raises(ConfigError, match="train.json is damaged"):
+        load_spec(tmp_path)
+
+
+def _learner(obs_dim=78, act_dim=3, squash="driving"):
+    cfg = preset("default", hidden=(8, 8), batch_size=4, buffer_size=8)
+    return SeedBatchedDDPG(cfg, obs_dim, [0], act_dim, squash)
+
+
+def test_a_checkpoint_with_a_damaged_config_is_refused(tmp_path):
+    path = save_learner(_learner(), tmp_path / "a.pt")
+    payload = torch.load(path, weights_only=True)
+    meta = json.loads(payload["meta"])
+    meta["config"] = [1, 2]
+    payload["meta"] = json.dumps(meta)
+    torch.save(payload, path)
+    with pytest.raises(CheckpointError, match="damaged contents"):
+        load_learner_with_layout(path)
+
+
+def test_a_learner_of_another_task_cannot_drive():
+    with pytest.raises(ConfigError, match="not the driving action"):
+        LearnedPolicy(_learner(obs_dim=3, act_dim=1, squash="symmetric"))
+    policy = LearnedPolicy(_learner(obs_dim=30))
+    with pytest.raises(ConfigError, match="observations have 78 floats"):
+        policy.act(np.zeros((1, 1, 78), dtype=np.float32))
+
+
+def test_a_bad_protocol_fails_before_its_folder_is_pinned(tmp_path):
+    with pytest.raises(ConfigError, match="unknown preset"):
+        Protocol.quick(preset="nope")
+    with pytest.raises(ConfigError, match="ddpg.batch_size"):
+        Protocol.quick(ddpg={"batch_size": 2.5})
+    with pytest.raises(ConfigError, match="reproduce.seeds"):
+        Protocol(seeds=101)  # seed 100 would train on held-out episodes
+    with pytest.raises(ConfigError, match="reproduce.workers"):
+        reproduce(tmp_path, Protocol.quick(), workers=0)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_evaluate_json_is_strict_json(capsys):
+    assert main(["evaluate", "--policy", "no-op", "--episodes", "2", "--json"]) == 0
+    text = capsys.readouterr().out
+
+    def refuse(constant):
+        raise ValueError(f"not JSON: {constant}")
+
+    result = json.loads(text, parse_constant=refuse)
+    assert result["policies"]["no-op"]["time_of_arrival"]["value"] is None  # nobody arrives
+
+
+def test_a_finished_ppo_seed_is_not_overwritten(tmp_path):
+    from safeplan.experiments.train_ppo import run_long2018_training
+
+    (tmp_path / "seed_0").mkdir()
+    (tmp_path / "seed_0" / "final.pt").write_bytes(b"finished")
+    with pytest.raises(ConfigError, match="seed_0 holds a finished run"):
+        run_long2018_training(tmp_path, "sudden-slowdown", "cooperative", 1, 1, [0], 1)
+    assert (tmp_path / "seed_0" / "final.pt").read_bytes() == b"finished"
+
+
+@pytest.mark.parametrize(
+    ("action", "message"),
+    [
+        ([5.0, 0.0, 0.0], r"steer = 5.0 not in \[-1, 1\]"),
+        ([0.0, -3.0, 0.0], r"throttle = -3.0 not in \[0, 1\]"),
+        ([0.0, 0.0], "action must have 3 values"),
+    ],
+)
+def test_envs_refuse_actions_outside_their_space(action, message):
+    import gymnasium as gym
+
+    import safeplan
+    from safeplan.sim import InvalidActionError
+
+    env = gym.make("safeplan/SuddenSlowdown-v0")
+    env.reset(seed=0)
+    with pytest.raises(InvalidActionError, match=message):
+        env.step(np.array(action))
+    parallel = safeplan.parallel_env(n_avs=2)
+    parallel.reset(seed=0)
+    with pytest.raises(InvalidActionError, match=message):
+        parallel.step({agent: np.array(action) for agent in parallel.agents})
+    env.step(env.action_space.high)  # the box's corners are inside

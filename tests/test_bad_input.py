@@ -165,3 +165,11 @@ def test_envs_refuse_actions_outside_their_space(action, message):
     with pytest.raises(InvalidActionError, match=message):
         parallel.step({agent: np.array(action) for agent in parallel.agents})
     env.step(env.action_space.high)  # the box's corners are inside
+
+
+def test_field_words_none_true_false():
+    from safeplan.cli import parse_field
+
+    assert parse_field("noise_sigma_steer=none") == ("noise_sigma_steer", None)
+    assert parse_field("x=True") == ("x", True) and parse_field("x=false") == ("x", False)
+    assert preset("default", noise_sigma_steer=None).noise_scale[0] == 0.2  # steer: noise_sigma

@@ -16,10 +16,13 @@ from safeplan.errors import ConfigError
 
 
 def parse_field(text: str) -> tuple[str, object]:
-    """``FIELD=VALUE`` where VALUE is a number, ``low,high`` or a word."""
+    """``FIELD=VALUE`` where VALUE is a number, ``low,high``, none, true, false or a word."""
     if "=" not in text:
         raise ConfigError(f"--set: expected FIELD=VALUE, got {text!r}")
     key, raw = (part.strip() for part in text.split("=", 1))
+    words = {"none": None, "true": True, "false": False}  # e.g. noise_sigma_steer=none
+    if raw.lower() in words:
+        return key, words[raw.lower()]
     parts = [p.strip() for p in raw.split(",")]
     try:
         numbers = [float(p) for p in parts]

@@ -81,7 +81,7 @@ def test_cli_refuses_in_one_line_and_writes_nothing(argv, tmp_path, monkeypatch,
 )
 def test_a_damaged_train_json_is_refused_on_resume(tmp_path, damage):
     (tmp_path / "train.json").write_text(json.dumps({**TrainSpec().to_json(), **damage}))
-    with pytest.raises(ConfigError, match="train.json is damaged"):
+    with pytest.raises(ConfigError, match=r"train\.json is damaged"):
         load_spec(tmp_path)
 
 
@@ -112,11 +112,11 @@ def test_a_learner_of_another_task_cannot_drive():
 def test_a_bad_protocol_fails_before_its_folder_is_pinned(tmp_path):
     with pytest.raises(ConfigError, match="unknown preset"):
         Protocol.quick(preset="nope")
-    with pytest.raises(ConfigError, match="ddpg.batch_size"):
+    with pytest.raises(ConfigError, match=r"ddpg\.batch_size"):
         Protocol.quick(ddpg={"batch_size": 2.5})
-    with pytest.raises(ConfigError, match="reproduce.seeds"):
+    with pytest.raises(ConfigError, match=r"reproduce\.seeds"):
         Protocol(seeds=101)  # seed 100 would train on held-out episodes
-    with pytest.raises(ConfigError, match="reproduce.workers"):
+    with pytest.raises(ConfigError, match=r"reproduce\.workers"):
         reproduce(tmp_path, Protocol.quick(), workers=0)
     assert list(tmp_path.iterdir()) == []
 

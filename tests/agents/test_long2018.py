@@ -135,6 +135,20 @@ def test_same_seed_same_weights_other_seed_other_weights(run):
     assert not all(torch.equal(saved[k], other.policy[k]) for k in saved)
 
 
+def test_training_leaves_the_callers_global_generators_as_they_were():
+    import random
+
+    random.seed(11)
+    np.random.seed(11)  # noqa: NPY002  (the caller's own legacy use)
+    torch.manual_seed(11)
+    train_long2018(stage2_env(), 3, 2, TINY, envs_per_seed=1)
+    draws = (random.random(), np.random.random(), torch.rand(1).item())  # noqa: NPY002
+    random.seed(11)
+    np.random.seed(11)  # noqa: NPY002
+    torch.manual_seed(11)
+    assert draws == (random.random(), np.random.random(), torch.rand(1).item())  # noqa: NPY002
+
+
 # -- the policy and checkpoints ------------------------------------------------------------
 def obs_batch(dim: int) -> np.ndarray:
     return np.random.default_rng(1).normal(size=(5, 2, dim)).astype(np.float32)

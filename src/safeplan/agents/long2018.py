@@ -73,7 +73,8 @@ their laser encoder: 256 then 128 ReLU units, for the policy and (separately) th
 value, with a state-independent log std.
 
 Seeding: SB3 ``seed=`` (initial weights, action sampling; SB3 seeds Python's, NumPy's
-and torch's global generators); the minibatch shuffles draw from a generator seeded
+and torch's global generators, whose states are restored when training ends, so the
+caller's program finds them as it left them); the minibatch shuffles draw from a generator seeded
 with the same seed; env copy k is seeded ``1000 * seed + k``
 in stage 2 (the DDPG trainer's episodes) and ``1000 * seed + 500 + k`` in stage 1;
 ``configure_cpu()`` (one thread); PPO learns with denormals flushed to zero
@@ -87,11 +88,13 @@ needed to train, not to act, and SB3's ``PPO.load`` (which unpickles) is never u
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
 import functools
 import json
 import math
+import random
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -509,6 +512,25 @@ def train_long2018(
     config = config or Long2018Config()
     seed, episodes, envs_per_seed = _check_run(seed, episodes, envs_per_seed)
     configure_cpu()
+    with _global_random_state_kept():
+        return _train(env_config, seed, episodes, config, envs_per_seed)
+
+
+@contextlib.contextmanager
+def _global_random_state_kept():
+    """SB3 seeds and draws from Python's, NumPy's and torch's global generators; the
+    caller's program finds them as it left them."""
+    python_state, numpy_state = random.getstate(), np.random.get_state()  # noqa: NPY002
+    torch_state = torch.get_rng_state()
+    try:
+        yield
+    finally:
+        random.setstate(python_state)
+        np.random.set_state(numpy_state)  # noqa: NPY002
+        torch.set_rng_state(torch_state)
+
+
+def _train(env_config, seed, episodes, config, envs_per_seed):
     model = None
     records: list[dict] = []
     stages_meta: list[dict] = []

@@ -173,3 +173,14 @@ def test_field_words_none_true_false():
     assert parse_field("noise_sigma_steer=none") == ("noise_sigma_steer", None)
     assert parse_field("x=True") == ("x", True) and parse_field("x=false") == ("x", False)
     assert preset("default", noise_sigma_steer=None).noise_scale[0] == 0.2  # steer: noise_sigma
+
+
+def test_machine_outputs_are_strict_json_read_back_as_nan():
+    from safeplan.experiments import jsonio
+    from safeplan.experiments.evaluate import format_cell
+
+    text = jsonio.dumps({"value": float("nan"), "low": np.float64(1.5), "high": float("inf")})
+    assert json.loads(text) == {"value": None, "low": 1.5, "high": None}
+    assert np.isnan(jsonio.number(None)) and jsonio.number(2) == 2.0
+    assert format_cell(json.loads(text), "{:.2f}") == "-"
+    assert format_cell({"value": 0.5, "low": None, "high": None}, "{:.2f}") == "0.50 [nan, nan]"

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from collections.abc import Sequence
 
@@ -222,26 +221,14 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     scenarios = SCENARIO_NAMES if args.scenario == ["all"] else args.scenario
     results = [evaluate(args.policy, s, args.episodes, args.seed, **fields) for s in scenarios]
     if args.json:
-        out = results if len(results) > 1 else results[0]
-        print(json.dumps(strict_json(out), indent=2, allow_nan=False))
+        from safeplan.experiments import jsonio
+
+        print(jsonio.dumps(results if len(results) > 1 else results[0], indent=2))
     elif args.markdown:
         print("\n\n".join(format_markdown(r) for r in results))
     else:
         print("\n\n".join(format_text(r) for r in results))
     return 0
-
-
-def strict_json(value):
-    """``value`` with NaN and infinities as null (JSON has no such numbers) and NumPy
-    scalars as Python ones."""
-    if isinstance(value, dict):
-        return {k: strict_json(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [strict_json(v) for v in value]
-    number = value.item() if hasattr(value, "item") else value  # NumPy scalars
-    if isinstance(number, float) and not math.isfinite(number):
-        return None
-    return number
 
 
 def cmd_render(args: argparse.Namespace) -> int:

@@ -201,8 +201,11 @@ COLUMNS = (
 
 
 def format_cell(metric: dict[str, float], fmt: str) -> str:
-    """``value [low, high]`` of a metric; ``-`` when it has no value."""
-    value, low, high = metric["value"], metric["low"], metric["high"]
+    """``value [low, high]`` of a metric; ``-`` when it has no value (NaN, or null
+    in a strict JSON file)."""
+    value, low, high = (
+        math.nan if metric[k] is None else metric[k] for k in ("value", "low", "high")
+    )
     if not math.isfinite(value):
         return "-"
     return f"{fmt.format(value)} [{fmt.format(low)}, {fmt.format(high)}]"

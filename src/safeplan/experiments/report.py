@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from safeplan.experiments import jsonio
 from safeplan.experiments.evaluate import COLUMNS, format_cell, mean_ci
 
 BOOTSTRAP = 2000
@@ -177,17 +178,14 @@ def _scaling_claims(out: Path, protocol, train_tasks) -> list[dict[str, Any]]:
     evaluation = {n: json.loads((out / "evaluation" / f"{n}av.json").read_text()) for n in (1, 2)}
     claims = []
     for mode in protocol.modes:
-        rates = {
-            n: np.array(
-                [
-                    evaluation[n]["policies"][f"runs/{runs_folder(train_tasks, mode, n)}/seed_{s}"][
-                        "collision_rate"
-                    ]["value"]
-                    for s in range(protocol.seeds)
-                ]
-            )
-            for n in (1, 2)
-        }
+        rates = {}
+        for n in (1, 2):
+            runs = evaluation[n]["policies"]
+            folder = runs_folder(train_tasks, mode, n)
+            rates[n] = np.array([
+                jsonio.number(runs[f"runs/{folder}/seed_{s}"]["collision_rate"]["value"])
+                for s in range(protocol.seeds)
+            ])  # fmt: skip
         value = bootstrap_ci(lambda two, one: float(np.mean(two - one)), rates[2], rates[1])
         claims.append(_claim(
             f"scales:{mode}", f"The scheme scales from 1 to 2 AVs ({mode}): held-out collision rate per AV does not rise significantly",
@@ -345,7 +343,7 @@ def write_gifs(out: Path, protocol, train_tasks, log) -> list[Path]:
 
 def write_report(out: Path, protocol, train_tasks, wall_s: float, gifs: bool, log=print) -> dict:
     claims = compute_claims(out, protocol, train_tasks)
-    (out / "claims.json").write_text(json.dumps(claims, indent=2) + "\n")
+    (out / "claims.json").write_text(jsonio.dumps(claims, indent=2) + "\n")
     (out / "claims.md").write_text(claims_markdown(claims))
     (out / "evaluation.md").write_text(evaluation_markdown(out, protocol, train_tasks))
     figures = [figure5(out, protocol, train_tasks), figure6(out, protocol, train_tasks)]

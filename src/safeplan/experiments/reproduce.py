@@ -225,6 +225,7 @@ def _run_task_body(task: Task, root: Path) -> None:
                                       args["episodes"], [seed], args["envs_per_seed"],
                                       **args["fields"])  # fmt: skip
     elif task.kind == "evaluate":
+        from safeplan.experiments import jsonio
         from safeplan.experiments.evaluate import evaluate
 
         target = root / "evaluation" / f"{task.name}.json"
@@ -238,7 +239,7 @@ def _run_task_body(task: Task, root: Path) -> None:
             result["policy_files"] = policy_digests(task, root)
             target.parent.mkdir(parents=True, exist_ok=True)
             tmp = target.with_suffix(".tmp")
-            tmp.write_text(json.dumps(result, indent=2, default=float))
+            tmp.write_text(jsonio.dumps(result, indent=2))
             tmp.replace(target)
     else:
         raise ConfigError(f"unknown task kind {task.kind!r}")

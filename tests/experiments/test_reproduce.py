@@ -263,3 +263,23 @@ def test_one_av_trains_the_same_weights_in_every_mode(tmp_path):
         assert torch.equal(a, b)
     rows = [(folders[m] / "progress.csv").read_text() for m in folders]
     assert rows[0] == rows[1] and rows[0].count("\n") > 3
+
+
+def test_records_of_other_runs_do_not_count_as_this_runs_time(micro_run, tmp_path):
+    """A clean clone holds the committed results' timings but no run folders: a fresh
+    run replaces those records instead of adding to them, and ignores stale ones."""
+    out = tmp_path / "fresh"
+    shutil.copytree(micro_run / "timings", out / "timings")
+    shutil.copy(micro_run / "protocol.json", out / "protocol.json")
+    for path in (out / "timings").glob("*.json"):
+        path.write_text(json.dumps({"wall_s": 99999.0}))
+    for stale in ("ddpg_competitive_1av", "long2018-ppo_1av"):  # the former schedule's
+        (out / "timings" / f"{stale}.json").write_text(json.dumps({"wall_s": 99999.0}))
+    reproduce(out, Protocol.quick(**MICRO), workers=1, gifs=False, log=quiet)
+    import re
+
+    report = (out / "report.md").read_text()
+    times = [float(t) for t in re.findall(r"^  - [^\n]*: (\d+) s", report, flags=re.MULTILINE)]
+    assert len(times) == 5 and max(times) < 9999  # 3 DDPG groups (no PPO here), 2 evaluations
+    assert "ddpg_competitive_1" not in report
+    assert "DDPG cooperative = competitive, 1 AV: " in report

@@ -356,11 +356,14 @@ def write_report(out: Path, protocol, train_tasks, wall_s: float, gifs: bool, lo
     return {"claims": claims}
 
 
-def task_times(out: Path, train_tasks) -> tuple[list[str], float]:
+def task_times(out: Path, protocol, train_tasks) -> tuple[list[str], float]:
     """Report lines of each training group's recorded time (``OUT/timings``, summed
-    over its units: ``NAME.json`` and ``NAME.PART.json``; for DDPG runs from before
-    those records, the run's own ``done.json``), then each evaluation's, and their
-    sum [s]."""
+    over its units: ``NAME.json`` for a DDPG group, ``NAME.seed_K.json`` for PPO
+    seeds, or a whole-group ``NAME.json`` written before seeds were units; for DDPG
+    runs from before any records, the run's own ``done.json``), then each
+    evaluation's, and their sum [s]. Records of tasks not in this grid are ignored."""
+    from safeplan.experiments.reproduce import work_units
+
     lines, total = [], 0.0
     recorded = {p.stem: p for p in sorted((out / "timings").glob("*.json"))}
 
@@ -375,18 +378,19 @@ def task_times(out: Path, train_tasks) -> tuple[list[str], float]:
         lines.append(f"  - {title}: {seconds:.0f} s{parts}")
 
     for task, title in run_groups(train_tasks):
-        mine = sorted(k for k in recorded if k == task.name or k.startswith(task.name + "."))
+        units = [recorded[u.key] for u in work_units([task]) if u.key in recorded]
+        legacy = [recorded[task.name]] if task.name in recorded else []
         done = out / "runs" / task.name / "done.json"
-        add(title, [recorded.pop(k) for k in mine] or ([done] if done.is_file() else []))
-    for name, path in sorted(recorded.items()):
-        add(f"evaluation, {name.replace('av', ' AV')}", [path])
+        add(title, units or legacy or ([done] if done.is_file() else []))
+    for n in protocol.n_avs:
+        add(f"evaluation, {n} AV", [recorded[f"{n}av"]] if f"{n}av" in recorded else [])
     return lines, total
 
 
 def _report_text(out, protocol, train_tasks, claims, wall_s, gif_paths) -> str:
     import torch
 
-    task_lines, total_s = task_times(out, train_tasks)
+    task_lines, total_s = task_times(out, protocol, train_tasks)
     held = sum(c["holds"] for c in claims)
     gif_lines = [f"- `{p.name}`: one held-out episode, seed 0's policy" for p in gif_paths]
     shared = [title for _, title in run_groups(train_tasks) if " = " in title]

@@ -180,7 +180,10 @@ def work_units(configurations: list[Task]) -> list[Task]:
 # -- running one task -------------------------------------------------------------
 def run_task(task: Task, out: str) -> str:
     """Run (or resume, or skip when finished) one task; returns its key. The time it
-    took is added to ``OUT/timings/<key>.json`` (summed over resumed invocations)."""
+    took goes to ``OUT/timings/<key>.json``: added to the time already there when a
+    DDPG group resumes from its checkpoint, in place of it when the task starts from
+    scratch (a record left by other runs, e.g. one committed with the results, is not
+    this run's time)."""
     root = Path(out)
     if task_done(task, root):
         return task.key
@@ -188,6 +191,9 @@ def run_task(task: Task, out: str) -> str:
     started = root / "timings" / f"{task.key}.started"  # for the status line
     started.parent.mkdir(parents=True, exist_ok=True)
     started.touch()
+    resumes = task.kind == "ddpg" and (root / "runs" / task.name / "train.json").is_file()
+    if not resumes:
+        (root / "timings" / f"{task.key}.json").unlink(missing_ok=True)
     _run_task_body(task, root)
     add_task_time(root, task.key, time.perf_counter() - start)
     return task.key

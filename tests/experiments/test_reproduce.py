@@ -275,7 +275,13 @@ def test_records_of_other_runs_do_not_count_as_this_runs_time(micro_run, tmp_pat
         path.write_text(json.dumps({"wall_s": 99999.0}))
     for stale in ("ddpg_competitive_1av", "long2018-ppo_1av"):  # the former schedule's
         (out / "timings" / f"{stale}.json").write_text(json.dumps({"wall_s": 99999.0}))
-    reproduce(out, Protocol.quick(**MICRO), workers=1, gifs=False, log=quiet)
+    (out / "timings" / "ddpg_competitive_2av.started").touch()  # left by another run
+    statuses = []
+    reproduce(out, Protocol.quick(**MICRO), workers=1, gifs=False, log=statuses.append)
+    # after the first unit, the other two are queued, not "started" by the stale marker
+    assert (
+        next(line for line in statuses if line.startswith("  1/3 done")) == "  1/3 done; 2 queued"
+    )
     import re
 
     report = (out / "report.md").read_text()

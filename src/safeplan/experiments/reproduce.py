@@ -366,6 +366,8 @@ def reproduce(
         raise ConfigError(f"--backend: must be local or ray, got {backend!r}")
     out.mkdir(parents=True, exist_ok=True)
     _check_protocol_file(out, protocol)
+    for marker in (out / "timings").glob("*.started"):  # "started" means in this invocation
+        marker.unlink()
     train_tasks, eval_tasks = grid(protocol)
     started = time.perf_counter()
     for stage, tasks in (("training", work_units(train_tasks)), ("evaluation", eval_tasks)):

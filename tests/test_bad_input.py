@@ -63,6 +63,7 @@ def test_bad_training_specs_are_refused(spec, message):
         ["train", "--seed", "1", "--seeds", "0-1"],  # which one?
         ["train", "--seeds", "5-2"],
         ["train", "--algo", "long2018-ppo", "--share-every", "5"],  # DDPG only
+        ["train", "--algo", "long2018-ppo", "--resume", "RUN"],  # PPO runs do not resume
         ["train", "--algo", "long2018-ppo", "--set", "n_avs=2"],  # shadows --n-avs
         ["train", "--ddpg", "batch_size=16", "--ddpg", "batch_size=32"],  # given twice
         ["evaluate", "--policy", "no-op", "--set", "seed=3"],  # shadows --seed

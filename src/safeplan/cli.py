@@ -121,6 +121,7 @@ def scenario_fields(items: list[str], own: tuple[str, ...]) -> dict[str, object]
 def _given_train_options(args: argparse.Namespace) -> set[str]:
     given = {k for k in TRAIN_DEFAULTS if getattr(args, k) is not None}
     given |= {k for k in ("td3", "ddpg", "set") if getattr(args, k)}
+    given |= {"resume"} if args.resume is not None else set()
     return given | ({"progress"} if args.progress is not None else set())
 
 

@@ -64,6 +64,7 @@ def test_bad_training_specs_are_refused(spec, message):
         ["train", "--seeds", "5-2"],
         ["train", "--algo", "long2018-ppo", "--share-every", "5"],  # DDPG only
         ["train", "--algo", "long2018-ppo", "--resume", "RUN"],  # PPO runs do not resume
+        ["train", "--algo", "long2018-ppo", "--seed", "100"],  # would train on held-out seeds
         ["train", "--algo", "long2018-ppo", "--set", "n_avs=2"],  # shadows --n-avs
         ["train", "--ddpg", "batch_size=16", "--ddpg", "batch_size=32"],  # given twice
         ["evaluate", "--policy", "no-op", "--set", "seed=3"],  # shadows --seed

@@ -55,12 +55,11 @@ def list_schedule(costs: list[float], workers: int) -> float:
     return max(free_at)
 
 
-def unit_cost(unit, times: dict[str, float]) -> float:
+def unit_cost(unit, times: dict[str, float], seeds_per_group: int) -> float:
     if unit.key in times:
         return times[unit.key]
     if unit.part:  # a PPO seed recorded only as its whole group
-        group = next(t for t in grid(Protocol())[0] if t.name == unit.name)
-        return times[unit.name] / len(group.args["seeds"])
+        return times[unit.name] / seeds_per_group
     return times[unit.name]
 
 
@@ -74,7 +73,7 @@ def main() -> None:
     train, evaluate = grid(Protocol())
     eval_costs = [times[t.name] for t in evaluate]
     as_run = [times[t.name] for t in train if t.name in times]
-    now = [unit_cost(u, times) for u in work_units(train)]
+    now = [unit_cost(u, times, Protocol().seeds) for u in work_units(train)]
     rows = {}
     for name, costs in (("as run", as_run), ("now", now)):
         training = list_schedule(costs, args.workers)

@@ -186,3 +186,12 @@ def test_machine_outputs_are_strict_json_read_back_as_nan():
     assert np.isnan(jsonio.number(None)) and jsonio.number(2) == 2.0
     assert format_cell(json.loads(text), "{:.2f}") == "-"
     assert format_cell({"value": 0.5, "low": None, "high": None}, "{:.2f}") == "0.50 [nan, nan]"
+
+
+@pytest.mark.parametrize("value", ["3", float("nan"), float("inf"), True, 2.5, None])
+def test_whole_refuses_what_is_not_a_whole_number(value):
+    from safeplan.sim.params import whole
+
+    with pytest.raises(ConfigError, match=r"x\.n: must be a whole number"):
+        whole("x", "n", value)
+    assert whole("x", "n", 4.0) == 4 and whole("x", "n", np.int64(3)) == 3

@@ -168,21 +168,15 @@ def _train_long2018(opts: argparse.Namespace, given: set[str]) -> int:
     """The PPO baseline: seeds in turn, no checkpoints (its runs are short)."""
     from pathlib import Path
 
-    from safeplan.experiments.train import HELD_OUT_SEED, MAX_SEED, OWN_OPTIONS, parse_seeds
+    from safeplan.experiments.train import OWN_OPTIONS, check_training_seeds, parse_seeds
     from safeplan.experiments.train_ppo import run_long2018_training
 
     refused = [_option(name) for name in DDPG_ONLY if name in given]
     if refused:
         raise ConfigError(f"--algo long2018-ppo: {', '.join(refused)} apply to ddpg only")
     seeds = parse_seeds(opts.seeds if opts.seeds is not None else str(opts.seed))
-    if max(seeds) > MAX_SEED:
-        raise ConfigError(
-            f"--seeds: need whole numbers in [0, {MAX_SEED}] (their episodes stay below the "
-            f"held-out seeds {HELD_OUT_SEED}+), got {max(seeds)}"
-        )
-    fields = parse_fields(opts.set)
-    for key in fields.keys() & OWN_OPTIONS.keys():
-        raise ConfigError(f"--set {key}: give it as {OWN_OPTIONS[key]}")
+    check_training_seeds(seeds)
+    fields = scenario_fields(opts.set, tuple(OWN_OPTIONS))
     folders = run_long2018_training(Path(opts.out), opts.scenario, opts.mode, opts.n_avs,
                                     opts.episodes, seeds, opts.envs_per_seed, **fields)  # fmt: skip
     for folder in folders:

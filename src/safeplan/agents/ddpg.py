@@ -15,7 +15,6 @@ noise), only in one process and one optimizer step.
 from __future__ import annotations
 
 import copy
-import math
 from dataclasses import dataclass, fields, replace
 
 import numpy as np
@@ -89,26 +88,18 @@ class DDPGConfig:
         """Whole numbers for the counts (2.0 is taken as 2), a pair of layer widths, a
         true bool for td3: what a ``--ddpg FIELD=VALUE`` or a JSON file may get wrong."""
         for name in ("batch_size", "buffer_size", "warmup_steps", "policy_delay"):
-            object.__setattr__(self, name, _whole_number(name, getattr(self, name)))
+            object.__setattr__(self, name, whole("ddpg", name, getattr(self, name)))
         hidden = self.hidden
         if isinstance(hidden, (str, bytes)) or not hasattr(hidden, "__len__") or len(hidden) != 2:
             raise ConfigError(
                 f"ddpg.hidden: must be two layer widths such as 400,300, got {hidden!r}"
             )
-        widths = tuple(_whole_number("hidden", w) for w in hidden)
+        widths = tuple(whole("ddpg", "hidden", w) for w in hidden)
         for width in widths:
             check_range("ddpg", "hidden", width, 1, 16_384)
         object.__setattr__(self, "hidden", widths)
         if not isinstance(self.td3, bool):
             raise ConfigError(f"ddpg.td3: must be true or false, got {self.td3!r}")
-
-
-def _whole_number(name: str, value) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ConfigError(f"ddpg.{name}: must be a whole number, got {value!r}")
-    if not math.isfinite(value):
-        raise ConfigError(f"ddpg.{name}: must be a whole number, got {value!r}")
-    return whole("ddpg", name, value)
 
 
 PRESETS = {

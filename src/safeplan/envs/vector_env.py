@@ -143,8 +143,7 @@ class EmergencyVectorEnv(VectorEnv):
         return obs[:, 0], {}
 
     def step(self, actions):
-        actions = checked_action(actions, (self.num_envs, 1, 3))
-        obs, reward, terminated, truncated, info = self.batched.step(actions)
+        obs, reward, terminated, truncated, info = self.batched.step(actions)  # checks them
         return obs[:, 0], reward[:, 0], terminated[:, 0], truncated[:, 0], _per_env_info(info)
 
     def render(self):

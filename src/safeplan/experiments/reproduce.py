@@ -69,12 +69,13 @@ class Protocol:
         """Every check that can fail, before anything is written (a protocol that
         fails later would pin its folder: ``protocol.json``)."""
         from safeplan.agents.ddpg import preset  # here: a bad preset or override fails now
+        from safeplan.agents.trainer import ENV_SEED_STRIDE
 
         # seeds 0..S-1 train on env seeds 1000 s + k, all below the held-out EVAL_SEED
-        check_range("reproduce", "seeds", self.seeds, 1, EVAL_SEED // 1000)
+        check_range("reproduce", "seeds", self.seeds, 1, EVAL_SEED // ENV_SEED_STRIDE)
         check_range("reproduce", "episodes", self.episodes, 1, 10**6)
         check_range("reproduce", "eval_episodes", self.eval_episodes, 1, 10**6)
-        check_range("reproduce", "envs_per_seed", self.envs_per_seed, 1, 999)
+        check_range("reproduce", "envs_per_seed", self.envs_per_seed, 1, ENV_SEED_STRIDE - 1)
         if "td3" in self.ddpg:
             raise ConfigError("--ddpg td3: the grid is the paper's DDPG; td3 is not a setting here")
         preset(self.preset, **self.ddpg)

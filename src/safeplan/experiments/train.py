@@ -47,6 +47,18 @@ MAX_SEED = HELD_OUT_SEED // ENV_SEED_STRIDE - 1  # training episodes stay below 
 OWN_OPTIONS = {"scenario": "--scenario", "mode": "--mode", "n_avs": "--n-avs"}
 
 
+def check_training_seeds(seeds) -> None:
+    """Distinct whole numbers in [0, MAX_SEED]: a training seed's episodes (env seeds
+    ``1000 * seed + k``) stay below the held-out ones."""
+    if (not seeds or len(set(seeds)) != len(seeds)
+            or any(isinstance(s, bool) or not isinstance(s, int) or not 0 <= s <= MAX_SEED
+                   for s in seeds)):  # fmt: skip
+        raise ConfigError(
+            f"--seeds: need distinct whole numbers in [0, {MAX_SEED}] (their episodes stay "
+            f"below the held-out seeds {HELD_OUT_SEED}+), got {tuple(seeds)!r}"
+        )
+
+
 def parse_seeds(text: str) -> list[int]:
     """``"3"``, ``"0-9"`` or ``"1,4,7"`` -> a list of distinct seeds."""
     try:
@@ -96,13 +108,9 @@ class TrainSpec:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= high:
                 raise ConfigError(f"{option}: must be a whole number in [1, {high}], got {value!r}")
-        if (not isinstance(self.seeds, tuple) or not self.seeds
-                or any(isinstance(s, bool) or not isinstance(s, int) or not 0 <= s <= MAX_SEED
-                       for s in self.seeds) or len(set(self.seeds)) != len(self.seeds)):  # fmt: skip
-            raise ConfigError(
-                f"--seeds: need distinct whole numbers in [0, {MAX_SEED}] (their episodes stay "
-                f"below the held-out seeds {HELD_OUT_SEED}+), got {self.seeds!r}"
-            )
+        if not isinstance(self.seeds, tuple):
+            raise ConfigError(f"--seeds: need a tuple of seeds, got {self.seeds!r}")
+        check_training_seeds(self.seeds)
         if self.sharing not in SHARING_MODES:
             raise ConfigError(
                 f"--sharing: must be one of {', '.join(SHARING_MODES)}, got {self.sharing!r}"

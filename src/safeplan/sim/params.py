@@ -26,8 +26,14 @@ def check_range(owner: str, name: str, value: float, low: float, high: float) ->
 
 
 def whole(owner: str, name: str, value) -> int:
-    """A whole number given as int or float (2 or 2.0), as int; ConfigError otherwise."""
-    if int(value) != value:
+    """A whole number given as int or float (2 or 2.0), as int; ConfigError otherwise
+    (a fraction, NaN, infinity, a bool or not a number)."""
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, (int, float, np.integer, np.floating))
+        or not math.isfinite(value)
+        or int(value) != value
+    ):
         raise ConfigError(f"{owner}.{name}: must be a whole number, got {value!r}")
     return int(value)
 

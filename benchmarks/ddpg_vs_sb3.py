@@ -37,6 +37,7 @@ import safeplan  # noqa: F401  (registers safeplan/ ids)
 from safeplan.agents.cpu import flushed_denormals
 from safeplan.agents.ddpg import preset
 from safeplan.agents.gym_trainer import GymTrainer
+from update_step import bmm_seconds  # a sibling script: benchmarks/ is on sys.path
 
 RESULTS = Path(__file__).parent / "results" / "ddpg_vs_sb3.json"
 WARMUP = 100
@@ -110,14 +111,7 @@ def matmul_ceiling(env_id: str, seeds: int, batch: int, threads: int, sb3_rate: 
     were nothing but its multiply-adds at the measured batched-matmul speed."""
     env = gym.make(env_id)
     obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
-    torch.set_num_threads(threads)
-    x, w = torch.randn(seeds, batch, 400), torch.randn(seeds, 400, 300)
-    for _ in range(20):
-        torch.bmm(x, w)
-    n, start = 300, time.perf_counter()
-    for _ in range(n):
-        torch.bmm(x, w)
-    per_matmul_s = (time.perf_counter() - start) / n
+    per_matmul_s = bmm_seconds(seeds, batch, threads, clock=time.perf_counter)  # wall: 2 threads
     torch.set_num_threads(1)
     gflops = 2 * seeds * batch * 400 * 300 / per_matmul_s / 1e9
     update_s = 2 * seeds * batch * update_macs_per_sample(obs_dim, act_dim) / (gflops * 1e9)

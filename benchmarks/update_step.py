@@ -60,18 +60,23 @@ def ms_per_update(
     return {"cpu_ms": float(np.median(cpu)), "wall_ms": float(np.median(wall))}
 
 
-def matmul_floor_ms(seeds: int, batch: int, threads: int) -> float:
-    """The update's multiply-adds at the speed of one 400x300 batched matmul."""
+def bmm_seconds(seeds: int, batch: int, threads: int, clock=time.process_time) -> float:
+    """Time of one (seeds, batch, 400) x (seeds, 400, 300) batched matmul on ``clock``."""
     torch.set_num_threads(threads)
     x = torch.randn(seeds, batch, 400)
     w = torch.randn(seeds, 400, 300)
     for _ in range(10):
         torch.bmm(x, w)
-    start = time.process_time()
+    start = clock()
     n = 200
     for _ in range(n):
         torch.bmm(x, w)
-    per_matmul = (time.process_time() - start) / n
+    return (clock() - start) / n
+
+
+def matmul_floor_ms(seeds: int, batch: int, threads: int) -> float:
+    """The update's multiply-adds at the speed of one 400x300 batched matmul."""
+    per_matmul = bmm_seconds(seeds, batch, threads)
     macs_matmul = 400 * 300
     # per sample: target actor + target critic forward, critic fwd+bwd (3x), actor fwd+bwd
     # through the critic (3x actor + 3x critic): about 11 network passes of ~152k MACs

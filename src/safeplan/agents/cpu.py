@@ -2,17 +2,48 @@
 
 from __future__ import annotations
 
+import ctypes
 import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 
 import torch
 
+# glibc's mallopt parameters (malloc.h)
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+MMAP_THRESHOLD_BYTES = 32 * 2**20  # glibc's largest; blocks below it come from the heap
+KEPT_FREE_BYTES = 256 * 2**20  # freed heap kept for reuse before it goes back to the OS
+
 
 def configure_cpu() -> None:
     """One torch thread: the batched matmuls of these small networks do not split
-    well, and on 2 cores a second thread only contends (benchmarks/update_step.py)."""
+    well, and on 2 cores a second thread only contends (benchmarks/update_step.py).
+    And freed memory kept for reuse (:func:`keep_freed_memory`)."""
     torch.set_num_threads(1)
+    keep_freed_memory()
+
+
+def keep_freed_memory() -> bool:
+    """Let glibc keep freed memory for reuse instead of handing it back to the OS.
+
+    Why: an update allocates and frees the same few-hundred-KB tensors every step.
+    With glibc's defaults some of them are mmap-ed or trimmed off the heap when freed,
+    so the next step touches fresh pages: about 200 page faults per 10-seed step,
+    0.5-1.2 ms of kernel time; 1.07x faster steps without (benchmarks/allocator.py). PyTorch's CPU
+    tuning guide suggests jemalloc or tcmalloc for the same reason; these two settings
+    get the effect without a preloaded library. They hold for the whole process (a
+    trainer's), which then keeps up to ``KEPT_FREE_BYTES`` of freed heap. Returns
+    whether they were applied (False off glibc)."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        mallopt = ctypes.CDLL("libc.so.6").mallopt
+    except (OSError, AttributeError):
+        return False
+    mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
+    mmap_ok = mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES)
+    trim_ok = mallopt(_M_TRIM_THRESHOLD, KEPT_FREE_BYTES)
+    return bool(mmap_ok and trim_ok)
 
 
 def denormals_flushed() -> bool:

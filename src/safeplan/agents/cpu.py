@@ -28,11 +28,12 @@ def keep_freed_memory() -> bool:
 
     Why: an update allocates and frees the same few-hundred-KB tensors every step.
     With glibc's defaults some of them are mmap-ed or trimmed off the heap when freed,
-    so the next step touches fresh pages: about 200 page faults per 10-seed step,
-    0.5-1.2 ms of kernel time; 1.07x faster steps without (benchmarks/allocator.py). PyTorch's CPU
-    tuning guide suggests jemalloc or tcmalloc for the same reason; these two settings
-    get the effect without a preloaded library. They hold for the whole process (a
-    trainer's), which then keeps up to ``KEPT_FREE_BYTES`` of freed heap. Returns
+    so the next step touches fresh pages: about 220 page faults per 10-seed step and
+    0.5-1.2 ms of kernel time; with these settings 3, and steps 1.07x faster
+    (benchmarks/allocator.py). PyTorch's CPU tuning guide suggests jemalloc or
+    tcmalloc for the same reason; these two settings get the effect without a
+    preloaded library. They hold for the whole process (a trainer's), which then
+    keeps up to ``KEPT_FREE_BYTES`` of freed heap. Returns
     whether they were applied (False off glibc)."""
     if not sys.platform.startswith("linux"):
         return False

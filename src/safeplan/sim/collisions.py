@@ -5,14 +5,14 @@ at the end of the step but at enough intermediate points (positions and headings
 interpolated linearly) that no corner moves relative to the other box by more than
 half the narrower car's width between two samples (translation plus rotation): a
 crash cannot hide between samples, whatever the closing speed (60 m/s head-on
-included), up to MAX_SWEEP_SAMPLES per pair and step.
+included), up to ``kernels.MAX_SWEEP_SAMPLES`` per pair and step.
 
 Broad phase: vehicles are sorted by x per env; a pair can only touch if their x
-distance is within the sum of their bounding radii plus how far they moved, so only
-pairs up to a small offset in sorted order are looked at (the offset grows until no
-pair at that offset is close enough: exact, and cheap on a road where cars spread
-out along x). Narrow phase: the separating-axis test of
-:mod:`safeplan.sim.geometry` on the remaining candidates only.
+distance is within the sum of their bounding radii plus how far they moved, so each
+vehicle is paired only with those behind it up to the largest such reach (exact, and
+cheap on a road where cars spread out along x). Narrow phase: the separating-axis
+test of :mod:`safeplan.sim.geometry` on the remaining candidates only. Both are
+compiled loops (:mod:`safeplan.sim.kernels`).
 
 Impacts: a new contact (a pair that touches during this step and did not at the
 end of the previous one) is a perfectly plastic impact: both cars take their common
@@ -27,12 +27,10 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from safeplan.sim.geometry import boxes_overlap
+from safeplan.sim.kernels import broad_phase, swept_overlaps
 from safeplan.sim.metrics import injury_risk_mais3
-from safeplan.sim.neighbours import FAR_X_M, x_order
+from safeplan.sim.neighbours import x_order
 from safeplan.sim.state import SimState
-
-MAX_SWEEP_SAMPLES = 4096  # per pair and step: 0.9 km of relative motion at 0.45 m spacing
 
 
 @dataclass
@@ -88,55 +86,22 @@ def candidate_pairs(state: SimState, before: Pose | None = None, moving: np.ndar
     Sorts the vehicles of each env by x and keeps the order in ``state.x_order``
     (positions do not change again before the end-of-step refresh, which reuses it).
     """
-    present = state.present
-    num_vehicles = state.num_vehicles
+    pairs = _candidates(state, before, moving)
+    return pairs[:, 1], pairs[:, 3], pairs[:, 4]
+
+
+def _candidates(state: SimState, before: Pose | None, moving: np.ndarray | None) -> np.ndarray:
+    """:func:`kernels.broad_phase` rows for the move from ``before``."""
     radius = 0.5 * np.sqrt(state.length_m**2 + state.width_m**2)
     reach_of = radius
     if before is not None:
         reach_of = radius + np.abs(state.x_m - before.x_m) + np.abs(state.y_m - before.y_m)
     state.x_order = flat_order = x_order(state)
-    # flattened sorted arrays: long contiguous loops instead of E short rows; a pair
-    # at ``offset`` is inside one env when the first's column is below V - offset
-    order = (flat_order % num_vehicles).ravel()
-    flat_order = flat_order.ravel()
-    # absent vehicles sort last, each to its own spot far behind, so they pair with none
-    # and every xs[k] - xs[k + offset] inside an env is positive (no abs needed)
-    far = np.tile(-FAR_X_M - 1e4 * np.arange(num_vehicles), state.num_envs)
-    xs = np.where(present.ravel()[flat_order], state.x_m.ravel()[flat_order], far)
-    rs = reach_of.ravel()[flat_order]
-    column = np.tile(np.arange(num_vehicles), state.num_envs)
-    reach = 2.0 * float(reach_of.max(initial=0.0))
-    # a pair in which neither box moved cannot change its contact: skip it here
+    # a pair in which neither box moved cannot change its contact: skipped
     if moving is None:
-        moving = np.ones_like(present) if before is None else _moved(state, before)
-    moving_s = moving.ravel()[flat_order]
-    envs, firsts, seconds = [], [], []
-    for offset in range(1, num_vehicles):
-        dx = xs[:-offset] - xs[offset:]
-        involved = (moving_s[offset:] | moving_s[:-offset]) & (
-            column[:-offset] < num_vehicles - offset
-        )
-        close = (dx <= rs[offset:] + rs[:-offset]) & involved
-        k = np.flatnonzero(close)
-        if k.size:
-            envs.append(k // num_vehicles)
-            firsts.append(order[k])
-            seconds.append(order[k + offset])
-        # exact exit: a pair at a larger offset with a moving member is farther apart
-        # than the pair at this offset that shares that member
-        elif not ((dx <= reach) & involved).any():
-            break
-    if not envs:
-        empty = np.zeros(0, dtype=np.int64)
-        return empty, empty, empty
-    e = np.concatenate(envs)
-    a = np.concatenate(firsts)
-    b = np.concatenate(seconds)
-    i, j = np.minimum(a, b), np.maximum(a, b)
-    dx = state.x_m[e, j] - state.x_m[e, i]
-    dy = state.y_m[e, j] - state.y_m[e, i]
-    near = dx * dx + dy * dy <= (reach_of[e, i] + reach_of[e, j]) ** 2
-    return e[near], i[near], j[near]
+        moving = np.ones_like(state.valid) if before is None else _moved(state, before)
+    local_order = flat_order % state.num_vehicles
+    return broad_phase(state.x_m, state.y_m, state.present, reach_of, moving, local_order)
 
 
 def _moved(state: SimState, before: Pose) -> np.ndarray:
@@ -148,67 +113,20 @@ def _moved(state: SimState, before: Pose) -> np.ndarray:
     )
 
 
-def _overlap_at(state: SimState, before: Pose | None, fi, fj, frac: np.ndarray) -> np.ndarray:
-    """SAT for pairs (flat indices) at fraction ``frac`` of the move from ``before``."""
-    x1, y1, h1 = state.x_m.ravel(), state.y_m.ravel(), state.heading_rad.ravel()
-    length, width = state.length_m.ravel(), state.width_m.ravel()
-
-    def pose(idx):
-        if before is None:
-            return x1[idx], y1[idx], h1[idx]
-        x0, y0, h0 = (
-            before.x_m.ravel()[idx],
-            before.y_m.ravel()[idx],
-            before.heading_rad.ravel()[idx],
-        )
-        return x0 + frac * (x1[idx] - x0), y0 + frac * (y1[idx] - y0), h0 + frac * (h1[idx] - h0)
-
-    xi, yi, hi = pose(fi)
-    xj, yj, hj = pose(fj)
-    return boxes_overlap(xi, yi, hi, length[fi], width[fi], xj, yj, hj, length[fj], width[fj])
-
-
-def _moving_overlaps(state: SimState, before: Pose | None, e, i, j):
-    """The swept test proper on candidate pairs (env, i, j)."""
-    num_vehicles = state.num_vehicles
-    fi, fj = e * num_vehicles + i, e * num_vehicles + j
-    at_end = _overlap_at(state, before, fi, fj, np.ones(e.size))
-    hit = at_end.copy()
-    if before is not None and e.size:
-        # how far any corner moves relative to the other box over the move (translation
-        # plus each box's rotation about its centre), against half the narrower width
-        x1, y1 = state.x_m.ravel(), state.y_m.ravel()
-        x0, y0 = before.x_m.ravel(), before.y_m.ravel()
-        rel_x = (x1[fj] - x0[fj]) - (x1[fi] - x0[fi])
-        rel_y = (y1[fj] - y0[fj]) - (y1[fi] - y0[fi])
-        turn = np.abs(state.heading_rad.ravel() - before.heading_rad.ravel())
-        corner = 0.5 * np.sqrt(state.length_m**2 + state.width_m**2).ravel()
-        sweep = np.sqrt(rel_x**2 + rel_y**2) + turn[fi] * corner[fi] + turn[fj] * corner[fj]
-        width = state.width_m.ravel()
-        narrow = 0.5 * np.minimum(width[fi], width[fj])
-        samples = np.ceil(sweep / narrow).astype(np.int64)
-        samples = np.clip(samples, 1, MAX_SWEEP_SAMPLES)
-        # the inner samples k / n, k = 1 .. n - 1, of every pair not touching at the
-        # end, all in one SAT call (one call per sample round costs more on few pairs)
-        todo = np.flatnonzero(~hit & (samples > 1))
-        inner = samples[todo] - 1
-        if inner.size:
-            pair = np.repeat(todo, inner)
-            first = np.cumsum(inner) - inner  # where each pair's run starts
-            k = np.arange(pair.size) - np.repeat(first, inner) + 1
-            touched = _overlap_at(state, before, fi[pair], fj[pair], k / samples[pair])
-            hit[pair[touched]] = True
-    return e[hit], i[hit], j[hit], at_end[hit]
-
-
 def overlapping_pairs(
     state: SimState, before: Pose | None = None, moving: np.ndarray | None = None
 ):
     """Pairs (env, i, j), i < j, at least one of which moved, whose boxes touch at
     the end of the move or at any sample of the swept move from ``before``; also
     returns whether each still touches at the end."""
-    e, i, j = candidate_pairs(state, before, moving)
-    return _moving_overlaps(state, before, e, i, j)
+    pairs = _candidates(state, before, moving)
+    start = (state.x_m, state.y_m, state.heading_rad) if before is None else (
+        before.x_m, before.y_m, before.heading_rad
+    )  # fmt: skip
+    hit, at_end = swept_overlaps(
+        pairs, state.x_m, state.y_m, state.heading_rad, *start, state.length_m, state.width_m
+    )
+    return pairs[hit, 1], pairs[hit, 3], pairs[hit, 4], at_end[hit]
 
 
 def resolve_collisions(

@@ -1,0 +1,321 @@
+"""Compiled loops (numba) for the parts of a step that are pair searches, not
+elementwise arithmetic: there NumPy pays a call per stage and per offset, which on
+one env copy (a few vehicles) is most of the cost. Each kernel loops over the env
+copies itself, so the single env and the batched env run the same code and give
+the same numbers.
+
+The arithmetic is written in the order of the NumPy code it replaced (the same
+operations on the same float64 values), and compiled without fast-math, so results
+follow IEEE rules; only the sine and cosine come from a different library (LLVM's
+libm, not NumPy's), which can differ in the last bit.
+
+Compiled on first use and cached next to this file (``cache=True``), so later
+processes load the machine code instead of compiling it again.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from safeplan.sim.geometry import TOUCH_TOLERANCE_M
+
+MAX_SWEEP_SAMPLES = 4096  # per pair and step: 0.9 km of relative motion at 0.45 m spacing
+
+
+@njit(cache=True)
+def _boxes_overlap(ax, ay, ah, al, aw, bx, by, bh, bl, bw) -> bool:
+    """Separating-axis test of two centred oriented boxes, one pair
+    (as ``geometry.boxes_overlap``, term by term)."""
+    dx = bx - ax
+    dy = by - ay
+    a_cos, a_sin = math.cos(ah), math.sin(ah)
+    b_cos, b_sin = math.cos(bh), math.sin(bh)
+    a_hl, a_hw = 0.5 * al, 0.5 * aw
+    b_hl, b_hw = 0.5 * bl, 0.5 * bw
+    cross_cos = abs(a_cos * b_cos + a_sin * b_sin)
+    cross_sin = abs(a_sin * b_cos - a_cos * b_sin)
+    if (
+        abs(dx * a_cos + dy * a_sin)
+        > a_hl + b_hl * cross_cos + b_hw * cross_sin + TOUCH_TOLERANCE_M
+    ):
+        return False
+    if (
+        abs(-dx * a_sin + dy * a_cos)
+        > a_hw + b_hl * cross_sin + b_hw * cross_cos + TOUCH_TOLERANCE_M
+    ):
+        return False
+    if (
+        abs(dx * b_cos + dy * b_sin)
+        > b_hl + a_hl * cross_cos + a_hw * cross_sin + TOUCH_TOLERANCE_M
+    ):
+        return False
+    return not (
+        abs(-dx * b_sin + dy * b_cos)
+        > b_hw + a_hl * cross_sin + a_hw * cross_cos + TOUCH_TOLERANCE_M
+    )
+
+
+@njit(cache=True)
+def _overlap_at(e, i, j, frac, x1, y1, h1, x0, y0, h0, length, width) -> bool:
+    """SAT for vehicles i, j of env e at fraction ``frac`` of the move from (x0, y0, h0)."""
+    xi = x0[e, i] + frac * (x1[e, i] - x0[e, i])
+    yi = y0[e, i] + frac * (y1[e, i] - y0[e, i])
+    hi = h0[e, i] + frac * (h1[e, i] - h0[e, i])
+    xj = x0[e, j] + frac * (x1[e, j] - x0[e, j])
+    yj = y0[e, j] + frac * (y1[e, j] - y0[e, j])
+    hj = h0[e, j] + frac * (h1[e, j] - h0[e, j])
+    return _boxes_overlap(
+        xi, yi, hi, length[e, i], width[e, i], xj, yj, hj, length[e, j], width[e, j]
+    )
+
+
+@njit(cache=True)
+def _grown(buffer: np.ndarray, used: int) -> np.ndarray:
+    bigger = np.empty((2 * buffer.shape[0], buffer.shape[1]), dtype=buffer.dtype)
+    bigger[:used] = buffer[:used]
+    return bigger
+
+
+@njit(cache=True)
+def broad_phase(x, y, present, reach_of, moving, order):
+    """Candidate pairs: present vehicles of one env, at least one of them moving, whose
+    x distance is within the sum of their reaches and whose centres are within it too.
+
+    ``order`` (E, V): each env's vehicle indices front to back, absent ones last.
+    Returns rows (offset in that order, env, slot of the front one, i, j) with i < j,
+    sorted by (offset, env, slot): the order in which an offset-by-offset search over
+    every env at once finds them, which the impact rounds depend on."""
+    num_envs, num_vehicles = x.shape
+    reach = 0.0
+    for e in range(num_envs):
+        for v in range(num_vehicles):
+            reach = max(reach, reach_of[e, v])
+    reach *= 2.0
+    found = np.empty((4 * num_envs * num_vehicles + 16, 5), dtype=np.int64)
+    count = 0
+    for e in range(num_envs):
+        for p in range(num_vehicles):
+            a = order[e, p]
+            if not present[e, a]:
+                break  # absent vehicles sort last
+            for q in range(p + 1, num_vehicles):
+                b = order[e, q]
+                if not present[e, b]:
+                    break
+                dx = x[e, a] - x[e, b]  # >= 0: sorted front to back
+                if dx > reach:
+                    break  # every later one is farther still
+                if not (moving[e, a] or moving[e, b]) or dx > reach_of[e, a] + reach_of[e, b]:
+                    continue
+                i, j = min(a, b), max(a, b)
+                dxc = x[e, j] - x[e, i]
+                dyc = y[e, j] - y[e, i]
+                both = reach_of[e, i] + reach_of[e, j]
+                if dxc * dxc + dyc * dyc > both * both:
+                    continue
+                if count == found.shape[0]:
+                    found = _grown(found, count)
+                found[count, 0] = q - p
+                found[count, 1] = e
+                found[count, 2] = p
+                found[count, 3] = i
+                found[count, 4] = j
+                count += 1
+    found = found[:count]
+    # by offset, then env, then slot (each key below the next's stride)
+    key = (found[:, 0] * num_envs + found[:, 1]) * num_vehicles + found[:, 2]
+    return found[np.argsort(key, kind="mergesort")]
+
+
+@njit(cache=True)
+def swept_overlaps(pairs, x1, y1, h1, x0, y0, h0, length, width):
+    """For candidate pairs (rows ``(.., e, .., i, j)`` of :func:`broad_phase`): whether
+    the boxes touch at the end of the move from (x0, y0, h0) to (x1, y1, h1) or at any
+    of the samples along it, and whether they touch at the end.
+
+    Samples: enough that no corner moves relative to the other box by more than half
+    the narrower width between two of them (translation plus each box's rotation
+    about its centre), at most MAX_SWEEP_SAMPLES."""
+    n = pairs.shape[0]
+    hit = np.zeros(n, dtype=np.bool_)
+    at_end = np.zeros(n, dtype=np.bool_)
+    for k in range(n):
+        e, i, j = pairs[k, 1], pairs[k, 3], pairs[k, 4]
+        if _overlap_at(e, i, j, 1.0, x1, y1, h1, x0, y0, h0, length, width):
+            hit[k] = at_end[k] = True
+            continue
+        rel_x = (x1[e, j] - x0[e, j]) - (x1[e, i] - x0[e, i])
+        rel_y = (y1[e, j] - y0[e, j]) - (y1[e, i] - y0[e, i])
+        corner_i = 0.5 * math.sqrt(length[e, i] * length[e, i] + width[e, i] * width[e, i])
+        corner_j = 0.5 * math.sqrt(length[e, j] * length[e, j] + width[e, j] * width[e, j])
+        sweep = (
+            math.sqrt(rel_x * rel_x + rel_y * rel_y)
+            + abs(h1[e, i] - h0[e, i]) * corner_i
+            + abs(h1[e, j] - h0[e, j]) * corner_j
+        )
+        narrow = 0.5 * min(width[e, i], width[e, j])
+        samples = min(max(math.ceil(sweep / narrow), 1), MAX_SWEEP_SAMPLES)
+        for s in range(1, samples):
+            if _overlap_at(e, i, j, s / samples, x1, y1, h1, x0, y0, h0, length, width):
+                hit[k] = True
+                break
+    return hit, at_end
+
+
+# -- observation --------------------------------------------------------------------
+EGO_SIZE = 14  # safeplan.envs.observation.EGO_FIELDS
+NEIGHBOUR_SIZE = 8  # safeplan.envs.observation.NEIGHBOUR_FIELDS
+
+
+@njit(cache=True)
+def _wrapped_over_pi(angle_rad: float) -> float:
+    """Angle wrapped to [-pi, pi), over pi (Python's float modulo, as NumPy's)."""
+    return ((angle_rad + math.pi) % (2.0 * math.pi) - math.pi) / math.pi
+
+
+@njit(cache=True)
+def _half_extent_y(length: float, width: float, heading: float) -> float:
+    """Half the box's extent across the road [m]; no trigonometry when aligned."""
+    if heading == 0.0:
+        return 0.5 * width
+    return 0.5 * (abs(length * math.sin(heading)) + abs(width * math.cos(heading)))
+
+
+@njit(cache=True)
+def observe_avs(
+    x, y, vx, vy, speed, heading, accel, length, width, present, crashed,
+    cw_received, cw_range, time_s, time_limit_s, last_action, n_avs, neighbours,
+    lane_width, n_lanes, road_length, road_width, comm_range, speed_scale, accel_scale,
+    bound,
+):  # fmt: skip
+    """(E, A, obs_dim) float32 observations of the AVs (the last ``n_avs`` columns);
+    the layout and scales are documented in :mod:`safeplan.envs.observation`.
+
+    Neighbours: the ``neighbours`` nearest present vehicles within ``comm_range``
+    (centre to centre), nearest first, ties by index (a stable sort's order); empty
+    slots are zeros. Every value is clipped to [-bound, bound]."""
+    num_envs, num_vehicles = x.shape
+    out = np.zeros((num_envs, n_avs, EGO_SIZE + NEIGHBOUR_SIZE * neighbours), np.float32)
+    take = min(neighbours, num_vehicles - 1)
+    ego = np.empty(EGO_SIZE)
+    slot = np.empty(NEIGHBOUR_SIZE)
+    best_key = np.empty(max(take, 1))
+    best_idx = np.empty(max(take, 1), np.int64)
+    comm2 = comm_range * comm_range
+    for e in range(num_envs):
+        limit = time_limit_s[e]
+        time_left = min(max((limit - time_s[e]) / limit, 0.0), 1.0)
+        for a in range(n_avs):
+            v = num_vehicles - n_avs + a
+            half_y = _half_extent_y(length[e, v], width[e, v], heading[e, v])
+            lane = min(max(math.floor(y[e, v] / lane_width), 0), n_lanes - 1)
+            ego[0] = speed[e, v] / speed_scale
+            ego[1] = _wrapped_over_pi(heading[e, v])
+            ego[2] = (y[e, v] - (lane + 0.5) * lane_width) / (0.5 * lane_width)
+            ego[3] = lane / max(n_lanes - 1, 1)
+            ego[4] = last_action[e, a, 0]
+            ego[5] = last_action[e, a, 1]
+            ego[6] = last_action[e, a, 2]
+            ego[7] = 1.0 if cw_received[e, v] else 0.0
+            ego[8] = cw_range[e, v] / comm_range
+            ego[9] = x[e, v] / road_length
+            ego[10] = (y[e, v] - half_y) / road_width
+            ego[11] = (road_width - y[e, v] - half_y) / road_width
+            ego[12] = accel[e, v] / accel_scale
+            ego[13] = time_left
+            for f in range(EGO_SIZE):
+                out[e, a, f] = min(max(ego[f], -bound), bound)
+            if take == 0:
+                continue
+            # the `take` smallest keys (squared distance, inf when not visible), stable
+            count = 0
+            for w in range(num_vehicles):
+                dx = x[e, w] - x[e, v]
+                dy = y[e, w] - y[e, v]
+                dist2 = dx * dx + dy * dy
+                key = dist2 if (present[e, w] and dist2 <= comm2 and w != v) else np.inf
+                if count == take and not key < best_key[take - 1]:
+                    continue
+                pos = min(count, take - 1)
+                while pos > 0 and best_key[pos - 1] > key:  # shift the larger ones back
+                    best_key[pos] = best_key[pos - 1]
+                    best_idx[pos] = best_idx[pos - 1]
+                    pos -= 1
+                best_key[pos] = key
+                best_idx[pos] = w
+                count = min(count + 1, take)
+            for k in range(take):
+                w = best_idx[k]
+                seen = 1.0 if best_key[k] < np.inf else 0.0
+                slot[0] = 1.0
+                slot[1] = (x[e, w] - x[e, v]) / comm_range
+                slot[2] = (y[e, w] - y[e, v]) / comm_range
+                slot[3] = (vx[e, w] - vx[e, v]) / speed_scale
+                slot[4] = (vy[e, w] - vy[e, v]) / speed_scale
+                slot[5] = _wrapped_over_pi(heading[e, w])
+                slot[6] = accel[e, w] / accel_scale
+                slot[7] = 1.0 if crashed[e, w] else 0.0
+                base = EGO_SIZE + NEIGHBOUR_SIZE * k
+                for f in range(NEIGHBOUR_SIZE):
+                    # times seen (0 or 1), as the NumPy version: an empty slot may hold -0.0
+                    out[e, a, base + f] = min(max(slot[f] * seen, -bound), bound)
+    return out
+
+
+# -- who is ahead of whom -----------------------------------------------------------
+@njit(cache=True)
+def leaders(y, half_y, present, order, lane_width, n_lanes, no_vehicle):
+    """Each vehicle's leader: the nearest present vehicle ahead (earlier in ``order``,
+    each env's vehicles front to back) whose box shares a lane with its box. A box
+    exactly on a lane line does not occupy the next lane. Returns (leader index or
+    ``no_vehicle``, leader as a flat index into (E, V) arrays or the own flat index)."""
+    num_envs, num_vehicles = y.shape
+    leader = np.full((num_envs, num_vehicles), no_vehicle, np.int64)
+    leader_flat = np.empty((num_envs, num_vehicles), np.int64)
+    last_in_lane = np.empty(n_lanes, np.int64)  # slot of the last vehicle seen per lane
+    top = float(n_lanes - 1)
+    for e in range(num_envs):
+        last_in_lane[:] = -1
+        for p in range(num_vehicles):
+            v = order[e, p]
+            leader_flat[e, v] = e * num_vehicles + v
+            if not present[e, v]:
+                continue  # touches no lane
+            low = int(min(max((y[e, v] - half_y[e, v] + 1e-6) / lane_width, 0.0), top))
+            high = int(min(max((y[e, v] + half_y[e, v] - 1e-6) / lane_width, 0.0), top))
+            nearest = -1
+            for lane in range(low, high + 1):
+                nearest = max(nearest, last_in_lane[lane])
+                last_in_lane[lane] = p
+            if nearest >= 0:
+                ahead = order[e, nearest]
+                leader[e, v] = ahead
+                leader_flat[e, v] = e * num_vehicles + ahead
+    return leader, leader_flat
+
+
+@njit(cache=True)
+def warnings_heard(x, y, present, sender, order, comm_range):
+    """Who receives a collision warning, and from how far: a present vehicle hears the
+    nearest sender ahead of it along the road (earlier in ``order``) when that one is
+    strictly ahead in x and within ``comm_range`` centre to centre."""
+    num_envs, num_vehicles = x.shape
+    received = np.zeros((num_envs, num_vehicles), np.bool_)
+    range_m = np.zeros((num_envs, num_vehicles))
+    for e in range(num_envs):
+        nearest = -1  # the last sender seen, front to back
+        for p in range(num_vehicles):
+            v = order[e, p]
+            if nearest >= 0 and present[e, v]:
+                dx = x[e, nearest] - x[e, v]
+                dy = y[e, nearest] - y[e, v]
+                dist = math.sqrt(dx * dx + dy * dy)
+                if dx > 0.0 and dist <= comm_range:
+                    received[e, v] = True
+                    range_m[e, v] = dist
+            if sender[e, v]:
+                nearest = v
+    return received, range_m

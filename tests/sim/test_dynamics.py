@@ -8,7 +8,6 @@ from safeplan.sim.dynamics import (
     idm_accel,
     ovm_equilibrium_headway,
     ovm_optimal_velocity,
-    travel_distance,
 )
 from safeplan.sim.params import GRAVITY_MPS2
 from tests.sim.helpers import line_up, run
@@ -59,10 +58,14 @@ def test_full_brake_stopping_distance_is_v2_over_2_mu_g():
     assert distance == pytest.approx(expected, abs=0.01)
 
 
-def test_travel_distance_stops_without_reversing():
-    speed, dist = travel_distance(np.array([1.0]), np.array([-10.0]), 1.0)
-    assert speed[0] == 0.0
-    assert dist[0] == pytest.approx(0.05)  # v^2 / 2a, not v dt + a dt^2 / 2 < 0
+def test_a_braking_car_stops_within_the_step_without_reversing():
+    params = SimParams(road=LONG_ROAD)
+    state = line_up([100.0], [0.4], n_avs=1, params=params)
+    run(state, params, steps=1, action=[[[0.0, 0.0, 1.0]]])  # full brake: mu g
+    decel = params.vehicle.friction_mu * GRAVITY_MPS2  # stops after 0.05 s of the 0.1 s
+    assert state.speed_mps[0, 0] == 0.0
+    # v^2 / 2a (1.0 cm), not v dt - a dt^2 / 2 (0.08 cm)
+    assert state.x_m[0, 0] - 100.0 == pytest.approx(0.4**2 / (2 * decel), rel=1e-9)
 
 
 def test_idm_follower_stops_behind_a_stopping_leader_without_contact():

@@ -185,6 +185,8 @@ class EmergencyCore:
 
     def avs_in_range(self) -> np.ndarray:
         """(E, A, A) bool: distinct AV pairs within V2V range of each other."""
+        if self.n_avs == 1:
+            return np.zeros((self.num_envs, 1, 1), dtype=bool)
         state, av = self.state, self.av_slice
         x, y = state.x_m[:, av], state.y_m[:, av]
         dist2 = (x[:, :, None] - x[:, None, :]) ** 2 + (y[:, :, None] - y[:, None, :]) ** 2

@@ -24,7 +24,7 @@ def scalar_info(info: dict[str, Any], env: int = 0, agent: int = 0) -> dict[str,
         if isinstance(value, dict):
             out[key] = scalar_info(value, env, agent)
         else:
-            out[key] = np.asarray(value)[env, agent].item()
+            out[key] = np.asarray(value).item(env, agent)
     return out
 
 

@@ -1,13 +1,12 @@
-"""Vehicle models: car following for CVs (OVM, IDM), the kinematic bicycle for AVs,
-and the lane-change profile of scripted CVs. Pure functions over arrays."""
+"""Car following for CVs (OVM, IDM): pure functions over arrays, called once per
+sub-step. The kinematic bicycle of the AVs, the motion at constant acceleration and
+the lane-change profile are in the compiled sub-step (:mod:`safeplan.sim.kernels`)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from safeplan.sim.params import GRAVITY_MPS2, IDMParams, OVMParams
-
-MIN_SPEED_FOR_YAW_MPS = 1.0  # below this the yaw-rate bound uses this speed
+from safeplan.sim.params import IDMParams, OVMParams
 
 
 def ovm_optimal_velocity(
@@ -69,47 +68,3 @@ def idm_accel(
     )
     interaction = (desired_gap / np.maximum(gap_m, 1e-3)) ** 2
     return idm.max_accel_mps2 * (free - interaction)
-
-
-def max_yaw_rate(speed_mps: np.ndarray, friction_mu: float) -> np.ndarray:
-    """Largest yaw rate [rad/s] keeping lateral acceleration ``v * yaw_rate <= mu g``."""
-    return friction_mu * GRAVITY_MPS2 / np.maximum(speed_mps, MIN_SPEED_FOR_YAW_MPS)
-
-
-def bicycle_yaw_rate(
-    speed_mps: np.ndarray,
-    steer_rad: np.ndarray,
-    wheelbase_m: np.ndarray,
-    friction_mu: float,
-) -> np.ndarray:
-    """Kinematic bicycle yaw rate ``v tan(delta) / L`` [rad/s], bounded by the
-    friction limit so that a full-lock command at speed cannot exceed ``mu g``
-    of lateral acceleration (Rajamani, *Vehicle Dynamics and Control*, 2.2)."""
-    raw = speed_mps * np.tan(steer_rad) / wheelbase_m
-    bound = max_yaw_rate(speed_mps, friction_mu)
-    return np.clip(raw, -bound, bound)
-
-
-def lane_change_fraction(tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Smooth lateral profile of a scripted lane change.
-
-    ``s(tau) = (1 - cos(pi tau)) / 2`` for ``tau`` in [0, 1]; returns ``s`` and
-    ``ds/dtau``. Zero lateral speed at both ends; peak lateral speed ``pi/2``
-    lane widths per duration.
-    """
-    tau = np.clip(tau, 0.0, 1.0)
-    return 0.5 * (1.0 - np.cos(np.pi * tau)), 0.5 * np.pi * np.sin(np.pi * tau)
-
-
-def travel_distance(speed_mps: np.ndarray, accel_mps2: np.ndarray, dt_s: float):
-    """New speed and distance covered over ``dt_s`` at constant acceleration,
-    stopping at zero speed (no reversing): exact for piecewise-constant accel."""
-    new_speed = speed_mps + accel_mps2 * dt_s
-    stops = new_speed < 0.0
-    decel = np.where(stops, -accel_mps2, 1.0)
-    distance = np.where(
-        stops,
-        speed_mps**2 / (2.0 * decel),
-        0.5 * (speed_mps + np.maximum(new_speed, 0.0)) * dt_s,
-    )
-    return np.maximum(new_speed, 0.0), distance

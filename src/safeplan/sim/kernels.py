@@ -21,6 +21,8 @@ import numpy as np
 from numba import njit
 
 from safeplan.sim.geometry import TOUCH_TOLERANCE_M
+from safeplan.sim.manoeuvres import LC_MIN_SPEED_MPS
+from safeplan.sim.state import NEVER_S
 
 MAX_SWEEP_SAMPLES = 4096  # per pair and step: 0.9 km of relative motion at 0.45 m spacing
 
@@ -319,3 +321,282 @@ def warnings_heard(x, y, present, sender, order, comm_range):
             if sender[e, v]:
                 nearest = v
     return received, range_m
+
+
+# -- surroundings: leaders, surrogate safety measures, RSS, off-road, warnings --------
+FREE_ROAD_GAP_M = 1.0e6  # gap used for car following when there is no leader
+
+
+@njit(cache=True)
+def _capped_ratio(gap: float, rate: float, cap: float) -> float:
+    """``max(gap, 0) / rate`` where ``rate > 1e-9``, else ``cap``; at most ``cap``
+    (as ``metrics._capped_ratio``)."""
+    ratio = cap
+    if rate > 1e-9:
+        ratio = max(gap, 0.0) / rate
+    return min(ratio, cap)
+
+
+@njit(cache=True)
+def surroundings(
+    x, y, vx, accel, ttc_out, length, width, heading, present, crashed, order,
+    lane_width, n_lanes, road_length, road_width, no_vehicle, ttc_cap, rss_consts,
+    cw_decel, cw_ttc, crashed_broadcast, comm_range,
+):  # fmt: skip
+    """What ``step.refresh_surroundings`` stores, for the current positions: leaders
+    (:func:`leaders`), gap, TTC, headway, DRAC, RSS distance and violation (formulas
+    of :mod:`safeplan.sim.metrics`, term by term), off-road flags and collision
+    warnings (:func:`warnings_heard`). ``ttc_out`` receives the TTC (the warnings read
+    it). ``rss_consts``: (rho, rho a_acc, a_acc rho^2 / 2, 1 / (2 b_min), 1 / (2 b_max))."""
+    num_envs, num_vehicles = x.shape
+    half_y = np.empty((num_envs, num_vehicles))
+    for e in range(num_envs):
+        for v in range(num_vehicles):
+            half_y[e, v] = _half_extent_y(length[e, v], width[e, v], heading[e, v])
+    leader, leader_flat = leaders(y, half_y, present, order, lane_width, n_lanes, no_vehicle)
+    gap_out = np.empty((num_envs, num_vehicles))
+    headway = np.empty((num_envs, num_vehicles))
+    drac = np.empty((num_envs, num_vehicles))
+    rss_distance = np.empty((num_envs, num_vehicles))
+    rss_violation = np.zeros((num_envs, num_vehicles), np.bool_)
+    off_road = np.zeros((num_envs, num_vehicles), np.bool_)
+    sender = np.zeros((num_envs, num_vehicles), np.bool_)
+    rho, rho_accel, half_accel_rho2, half_over_bmin, half_over_bmax = rss_consts
+    for e in range(num_envs):
+        for v in range(num_vehicles):
+            w = leader_flat[e, v] - e * num_vehicles
+            has = 1.0 if (leader[e, v] != no_vehicle and present[e, w]) else 0.0
+            gap = FREE_ROAD_GAP_M
+            if has:
+                gap = x[e, w] - x[e, v] - 0.5 * (length[e, w] + length[e, v])
+            lead_vx = vx[e, w] * has
+            closing = (vx[e, v] - lead_vx) * has
+            gap_out[e, v] = min(gap, road_length)
+            ttc_out[e, v] = _capped_ratio(gap, closing, ttc_cap)
+            headway[e, v] = _capped_ratio(gap, vx[e, v], ttc_cap)
+            drac[e, v] = 0.0
+            if closing > 0.0:
+                drac[e, v] = min(closing * closing / (2.0 * max(gap, 1e-3)), 1000.0)
+            v_r = max(vx[e, v], 0.0)
+            v_f = max(lead_vx, 0.0)
+            reach = v_r + rho_accel
+            d = (
+                v_r * rho
+                + half_accel_rho2
+                + reach * reach * half_over_bmin
+                - v_f * v_f * half_over_bmax
+            )
+            rss_distance[e, v] = max(d, 0.0) * has
+            rss_violation[e, v] = has > 0.0 and gap < rss_distance[e, v]
+            if present[e, v]:
+                off_road[e, v] = (y[e, v] - half_y[e, v] < 0.0) or (
+                    y[e, v] + half_y[e, v] > road_width
+                )
+                sender[e, v] = (
+                    accel[e, v] < -cw_decel
+                    or ttc_out[e, v] < cw_ttc
+                    or (crashed_broadcast and crashed[e, v])
+                )
+    received, range_m = warnings_heard(x, y, present, sender, order, comm_range)
+    return (
+        leader, leader_flat, gap_out, headway, drac, rss_distance, rss_violation, off_road,
+        sender, received, range_m,
+    )  # fmt: skip
+
+
+# -- motion over one sub-step ---------------------------------------------------------
+PI_SQUARED = math.pi**2
+MIN_SPEED_FOR_YAW_MPS = 1.0  # below this the yaw-rate bound uses this speed
+
+
+@njit(cache=True)
+def trigger_lane_changes(
+    x, length, present, crashed, lc_has_script, lc_start_s, lc_trigger_ref,
+    lc_trigger_gap_m, lc_latest_s, time_s, no_vehicle,
+):  # fmt: skip
+    """Start the scripted lane changes whose trigger fired by ``time_s`` (E,): the
+    bumper gap along x to the reference vehicle fell to the trigger gap, or the
+    latest start time came (:mod:`safeplan.sim.manoeuvres`). Reads positions only."""
+    num_envs, num_vehicles = x.shape
+    for e in range(num_envs):
+        t = time_s[e]
+        for v in range(num_vehicles):
+            if not (lc_has_script[e, v] and lc_start_s[e, v] >= NEVER_S):
+                continue
+            if crashed[e, v] or not present[e, v]:
+                continue
+            ref = lc_trigger_ref[e, v]
+            has_ref = ref != no_vehicle
+            r = ref if has_ref else 0
+            gap = abs(x[e, r] - x[e, v]) - 0.5 * (length[e, r] + length[e, v])
+            if (has_ref and gap <= lc_trigger_gap_m[e, v]) or t >= lc_latest_s[e, v]:
+                lc_start_s[e, v] = t
+
+
+@njit(cache=True)
+def move_vehicles(
+    # kinematic state, updated in place
+    x, y, vx, vy, speed, heading, course, accel_out, yaw_rate, lateral_accel,
+    # flags and scripts (desired speed, braking, lane-change start, cruise, brake
+    # time and arrivals are updated in place)
+    valid, arrived, arrival_time_s, crashed, is_av, desired_speed, braking,
+    brake_time_s, brake_decel, brake_to_speed, brake_after_lane_change,
+    lc_has_script, lc_start_s, lc_duration_s, lc_from_y_m, lc_to_y_m, cruise,
+    # vehicle limits and sizes
+    max_accel, max_brake, wheelbase, length,
+    # this sub-step
+    car_following_accel, av_accel, av_tan_steer, t_start, t_end, h, crash_decel, mu_g,
+    road_length, changed_lane,
+):  # fmt: skip
+    """One physics sub-step of ``h`` seconds for every vehicle, after
+    :func:`trigger_lane_changes` and the car-following accelerations (NumPy: their
+    tanh and power are NumPy's own; ``car_following_accel`` is overwritten).
+
+    Per vehicle, in the order of ``step.py``'s module doc: scripted braking
+    overrides car following; AVs take their commanded acceleration; limits;
+    crashed cars brake at ``crash_decel``. Then the move: along x at the along-road
+    speed (CVs keeping their lane); the kinematic bicycle with midpoint heading (AVs,
+    yaw rate bounded by friction ``mu_g / max(v, 1)``); crashed cars slide along
+    their velocity as it was before the sub-step; CVs in a lane change follow the
+    scripted lateral profile (paused below LC_MIN_SPEED_MPS). Then lane changes
+    that ended release cruise and start cut-in braking; arrivals are marked.
+
+    ``changed_lane`` (E, V) bool is set where a lane-change profile was applied: their
+    heading ``arctan2(vy, vx)`` is left to the caller (NumPy's arctan2, which can
+    differ from libm's in the last bit)."""
+    num_envs, num_vehicles = x.shape
+    first_av = num_vehicles - av_accel.shape[1]
+    for e in range(num_envs):
+        for v in range(num_vehicles):
+            present = valid[e, v] and not arrived[e, v]
+            a = car_following_accel[e, v]
+            # scripted braking; its target speed becomes the desired speed
+            due = t_start[e] >= brake_time_s[e, v] and not crashed[e, v] and present
+            active = due and speed[e, v] > brake_to_speed[e, v] + 1e-9
+            if due:
+                desired_speed[e, v] = min(desired_speed[e, v], brake_to_speed[e, v])
+            braking[e, v] = active
+            if active:
+                a = max(-brake_decel[e, v], (brake_to_speed[e, v] - speed[e, v]) / h)
+            if v >= first_av:
+                a = av_accel[e, v - first_av]
+            a = min(max(a, -max_brake[e, v]), max_accel[e, v])
+            if crashed[e, v]:
+                a = -crash_decel
+            _move_one(
+                e, v, a * (1.0 if present else 0.0), present, v >= first_av,
+                av_tan_steer[e, v - first_av] if v >= first_av else 0.0,
+                x, y, vx, vy, speed, heading, course, accel_out, yaw_rate, lateral_accel,
+                crashed, is_av, wheelbase, h, mu_g,
+            )  # fmt: skip
+            changing = (
+                lc_has_script[e, v]
+                and lc_start_s[e, v] < NEVER_S
+                and not crashed[e, v]
+                and present
+                and t_end[e] < lc_start_s[e, v] + lc_duration_s[e, v] + h
+            )
+            if changing:
+                if vx[e, v] < LC_MIN_SPEED_MPS:
+                    lc_start_s[e, v] = lc_start_s[e, v] + h  # hold it: nearly at rest
+                else:
+                    changed_lane[e, v] = True
+                    _change_lane(
+                        e, v, t_end[e], y, vx, vy, speed, lateral_accel,
+                        lc_start_s, lc_duration_s, lc_from_y_m, lc_to_y_m,
+                    )  # fmt: skip
+            if lc_has_script[e, v]:
+                if t_end[e] >= lc_start_s[e, v] + lc_duration_s[e, v]:
+                    cruise[e, v] = False
+                    if brake_after_lane_change[e, v] and brake_time_s[e, v] >= NEVER_S:
+                        brake_time_s[e, v] = t_end[e]
+            if present and x[e, v] + 0.5 * length[e, v] >= road_length:
+                arrived[e, v] = True
+                arrival_time_s[e, v] = t_end[e]
+
+
+@njit(cache=True)
+def _move_one(
+    e, v, a, present, is_av_column, tan_steer, x, y, vx, vy, speed, heading, course,
+    accel_out, yaw_rate, lateral_accel, crashed, is_av, wheelbase, h, mu_g,
+):  # fmt: skip
+    """Integrate one vehicle over the sub-step at constant acceleration ``a``,
+    stopping at zero speed, never reversing (exact for piecewise-constant
+    acceleration: ``v^2 / 2|a|`` when it stops within the sub-step).
+
+    AVs: kinematic bicycle, yaw rate ``v tan(delta) / L`` bounded so that the lateral
+    acceleration ``v * yaw_rate`` stays within ``mu g`` (bound computed at
+    ``max(v, MIN_SPEED_FOR_YAW_MPS)``; Rajamani, *Vehicle Dynamics and
+    Control*, 2.2), integrated at the midpoint heading."""
+    free_cv = not is_av[e, v] and not crashed[e, v]
+    base = vx[e, v] if free_cv else speed[e, v]
+    new = base + a * h
+    if new < 0.0:
+        distance = base * base / (2.0 * -a)
+    else:
+        distance = 0.5 * (base + max(new, 0.0)) * h
+    new_speed = max(new, 0.0)
+    distance = distance * (1.0 if present else 0.0)
+    sliding = crashed[e, v] and base > 0.0
+    ux = uy = 0.0
+    if sliding:  # along the velocity as it was before this sub-step
+        ux = vx[e, v] / base
+        uy = vy[e, v] / base
+    x_old = x[e, v]
+    y_old = y[e, v]
+    accel_out[e, v] = (new_speed - base) / h
+    x[e, v] = x_old + distance
+    speed[e, v] = new_speed
+    vx[e, v] = new_speed
+    yaw_rate[e, v] = 0.0
+    lateral_accel[e, v] = 0.0
+    if is_av_column:
+        alive = not crashed[e, v] and present
+        raw = new_speed * tan_steer / wheelbase[e, v]
+        bound = mu_g / max(new_speed, MIN_SPEED_FOR_YAW_MPS)
+        turn = min(max(raw, -bound), bound) * (1.0 if alive else 0.0)
+        mid = heading[e, v] + 0.5 * turn * h
+        new_heading = heading[e, v] + turn * h
+        x[e, v] = x_old + distance * math.cos(mid)
+        y[e, v] = y_old + distance * math.sin(mid)
+        y_old = y[e, v]  # the NumPy build's sliding wreck started from here (see step.py)
+        heading[e, v] = new_heading
+        if alive:
+            course[e, v] = new_heading
+        vx[e, v] = new_speed * math.cos(new_heading)
+        vy[e, v] = new_speed * math.sin(new_heading)
+        yaw_rate[e, v] = turn
+        lateral_accel[e, v] = new_speed * turn
+    if sliding:
+        x[e, v] = x_old + distance * ux
+        y[e, v] = y_old + distance * uy
+        vx[e, v] = new_speed * ux
+        vy[e, v] = new_speed * uy
+        yaw_rate[e, v] = 0.0
+        lateral_accel[e, v] = 0.0
+
+
+@njit(cache=True)
+def _change_lane(
+    e, v, t, y, vx, vy, speed, lateral_accel,
+    lc_start_s, lc_duration_s, lc_from_y_m, lc_to_y_m,
+):  # fmt: skip
+    """A CV in a scripted lane change at time ``t``: y from the smooth profile
+    ``s(tau) = (1 - cos(pi tau)) / 2``, tau the elapsed fraction of the duration: zero
+    lateral speed at both ends, peak ``pi/2`` lane widths per duration. Its heading
+    along the motion is set by the caller."""
+    duration = lc_duration_s[e, v]
+    tau = min(max((t - lc_start_s[e, v]) / duration, 0.0), 1.0)
+    frac = 0.5 * (1.0 - math.cos(math.pi * tau))
+    dfrac = 0.5 * math.pi * math.sin(math.pi * tau)
+    start_y = lc_from_y_m[e, v]
+    span = lc_to_y_m[e, v] - start_y
+    lateral_speed, lateral = 0.0, 0.0
+    if tau < 1.0:
+        lateral_speed = span * dfrac / duration
+        lateral = span * 0.5 * PI_SQUARED * math.cos(math.pi * tau) / (duration * duration)
+    along = vx[e, v]
+    y[e, v] = start_y + span * frac
+    vy[e, v] = lateral_speed
+    speed[e, v] = math.sqrt(along * along + lateral_speed * lateral_speed)
+    lateral_accel[e, v] = lateral

@@ -13,7 +13,7 @@ from safeplan.sim.params import RoadParams
 def lane_index(y_m: np.ndarray, road: RoadParams) -> np.ndarray:
     """Lane holding the point's y (int array); points off the road map to the nearest lane."""
     lane = np.floor(np.asarray(y_m) / road.lane_width_m).astype(np.int64)
-    return np.clip(lane, 0, road.n_lanes - 1)
+    return np.minimum(np.maximum(lane, 0), road.n_lanes - 1)  # np.clip costs more
 
 
 def lane_center_y(lane: np.ndarray | int, road: RoadParams) -> np.ndarray:

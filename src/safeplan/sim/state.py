@@ -114,7 +114,7 @@ class SimState:
     @property
     def n_avs(self) -> int:
         """Number of AV slots: they are the last columns (same in every env)."""
-        return int(self.is_av[0].sum()) if self.num_envs else 0
+        return int(np.count_nonzero(self.is_av[0])) if self.num_envs else 0
 
     @property
     def present(self) -> np.ndarray:

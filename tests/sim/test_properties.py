@@ -575,18 +575,24 @@ def test_velocity_follows_speed_and_course(ep: Episode):
         assert_velocity_follows_course(state, state.present, f"step {k + 1}")
 
 
+@pytest.mark.parametrize("heading", [0.0, 0.2])
 @pytest.mark.parametrize("is_av", [False, True])
-def test_crashed_car_slides_along_its_course(is_av):
-    """A wreck pointing along the road but sliding straight across it (course pi/2,
-    as after a side impact) moves across the road as it brakes; AV or CV alike."""
-    wreck = {"x": 100.0, "speed": 20.0, "heading": 0.0, "course": math.pi / 2, "crashed": True}
+def test_crashed_car_slides_along_its_course(is_av, heading):
+    """A wreck pointing (nearly) along the road but sliding straight across it (course
+    pi/2, as after a side impact) moves across the road as it brakes, by exactly the
+    distance travelled, whatever its heading; AV or CV alike. (Until session 6 a
+    wreck in an AV slot also moved by distance * sin(heading) across the road.)"""
+    wreck = {"x": 100.0, "speed": 20.0, "heading": heading, "course": math.pi / 2}
+    wreck["crashed"] = True
     state = stepped_state([{"x": 40.0}, wreck], n_avs=int(is_av))
-    y0 = state.y_m[0, 1]
+    x0, y0 = state.x_m[0, 1], state.y_m[0, 1]
     step(state, no_action(state), PARAMS)
 
     speed = 20.0 - PARAMS.crash_decel_mps2 * PARAMS.dt_s
     assert np.isclose(state.speed_mps[0, 1], speed)
     assert np.isclose(state.y_m[0, 1] - y0, 0.5 * (20.0 + speed) * PARAMS.dt_s)
+    assert abs(state.x_m[0, 1] - x0) < 1e-9
+    assert state.heading_rad[0, 1] == heading  # a wreck does not turn
     assert np.isclose(state.vy_mps[0, 1], speed) and abs(state.vx_mps[0, 1]) < 1e-9
 
 

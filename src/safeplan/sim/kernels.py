@@ -559,7 +559,6 @@ def _move_one(
         new_heading = heading[e, v] + turn * h
         x[e, v] = x_old + distance * math.cos(mid)
         y[e, v] = y_old + distance * math.sin(mid)
-        y_old = y[e, v]  # the NumPy build's sliding wreck started from here (see step.py)
         heading[e, v] = new_heading
         if alive:
             course[e, v] = new_heading

@@ -27,7 +27,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from safeplan.sim.kernels import broad_phase, swept_overlaps
+from safeplan.sim.kernels import broad_phase, new_contacts, swept_overlaps
 from safeplan.sim.metrics import injury_risk_mais3
 from safeplan.sim.neighbours import x_order
 from safeplan.sim.state import SimState
@@ -138,15 +138,14 @@ def resolve_collisions(
 
     Contact memory: a pair in which neither box moved keeps its state; the pairs of
     a moved box are forgotten, then those touching at the end are set again."""
-    moved = np.ones_like(state.valid) if before is None else _moved(state, before)
-    e, i, j, at_end = overlapping_pairs(state, before, moved)
-    new = ~state.in_contact[e, i, j]
-    if state.in_contact.any():
-        state.in_contact &= ~moved[:, :, None]
-        state.in_contact &= ~moved[:, None, :]
-    state.in_contact[e[at_end], i[at_end], j[at_end]] = True
-    state.in_contact[e[at_end], j[at_end], i[at_end]] = True
-    e, i, j = e[new], i[new], j[new]
+    start = Pose(state.x_m, state.y_m, state.heading_rad) if before is None else before
+    state.x_order = x_order(state)
+    pairs = new_contacts(
+        state.x_m, state.y_m, state.heading_rad, start.x_m, start.y_m, start.heading_rad,
+        state.length_m, state.width_m, state.present, state.x_order % state.num_vehicles,
+        state.in_contact, before is None,
+    )  # fmt: skip
+    e, i, j = pairs[:, 0], pairs[:, 1], pairs[:, 2]
     if e.size == 0:
         return ImpactEvents.empty()
     return _apply_impacts(state, e, i, j, time_s)

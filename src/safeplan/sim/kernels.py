@@ -167,6 +167,51 @@ def swept_overlaps(pairs, x1, y1, h1, x0, y0, h0, length, width):
     return hit, at_end
 
 
+@njit(cache=True)
+def new_contacts(
+    x, y, heading, x0, y0, h0, length, width, present, order, in_contact, everyone_moved
+):
+    """The collision test of one move, from (x0, y0, h0) to (x, y, heading), with the
+    contact memory ``in_contact`` (E, V, V) updated in place: pairs in which a box
+    moved are forgotten, then those touching at the end are set. Returns the new
+    contacts (touching during the move, not in contact before) as rows
+    (env, i, j), i < j, in :func:`broad_phase` order. ``everyone_moved``: count every
+    box as moved (a fresh state, tested where it stands: pass its pose as the start)."""
+    num_envs, num_vehicles = x.shape
+    moving = np.empty((num_envs, num_vehicles), np.bool_)
+    reach_of = np.empty((num_envs, num_vehicles))
+    for e in range(num_envs):
+        for v in range(num_vehicles):
+            moving[e, v] = everyone_moved or (
+                x[e, v] != x0[e, v] or y[e, v] != y0[e, v] or heading[e, v] != h0[e, v]
+            )
+            radius = 0.5 * math.sqrt(length[e, v] * length[e, v] + width[e, v] * width[e, v])
+            reach_of[e, v] = radius + abs(x[e, v] - x0[e, v]) + abs(y[e, v] - y0[e, v])
+    pairs = broad_phase(x, y, present, reach_of, moving, order)
+    hit, at_end = swept_overlaps(pairs, x, y, heading, x0, y0, h0, length, width)
+    new = np.zeros(pairs.shape[0], np.bool_)
+    for k in range(pairs.shape[0]):
+        if hit[k]:
+            new[k] = not in_contact[pairs[k, 1], pairs[k, 3], pairs[k, 4]]
+    for e in range(num_envs):
+        for a in range(num_vehicles):
+            if moving[e, a]:
+                for b in range(num_vehicles):
+                    in_contact[e, a, b] = False
+                    in_contact[e, b, a] = False
+    for k in range(pairs.shape[0]):
+        if at_end[k]:
+            e, i, j = pairs[k, 1], pairs[k, 3], pairs[k, 4]
+            in_contact[e, i, j] = True
+            in_contact[e, j, i] = True
+    rows = pairs[new]
+    out = np.empty((rows.shape[0], 3), np.int64)
+    out[:, 0] = rows[:, 1]
+    out[:, 1] = rows[:, 3]
+    out[:, 2] = rows[:, 4]
+    return out
+
+
 # -- observation --------------------------------------------------------------------
 EGO_SIZE = 14  # safeplan.envs.observation.EGO_FIELDS
 NEIGHBOUR_SIZE = 8  # safeplan.envs.observation.NEIGHBOUR_FIELDS

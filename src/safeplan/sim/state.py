@@ -143,10 +143,10 @@ class SimState:
     def copy_rows(self, env_ids: np.ndarray, source: SimState) -> None:
         """Overwrite rows ``env_ids`` with the same rows of ``source``, a state of the
         same shape (so flat indices need no re-indexing)."""
-        if len(env_ids) == 1:  # the common autoreset: one row, basic indexing (4x cheaper)
-            row = int(env_ids[0])
-            for name in _FIELD_NAMES:
-                getattr(self, name)[row] = getattr(source, name)[row]
+        if len(env_ids) <= 4:  # autoresets of a few rows: basic indexing, 4x cheaper a row
+            for row in map(int, env_ids):
+                for name in _FIELD_NAMES:
+                    getattr(self, name)[row] = getattr(source, name)[row]
             return
         for name in _FIELD_NAMES:
             getattr(self, name)[env_ids] = getattr(source, name)[env_ids]

@@ -1,13 +1,15 @@
-"""Compiled loops (numba) for the parts of a step that are pair searches, not
-elementwise arithmetic: there NumPy pays a call per stage and per offset, which on
-one env copy (a few vehicles) is most of the cost. Each kernel loops over the env
-copies itself, so the single env and the batched env run the same code and give
-the same numbers.
+"""Compiled loops (numba) for the per-vehicle work of a step: the motion of a
+sub-step, the collision test, the end-of-step surroundings and the AVs' observations.
+In NumPy each was a call per stage (and per sort offset), which on one env copy of a
+few vehicles was most of the cost. Each kernel loops over the env copies itself, so
+the single env and the batched env run the same code and give the same numbers.
 
 The arithmetic is written in the order of the NumPy code it replaced (the same
-operations on the same float64 values), and compiled without fast-math, so results
-follow IEEE rules; only the sine and cosine come from a different library (LLVM's
-libm, not NumPy's), which can differ in the last bit.
+operations on the same float64 values) and compiled without fast-math, so the
+results are the NumPy build's bit for bit. Where NumPy's own math differs from
+libm's in the last bit (``tanh``, ``tan``, ``arctan2``, powers) the callers keep
+NumPy: car following, the steering's tan and the lane-change heading are computed
+in ``step.py``; ``sin``, ``cos`` and ``sqrt`` agree and are used here.
 
 Compiled on first use and cached next to this file (``cache=True``), so later
 processes load the machine code instead of compiling it again.

@@ -27,7 +27,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from safeplan.sim.kernels import broad_phase, new_contacts, swept_overlaps
+from safeplan.sim import kernels
 from safeplan.sim.metrics import injury_risk_mais3
 from safeplan.sim.neighbours import x_order
 from safeplan.sim.state import SimState
@@ -79,54 +79,34 @@ class Pose:
         return Pose(state.x_m.copy(), state.y_m.copy(), state.heading_rad.copy())
 
 
-def candidate_pairs(state: SimState, before: Pose | None = None, moving: np.ndarray | None = None):
+def candidate_pairs(state: SimState, before: Pose | None = None):
     """Pairs (env, i, j) of present vehicles, i < j, at least one of which moved
-    since ``before``, whose swept bounding circles come within reach of each other.
-
-    Sorts the vehicles of each env by x and keeps the order in ``state.x_order``
-    (positions do not change again before the end-of-step refresh, which reuses it).
-    """
-    pairs = _candidates(state, before, moving)
+    since ``before``, whose swept bounding circles come within reach of each other."""
+    pairs, _ = kernels.candidates(*_move(state, before), before is None)
     return pairs[:, 1], pairs[:, 3], pairs[:, 4]
 
 
-def _candidates(state: SimState, before: Pose | None, moving: np.ndarray | None) -> np.ndarray:
-    """:func:`kernels.broad_phase` rows for the move from ``before``."""
-    radius = 0.5 * np.sqrt(state.length_m**2 + state.width_m**2)
-    reach_of = radius
-    if before is not None:
-        reach_of = radius + np.abs(state.x_m - before.x_m) + np.abs(state.y_m - before.y_m)
-    state.x_order = flat_order = x_order(state)
-    # a pair in which neither box moved cannot change its contact: skipped
-    if moving is None:
-        moving = np.ones_like(state.valid) if before is None else _moved(state, before)
-    local_order = flat_order % state.num_vehicles
-    return broad_phase(state.x_m, state.y_m, state.present, reach_of, moving, local_order)
-
-
-def _moved(state: SimState, before: Pose) -> np.ndarray:
-    """(E, V) bool: the box changed position or heading since ``before``."""
-    return (
-        (state.x_m != before.x_m)
-        | (state.y_m != before.y_m)
-        | (state.heading_rad != before.heading_rad)
-    )
-
-
-def overlapping_pairs(
-    state: SimState, before: Pose | None = None, moving: np.ndarray | None = None
-):
+def overlapping_pairs(state: SimState, before: Pose | None = None):
     """Pairs (env, i, j), i < j, at least one of which moved, whose boxes touch at
     the end of the move or at any sample of the swept move from ``before``; also
     returns whether each still touches at the end."""
-    pairs = _candidates(state, before, moving)
-    start = (state.x_m, state.y_m, state.heading_rad) if before is None else (
-        before.x_m, before.y_m, before.heading_rad
-    )  # fmt: skip
-    hit, at_end = swept_overlaps(
-        pairs, state.x_m, state.y_m, state.heading_rad, *start, state.length_m, state.width_m
-    )
+    move = _move(state, before)
+    pairs, _ = kernels.candidates(*move, before is None)
+    hit, at_end = kernels.swept_overlaps(pairs, *move[:8])
     return pairs[hit, 1], pairs[hit, 3], pairs[hit, 4], at_end[hit]
+
+
+def _move(state: SimState, before: Pose | None) -> tuple:
+    """The kernels' description of the move from ``before`` (the current pose when
+    None) to the current pose: poses, sizes, presence and each env's front-to-back
+    order. Sorts by x and keeps the order in ``state.x_order`` (positions do not
+    change again before the end-of-step refresh, which reuses it)."""
+    start = Pose(state.x_m, state.y_m, state.heading_rad) if before is None else before
+    state.x_order = x_order(state)
+    return (
+        state.x_m, state.y_m, state.heading_rad, start.x_m, start.y_m, start.heading_rad,
+        state.length_m, state.width_m, state.present, state.x_order % state.num_vehicles,
+    )  # fmt: skip
 
 
 def resolve_collisions(
@@ -138,13 +118,7 @@ def resolve_collisions(
 
     Contact memory: a pair in which neither box moved keeps its state; the pairs of
     a moved box are forgotten, then those touching at the end are set again."""
-    start = Pose(state.x_m, state.y_m, state.heading_rad) if before is None else before
-    state.x_order = x_order(state)
-    pairs = new_contacts(
-        state.x_m, state.y_m, state.heading_rad, start.x_m, start.y_m, start.heading_rad,
-        state.length_m, state.width_m, state.present, state.x_order % state.num_vehicles,
-        state.in_contact, before is None,
-    )  # fmt: skip
+    pairs = kernels.new_contacts(*_move(state, before), state.in_contact, before is None)
     e, i, j = pairs[:, 0], pairs[:, 1], pairs[:, 2]
     if e.size == 0:
         return ImpactEvents.empty()

@@ -13,7 +13,10 @@ their projections; a rectangle has two distinct edge normals, so four axes decid
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numba import njit
 
 # Projections are compared with this slack [m] so that exactly touching boxes whose
 # corners are off by rounding (e.g. cos(pi/2) = 6e-17) still count as touching.
@@ -35,29 +38,61 @@ def rectangles_overlap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     )  # fmt: skip
 
 
-def boxes_overlap(ax, ay, a_heading, a_length, a_width, bx, by, b_heading, b_length, b_width):
-    """SAT on separate coordinate arrays (all broadcastable); the simulator's hot path."""
+@njit(cache=True)
+def box_pair_overlaps(ax, ay, a_heading, a_length, a_width, bx, by, b_heading, b_length, b_width):
+    """SAT for one pair of boxes (floats): the simulator's collision kernels call it."""
     dx = bx - ax
     dy = by - ay
-    a_cos, a_sin = np.cos(a_heading), np.sin(a_heading)
-    b_cos, b_sin = np.cos(b_heading), np.sin(b_heading)
+    a_cos, a_sin = math.cos(a_heading), math.sin(a_heading)
+    b_cos, b_sin = math.cos(b_heading), math.sin(b_heading)
     a_hl, a_hw = 0.5 * a_length, 0.5 * a_width
     b_hl, b_hw = 0.5 * b_length, 0.5 * b_width
     # |cos| and |sin| of the angle between the two boxes' axes
-    cross_cos = np.abs(a_cos * b_cos + a_sin * b_sin)
-    cross_sin = np.abs(a_sin * b_cos - a_cos * b_sin)
-
+    cross_cos = abs(a_cos * b_cos + a_sin * b_sin)
+    cross_sin = abs(a_sin * b_cos - a_cos * b_sin)
     # Axes of a: its length direction (cos, sin) and width direction (-sin, cos).
-    d_a_len = np.abs(dx * a_cos + dy * a_sin)
-    d_a_wid = np.abs(-dx * a_sin + dy * a_cos)
-    sep = d_a_len > a_hl + b_hl * cross_cos + b_hw * cross_sin + TOUCH_TOLERANCE_M
-    sep |= d_a_wid > a_hw + b_hl * cross_sin + b_hw * cross_cos + TOUCH_TOLERANCE_M
+    if (
+        abs(dx * a_cos + dy * a_sin)
+        > a_hl + b_hl * cross_cos + b_hw * cross_sin + TOUCH_TOLERANCE_M
+    ):
+        return False
+    if (
+        abs(-dx * a_sin + dy * a_cos)
+        > a_hw + b_hl * cross_sin + b_hw * cross_cos + TOUCH_TOLERANCE_M
+    ):
+        return False
     # Axes of b.
-    d_b_len = np.abs(dx * b_cos + dy * b_sin)
-    d_b_wid = np.abs(-dx * b_sin + dy * b_cos)
-    sep |= d_b_len > b_hl + a_hl * cross_cos + a_hw * cross_sin + TOUCH_TOLERANCE_M
-    sep |= d_b_wid > b_hw + a_hl * cross_sin + a_hw * cross_cos + TOUCH_TOLERANCE_M
-    return ~sep
+    if (
+        abs(dx * b_cos + dy * b_sin)
+        > b_hl + a_hl * cross_cos + a_hw * cross_sin + TOUCH_TOLERANCE_M
+    ):
+        return False
+    return not (
+        abs(-dx * b_sin + dy * b_cos)
+        > b_hw + a_hl * cross_sin + a_hw * cross_cos + TOUCH_TOLERANCE_M
+    )
+
+
+def boxes_overlap(ax, ay, a_heading, a_length, a_width, bx, by, b_heading, b_length, b_width):
+    """:func:`box_pair_overlaps` over arrays broadcast against each other: a bool array
+    of the broadcast shape (a NumPy bool for scalars)."""
+    arrays = np.broadcast_arrays(
+        *(np.asarray(v, dtype=np.float64)
+          for v in (ax, ay, a_heading, a_length, a_width, bx, by, b_heading, b_length, b_width))
+    )  # fmt: skip
+    shape = arrays[0].shape
+    flat = (np.ascontiguousarray(v).ravel() for v in arrays)
+    return _pairs_overlap(*flat).reshape(shape)[()]
+
+
+@njit(cache=True)
+def _pairs_overlap(ax, ay, ah, al, aw, bx, by, bh, bl, bw) -> np.ndarray:
+    out = np.empty(ax.size, np.bool_)
+    for k in range(ax.size):
+        out[k] = box_pair_overlaps(
+            ax[k], ay[k], ah[k], al[k], aw[k], bx[k], by[k], bh[k], bl[k], bw[k]
+        )
+    return out
 
 
 def box_corners(x, y, heading, length, width) -> np.ndarray:

@@ -22,44 +22,11 @@ import math
 import numpy as np
 from numba import njit
 
-from safeplan.sim.geometry import TOUCH_TOLERANCE_M
+from safeplan.sim.geometry import box_pair_overlaps
 from safeplan.sim.manoeuvres import LC_MIN_SPEED_MPS
 from safeplan.sim.state import NEVER_S
 
 MAX_SWEEP_SAMPLES = 4096  # per pair and step: 0.9 km of relative motion at 0.45 m spacing
-
-
-@njit(cache=True)
-def _boxes_overlap(ax, ay, ah, al, aw, bx, by, bh, bl, bw) -> bool:
-    """Separating-axis test of two centred oriented boxes, one pair
-    (as ``geometry.boxes_overlap``, term by term)."""
-    dx = bx - ax
-    dy = by - ay
-    a_cos, a_sin = math.cos(ah), math.sin(ah)
-    b_cos, b_sin = math.cos(bh), math.sin(bh)
-    a_hl, a_hw = 0.5 * al, 0.5 * aw
-    b_hl, b_hw = 0.5 * bl, 0.5 * bw
-    cross_cos = abs(a_cos * b_cos + a_sin * b_sin)
-    cross_sin = abs(a_sin * b_cos - a_cos * b_sin)
-    if (
-        abs(dx * a_cos + dy * a_sin)
-        > a_hl + b_hl * cross_cos + b_hw * cross_sin + TOUCH_TOLERANCE_M
-    ):
-        return False
-    if (
-        abs(-dx * a_sin + dy * a_cos)
-        > a_hw + b_hl * cross_sin + b_hw * cross_cos + TOUCH_TOLERANCE_M
-    ):
-        return False
-    if (
-        abs(dx * b_cos + dy * b_sin)
-        > b_hl + a_hl * cross_cos + a_hw * cross_sin + TOUCH_TOLERANCE_M
-    ):
-        return False
-    return not (
-        abs(-dx * b_sin + dy * b_cos)
-        > b_hw + a_hl * cross_sin + a_hw * cross_cos + TOUCH_TOLERANCE_M
-    )
 
 
 @njit(cache=True)
@@ -71,7 +38,7 @@ def _overlap_at(e, i, j, frac, x1, y1, h1, x0, y0, h0, length, width) -> bool:
     xj = x0[e, j] + frac * (x1[e, j] - x0[e, j])
     yj = y0[e, j] + frac * (y1[e, j] - y0[e, j])
     hj = h0[e, j] + frac * (h1[e, j] - h0[e, j])
-    return _boxes_overlap(
+    return box_pair_overlaps(
         xi, yi, hi, length[e, i], width[e, i], xj, yj, hj, length[e, j], width[e, j]
     )
 
@@ -170,15 +137,11 @@ def swept_overlaps(pairs, x1, y1, h1, x0, y0, h0, length, width):
 
 
 @njit(cache=True)
-def new_contacts(
-    x, y, heading, x0, y0, h0, length, width, present, order, in_contact, everyone_moved
-):
-    """The collision test of one move, from (x0, y0, h0) to (x, y, heading), with the
-    contact memory ``in_contact`` (E, V, V) updated in place: pairs in which a box
-    moved are forgotten, then those touching at the end are set. Returns the new
-    contacts (touching during the move, not in contact before) as rows
-    (env, i, j), i < j, in :func:`broad_phase` order. ``everyone_moved``: count every
-    box as moved (a fresh state, tested where it stands: pass its pose as the start)."""
+def candidates(x, y, heading, x0, y0, h0, length, width, present, order, everyone_moved):
+    """Which boxes moved from (x0, y0, h0) to (x, y, heading), and the
+    :func:`broad_phase` rows of that move (reach: bounding radius plus the distance
+    moved along x and y). ``everyone_moved``: count every box as moved (a fresh
+    state, tested where it stands: pass its pose as the start)."""
     num_envs, num_vehicles = x.shape
     moving = np.empty((num_envs, num_vehicles), np.bool_)
     reach_of = np.empty((num_envs, num_vehicles))
@@ -189,7 +152,22 @@ def new_contacts(
             )
             radius = 0.5 * math.sqrt(length[e, v] * length[e, v] + width[e, v] * width[e, v])
             reach_of[e, v] = radius + abs(x[e, v] - x0[e, v]) + abs(y[e, v] - y0[e, v])
-    pairs = broad_phase(x, y, present, reach_of, moving, order)
+    return broad_phase(x, y, present, reach_of, moving, order), moving
+
+
+@njit(cache=True)
+def new_contacts(
+    x, y, heading, x0, y0, h0, length, width, present, order, in_contact, everyone_moved
+):
+    """The collision test of one move (:func:`candidates`, :func:`swept_overlaps`),
+    with the contact memory ``in_contact`` (E, V, V) updated in place: pairs in which a
+    box moved are forgotten, then those touching at the end are set. Returns the new
+    contacts (touching during the move, not in contact before) as rows (env, i, j),
+    i < j, in :func:`broad_phase` order."""
+    num_envs, num_vehicles = x.shape
+    pairs, moving = candidates(
+        x, y, heading, x0, y0, h0, length, width, present, order, everyone_moved
+    )
     hit, at_end = swept_overlaps(pairs, x, y, heading, x0, y0, h0, length, width)
     new = np.zeros(pairs.shape[0], np.bool_)
     for k in range(pairs.shape[0]):

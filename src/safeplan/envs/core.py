@@ -16,14 +16,14 @@ from typing import Any
 
 import numpy as np
 
+from safeplan.envs import kernels
 from safeplan.envs.observation import obs_dim, observe
-from safeplan.envs.reward import MODES, AVStep, RewardConfig, combine, reward_terms
+from safeplan.envs.reward import MODES, REWARD_TERMS, RewardConfig, combine, config_array
 from safeplan.errors import ConfigError
 from safeplan.sim import SimParams, Simulator, make_scenario
 from safeplan.sim.params import check_choice
-from safeplan.sim.road import lateral_offset
 from safeplan.sim.state import SimState
-from safeplan.sim.step import checked_av_action
+from safeplan.sim.step import ACTION_HIGH, ACTION_LOW, checked_av_action
 
 STOPPED_ACTION = np.array([0.0, 0.0, 1.0])  # what a terminated AV's car does: brake straight
 INFO_KEYS = (
@@ -96,6 +96,7 @@ class EmergencyCore:
         self.last_action = np.zeros((*shape, 3))
         self.min_ttc_s = np.zeros(shape)
         self.rss_violation_s = np.zeros(shape)
+        self._reward_cfg = config_array(config.reward)
         self._start_episode(np.ones(num_envs, dtype=bool))
 
     @property
@@ -131,58 +132,39 @@ class EmergencyCore:
         """Advance every copy; ``actions`` (E, A, 3). Returns obs (E, A, D) (None unless
         ``observe``), reward, terminated, truncated (E, A) and info (dict of (E, A)
         arrays). AVs no longer in the episode get reward 0 and False flags."""
-        state, av, params = self.state, self.av_slice, self.config.params
-        actions = checked_av_action(actions, state)  # shape, NaN and inf refused; clipped
+        state, params = self.state, self.config.params
+        actions = np.asarray(actions, dtype=np.float64)
+        if actions.shape != (*self.active.shape, 3):
+            checked_av_action(actions, state)  # raises, naming the shape
         was_active = self.active.copy()
-        applied = np.where(was_active[..., None], actions, STOPPED_ACTION)
-        crashed_before = state.crashed[:, av].copy()
-        self.sim.step(applied)
-        self.last_action = np.where(was_active[..., None], applied, 0.0)
-
-        crashed_now = state.crashed[:, av] & ~crashed_before & was_active
-        off_road_now = state.off_road[:, av] & was_active & ~crashed_now
-        arrived_now = state.arrived[:, av] & was_active & ~crashed_now & ~off_road_now
-        terminated = crashed_now | off_road_now | arrived_now
-        timed_out = self.sim.done[:, None]
-        truncated = was_active & ~terminated & timed_out
-        self.active = was_active & ~terminated & ~truncated
-
-        dt = params.dt_s
-        self.min_ttc_s = np.where(
-            was_active, np.minimum(self.min_ttc_s, state.ttc_s[:, av]), self.min_ttc_s
+        applied, crashed_before, bad = kernels.start_step(
+            actions, was_active, state.crashed, ACTION_LOW, ACTION_HIGH, STOPPED_ACTION
         )
-        self.rss_violation_s += dt * (state.rss_violation[:, av] & was_active)
-        terms = reward_terms(
-            self._av_step(was_active, crashed_now, off_road_now, arrived_now), self.config.reward
-        )
-        own = sum(terms.values())
+        if bad != kernels.NONE:
+            checked_av_action(actions, state)  # raises, naming the value
+        self.sim.advance(applied)
+        road = params.road
+        terms, own, _, _, arrived_now, terminated, truncated = kernels.settle_step(
+            was_active, crashed_before, applied, self.sim.done, state.crashed,
+            state.off_road, state.arrived, state.vx_mps, state.delta_v_mps, state.ttc_s,
+            state.headway_s, state.jerk_mps3, state.lateral_accel_mps2, state.y_m,
+            state.rss_violation, road.lane_width_m, road.n_lanes, params.dt_s,
+            self._reward_cfg, self.active, self.last_action, self.min_ttc_s,
+            self.rss_violation_s,
+        )  # fmt: skip
+        named_terms = dict(zip(REWARD_TERMS, terms, strict=True))
         reward, shared = combine(
             self.config.mode, own, self.avs_in_range(), arrived_now,
             was_active & ~arrived_now, self.config.reward,
         )  # fmt: skip
-        terms["shared"] = shared * was_active
-        reward = reward * was_active
-        info = self.info(terms)
+        if self.n_avs > 1:
+            shared = shared * was_active
+            reward = reward * was_active
+        named_terms["shared"] = shared
+        info = self.info(named_terms)
         return (self.observe() if observe else None), reward, terminated, truncated, info
 
     # -- pieces -------------------------------------------------------------
-    def _av_step(self, active, crashed_now, off_road_now, arrived_now) -> AVStep:
-        state, av, road = self.state, self.av_slice, self.config.params.road
-        return AVStep(
-            vx_mps=state.vx_mps[:, av],
-            crashed_now=crashed_now,
-            delta_v_mps=state.delta_v_mps[:, av],
-            ttc_s=state.ttc_s[:, av],
-            headway_s=state.headway_s[:, av],
-            jerk_mps3=state.jerk_mps3[:, av],
-            lateral_accel_mps2=state.lateral_accel_mps2[:, av],
-            lane_offset_ratio=np.abs(lateral_offset(state.y_m[:, av], road))
-            / (0.5 * road.lane_width_m),
-            off_road_now=off_road_now,
-            arrived_now=arrived_now,
-            active=active,
-        )
-
     def avs_in_range(self) -> np.ndarray:
         """(E, A, A) bool: distinct AV pairs within V2V range of each other."""
         if self.n_avs == 1:

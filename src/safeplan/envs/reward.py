@@ -31,6 +31,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from safeplan.sim.params import GRAVITY_MPS2, check_range
 from safeplan.sim.scenarios import KMH
@@ -69,48 +70,44 @@ class RewardConfig:
             check_range("reward", name, getattr(self, name), 1e-3, 1e6)
 
 
-@dataclass
-class AVStep:
-    """What the reward needs to know about each AV this step, arrays (E, A)."""
-
-    vx_mps: np.ndarray
-    crashed_now: np.ndarray  # bool: took part in an impact this step (first time)
-    delta_v_mps: np.ndarray
-    ttc_s: np.ndarray
-    headway_s: np.ndarray
-    jerk_mps3: np.ndarray
-    lateral_accel_mps2: np.ndarray
-    lane_offset_ratio: np.ndarray  # |offset| / (lane width / 2)
-    off_road_now: np.ndarray  # bool
-    arrived_now: np.ndarray  # bool
-    active: np.ndarray  # bool: the AV was still in the episode at the start of the step
+# the order of RewardConfig's values in ``RewardConfig.as_array`` (what the kernel reads)
+_KERNEL_FIELDS = (
+    "w_progress", "w_collision", "w_too_close", "w_comfort", "w_lane", "w_off_road",
+    "w_arrival", "v_max_mps", "delta_v_ref_mps", "ttc_threshold_s", "headway_threshold_s",
+    "jerk_ref_mps3", "lat_accel_ref_mps2",
+)  # fmt: skip
+(W_PROGRESS, W_COLLISION, W_TOO_CLOSE, W_COMFORT, W_LANE, W_OFF_ROAD, W_ARRIVAL, V_MAX,
+ DELTA_V_REF, TTC_THRESHOLD, HEADWAY_THRESHOLD, JERK_REF, LAT_ACCEL_REF) = range(13)  # fmt: skip
 
 
-def reward_terms(step: AVStep, cfg: RewardConfig) -> dict[str, np.ndarray]:
-    """Each term, weighted, (E, A); zero for AVs no longer in the episode."""
-    v_max = cfg.v_max_mps
-    speed_paid = np.minimum(step.vx_mps, v_max) - np.maximum(step.vx_mps - v_max, 0.0)
-    severity = 1.0 + step.delta_v_mps / cfg.delta_v_ref_mps
-    closeness = np.maximum(
-        np.maximum(
-            1.0 - step.ttc_s / cfg.ttc_threshold_s, 1.0 - step.headway_s / cfg.headway_threshold_s
-        ),
-        0.0,
+def config_array(cfg: RewardConfig) -> np.ndarray:
+    """``cfg``'s weights and thresholds as the float64 array :func:`weighted_terms` reads."""
+    return np.array([getattr(cfg, name) for name in _KERNEL_FIELDS], dtype=np.float64)
+
+
+@njit(cache=True)
+def weighted_terms(
+    out, vx_mps, crashed_now, delta_v_mps, ttc_s, headway_s, jerk_mps3,
+    lateral_accel_mps2, lane_offset_ratio, off_road_now, arrived_now, active, cfg,
+) -> None:  # fmt: skip
+    """One AV's weighted terms, in REWARD_TERMS order, into ``out`` (7,); all zero when
+    the AV was no longer in the episode (``active`` False). ``lane_offset_ratio`` is
+    |offset from the lane centre| / (lane width / 2); ``cfg`` is :func:`config_array`."""
+    v_max = cfg[V_MAX]
+    speed_paid = min(vx_mps, v_max) - max(vx_mps - v_max, 0.0)
+    severity = 1.0 + delta_v_mps / cfg[DELTA_V_REF]
+    closeness = max(
+        max(1.0 - ttc_s / cfg[TTC_THRESHOLD], 1.0 - headway_s / cfg[HEADWAY_THRESHOLD]), 0.0
     )
-    discomfort = (
-        np.abs(step.jerk_mps3) / cfg.jerk_ref_mps3
-        + np.abs(step.lateral_accel_mps2) / cfg.lat_accel_ref_mps2
-    )
-    terms = {
-        "progress": cfg.w_progress * speed_paid / v_max,
-        "collision": -cfg.w_collision * severity * step.crashed_now,
-        "too_close": -cfg.w_too_close * closeness,
-        "comfort": -cfg.w_comfort * discomfort,
-        "lane": -cfg.w_lane * step.lane_offset_ratio,
-        "off_road": -cfg.w_off_road * step.off_road_now,
-        "arrival": cfg.w_arrival * step.arrived_now,
-    }
-    return {name: value * step.active for name, value in terms.items()}
+    discomfort = abs(jerk_mps3) / cfg[JERK_REF] + abs(lateral_accel_mps2) / cfg[LAT_ACCEL_REF]
+    in_episode = 1.0 if active else 0.0
+    out[0] = cfg[W_PROGRESS] * speed_paid / v_max * in_episode
+    out[1] = -cfg[W_COLLISION] * severity * (1.0 if crashed_now else 0.0) * in_episode
+    out[2] = -cfg[W_TOO_CLOSE] * closeness * in_episode
+    out[3] = -cfg[W_COMFORT] * discomfort * in_episode
+    out[4] = -cfg[W_LANE] * lane_offset_ratio * in_episode
+    out[5] = -cfg[W_OFF_ROAD] * (1.0 if off_road_now else 0.0) * in_episode
+    out[6] = cfg[W_ARRIVAL] * (1.0 if arrived_now else 0.0) * in_episode
 
 
 def combine(

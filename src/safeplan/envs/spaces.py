@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from gymnasium import spaces
 
+from safeplan.envs.kernels import NONE, first_outside
 from safeplan.sim import InvalidActionError
 
 ACTION_LOW = np.array([-1.0, 0.0, 0.0], dtype=np.float32)  # steer, throttle, brake
 ACTION_HIGH = np.array([1.0, 1.0, 1.0], dtype=np.float32)
 ACTION_NAMES = ("steer", "throttle", "brake")
+_LOW64, _HIGH64 = ACTION_LOW.astype(np.float64), ACTION_HIGH.astype(np.float64)
 
 
 def action_space() -> spaces.Box:
@@ -24,15 +28,15 @@ def checked_action(action, shape: tuple[int, ...]) -> np.ndarray:
     env in ``gymnasium.wrappers.ClipAction`` to clip). NaN is left to the simulator's
     own check, which names it."""
     array = np.asarray(action, dtype=np.float64)
-    if array.size != int(np.prod(shape)):
+    if array.size != math.prod(shape):
         raise InvalidActionError(
-            f"action must have {int(np.prod(shape))} values, shape {shape} "
+            f"action must have {math.prod(shape)} values, shape {shape} "
             f"([steer, throttle, brake] per AV); got shape {array.shape}"
         )
     array = array.reshape(shape)
-    outside = (array < ACTION_LOW) | (array > ACTION_HIGH)
-    if outside.any():
-        where = tuple(int(v[0]) for v in np.nonzero(outside))
+    first = first_outside(array.ravel(), _LOW64, _HIGH64)  # one compiled scan
+    if first != NONE:
+        where = tuple(int(v) for v in np.unravel_index(first, shape))
         slot = where[-1]
         raise InvalidActionError(
             f"action outside the box at {where[:-1]}: {ACTION_NAMES[slot]} = {array[where]} not in "

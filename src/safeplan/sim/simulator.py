@@ -13,7 +13,7 @@ from safeplan.sim.collisions import ImpactEvents
 from safeplan.sim.params import SimParams
 from safeplan.sim.scenarios import Mixed, Scenario, make_scenario
 from safeplan.sim.state import SimState
-from safeplan.sim.step import step
+from safeplan.sim.step import advance, step
 
 
 def env_generators(seed: int | Sequence[int] | None, num_envs: int) -> list[np.random.Generator]:
@@ -133,6 +133,11 @@ class Simulator:
     def step(self, av_action: np.ndarray) -> ImpactEvents:
         """Advance all copies one decision step; ``av_action`` is (num_envs, n_avs, 3)."""
         return step(self.state, av_action, self.params)
+
+    def advance(self, av_action: np.ndarray) -> ImpactEvents:
+        """``step`` for an action already checked and clipped by
+        :func:`safeplan.sim.step.checked_av_action` (the env layer checks its own)."""
+        return advance(self.state, av_action, self.params)
 
     @property
     def done(self) -> np.ndarray:

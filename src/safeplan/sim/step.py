@@ -99,7 +99,12 @@ def car_following_accel(state: SimState, link: LeaderLink, params: SimParams) ->
 
 def step(state: SimState, av_action: np.ndarray, params: SimParams) -> ImpactEvents:
     """Advance every env copy by ``params.dt_s``; returns this step's impacts."""
-    action = checked_av_action(av_action, state)
+    return advance(state, checked_av_action(av_action, state), params)
+
+
+def advance(state: SimState, action: np.ndarray, params: SimParams) -> ImpactEvents:
+    """:func:`step` for an action already checked and clipped as by
+    :func:`checked_av_action` (for callers that check it themselves)."""
     av = slice(state.num_vehicles - state.n_avs, state.num_vehicles)
     steer_rad = action[..., 0] * np.radians(params.vehicle.max_steer_deg)
     av_accel = (

@@ -153,11 +153,13 @@ class EmergencyCore:
             self.rss_violation_s,
         )  # fmt: skip
         named_terms = dict(zip(REWARD_TERMS, terms, strict=True))
-        reward, shared = combine(
-            self.config.mode, own, self.avs_in_range(), arrived_now,
-            was_active & ~arrived_now, self.config.reward,
-        )  # fmt: skip
-        if self.n_avs > 1:
+        if self.n_avs == 1:  # the modes coincide: nothing shared
+            reward, shared = own, np.zeros_like(own)
+        else:
+            reward, shared = combine(
+                self.config.mode, own, self.avs_in_range(), arrived_now,
+                was_active & ~arrived_now, self.config.reward,
+            )  # fmt: skip
             shared = shared * was_active
             reward = reward * was_active
         named_terms["shared"] = shared
@@ -178,21 +180,24 @@ class EmergencyCore:
 
     def info(self, terms: dict[str, np.ndarray]) -> dict[str, Any]:
         """The info dict of the current state, with these reward terms."""
-        state, av = self.state, self.av_slice
-        impacts = state.impact_count[:, None] * np.ones((1, self.n_avs), dtype=np.int64)
-        arrival = state.arrival_time_s[:, av]
+        state = self.state
+        flags, counts, values = kernels.av_info(
+            state.crashed, state.impact_count, state.delta_v_mps, state.injury_risk,
+            state.off_road, state.arrived, state.arrival_time_s, state.jerk_mps3,
+            self.min_ttc_s, self.rss_violation_s,
+        )  # fmt: skip
         return {
-            "collision": state.crashed[:, av].copy(),
-            "collisions": impacts,
-            "chain_collisions": np.maximum(impacts - 1, 0),
-            "delta_v": state.delta_v_mps[:, av].copy(),
-            "injury_risk": state.injury_risk[:, av].copy(),
-            "min_ttc": self.min_ttc_s.copy(),
-            "rss_violation_s": self.rss_violation_s.copy(),
-            "off_road": state.off_road[:, av].copy(),
-            "arrived": state.arrived[:, av].copy(),
-            "time_of_arrival": np.where(state.arrived[:, av], arrival, np.inf),  # inf: not arrived
-            "jerk": np.abs(state.jerk_mps3[:, av]),
+            "collision": flags[0],
+            "collisions": counts[0],
+            "chain_collisions": counts[1],
+            "delta_v": values[0],
+            "injury_risk": values[1],
+            "min_ttc": values[2],
+            "rss_violation_s": values[3],
+            "off_road": flags[1],
+            "arrived": flags[2],
+            "time_of_arrival": values[4],  # inf: not arrived
+            "jerk": values[5],
             "reward_terms": terms,
         }
 

@@ -99,3 +99,36 @@ def settle_step(
                 total += row[t]
             own[e, a] = total
     return terms, own, flags[0], flags[1], flags[2], flags[3], flags[4]
+
+
+@njit(cache=True)
+def av_info(
+    crashed, impact_count, delta_v_mps, injury_risk, off_road, arrived, arrival_time_s,
+    jerk_mps3, min_ttc_s, rss_violation_s,
+):  # fmt: skip
+    """The info arrays of every AV (E, A), state arrays (E, V) with the AVs last, in
+    three blocks by dtype: bool (collision, off_road, arrived), int (collisions,
+    chain_collisions) and float (delta_v, injury_risk, min_ttc, rss_violation_s,
+    time_of_arrival (inf: not arrived), |jerk|)."""
+    n_envs, n_avs = min_ttc_s.shape
+    first_av = crashed.shape[1] - n_avs
+    flags = np.empty((3, n_envs, n_avs), dtype=np.bool_)
+    counts = np.empty((2, n_envs, n_avs), dtype=np.int64)
+    values = np.empty((6, n_envs, n_avs))
+    for e in range(n_envs):
+        for a in range(n_avs):
+            i = first_av + a
+            flags[0, e, a], flags[1, e, a], flags[2, e, a] = (
+                crashed[e, i],
+                off_road[e, i],
+                arrived[e, i],
+            )
+            counts[0, e, a] = impact_count[e]
+            counts[1, e, a] = max(impact_count[e] - 1, 0)
+            values[0, e, a] = delta_v_mps[e, i]
+            values[1, e, a] = injury_risk[e, i]
+            values[2, e, a] = min_ttc_s[e, a]
+            values[3, e, a] = rss_violation_s[e, a]
+            values[4, e, a] = arrival_time_s[e, i] if arrived[e, i] else np.inf
+            values[5, e, a] = abs(jerk_mps3[e, i])
+    return flags, counts, values

@@ -29,7 +29,7 @@ import numpy as np
 
 from safeplan.sim import kernels
 from safeplan.sim.metrics import injury_risk_mais3
-from safeplan.sim.neighbours import x_order
+from safeplan.sim.neighbours import FAR_X_M
 from safeplan.sim.state import SimState
 
 
@@ -47,9 +47,7 @@ class ImpactEvents:
 
     @staticmethod
     def empty() -> ImpactEvents:
-        i = np.zeros(0, dtype=np.int64)
-        f = np.zeros(0)
-        return ImpactEvents(i, f, i.copy(), i.copy(), f.copy(), f.copy(), f.copy())
+        return _NO_IMPACTS
 
     @staticmethod
     def concatenate(parts: list[ImpactEvents]) -> ImpactEvents:
@@ -64,6 +62,21 @@ class ImpactEvents:
 
     def __len__(self) -> int:
         return int(self.env.size)
+
+
+def _read_only(array: np.ndarray) -> np.ndarray:
+    array.flags.writeable = False
+    return array
+
+
+# the impacts of a step without any: shared (most steps have none), its arrays read-only
+_INT, _FLOAT = np.int64, np.float64
+_NO_IMPACTS = ImpactEvents(
+    *(
+        _read_only(np.zeros(0, dtype))
+        for dtype in (_INT, _FLOAT, _INT, _INT, _FLOAT, _FLOAT, _FLOAT)
+    )
+)
 
 
 @dataclass
@@ -102,10 +115,11 @@ def _move(state: SimState, before: Pose | None) -> tuple:
     order. Sorts by x and keeps the order in ``state.x_order`` (positions do not
     change again before the end-of-step refresh, which reuses it)."""
     start = Pose(state.x_m, state.y_m, state.heading_rad) if before is None else before
-    state.x_order = x_order(state)
+    present = state.present
+    state.x_order, slots = kernels.front_to_back(state.x_m, present, FAR_X_M)
     return (
         state.x_m, state.y_m, state.heading_rad, start.x_m, start.y_m, start.heading_rad,
-        state.length_m, state.width_m, state.present, state.x_order % state.num_vehicles,
+        state.length_m, state.width_m, present, slots,
     )  # fmt: skip
 
 

@@ -294,6 +294,25 @@ def observe_avs(
 
 # -- who is ahead of whom -----------------------------------------------------------
 @njit(cache=True)
+def front_to_back(x, present, far_x):
+    """Each env's vehicle slots sorted by x from the front (largest x), absent ones
+    (sorted as at ``-far_x``) last; ties keep slot order (a stable sort). Returns
+    (flat indices into (E, V) arrays, slots), both (E, V) int64."""
+    n_envs, n_vehicles = x.shape
+    flat = np.empty((n_envs, n_vehicles), dtype=np.int64)
+    slots = np.empty((n_envs, n_vehicles), dtype=np.int64)
+    key = np.empty(n_vehicles)
+    for e in range(n_envs):
+        for v in range(n_vehicles):
+            key[v] = -x[e, v] if present[e, v] else far_x
+        order = np.argsort(key, kind="mergesort")
+        for k in range(n_vehicles):
+            slots[e, k] = order[k]
+            flat[e, k] = order[k] + e * n_vehicles
+    return flat, slots
+
+
+@njit(cache=True)
 def leaders(y, half_y, present, order, lane_width, n_lanes, no_vehicle):
     """Each vehicle's leader: the nearest present vehicle ahead (earlier in ``order``,
     each env's vehicles front to back) whose box shares a lane with its box. A box

@@ -62,10 +62,7 @@ def lane_span(
 def x_order(state: SimState) -> np.ndarray:
     """(E, V) flat indices of the vehicles of each env from the front (largest x) to
     the back; absent vehicles last."""
-    num_envs, num_vehicles = state.x_m.shape
-    key = np.where(state.present, -state.x_m, FAR_X_M)
-    order = np.argsort(key, axis=1)
-    return order + num_vehicles * np.arange(num_envs)[:, None]
+    return kernels.front_to_back(state.x_m, state.present, FAR_X_M)[0]
 
 
 def find_leaders(

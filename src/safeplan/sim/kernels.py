@@ -4,12 +4,11 @@ In NumPy each was a call per stage (and per sort offset), which on one env copy 
 few vehicles was most of the cost. Each kernel loops over the env copies itself, so
 the single env and the batched env run the same code and give the same numbers.
 
-The arithmetic is written in the order of the NumPy code it replaced (the same
-operations on the same float64 values) and compiled without fast-math, so the
-results are the NumPy build's bit for bit. Where NumPy's own math differs from
-libm's in the last bit (``tanh``, ``tan``, ``arctan2``, powers) the callers keep
-NumPy: car following, the steering's tan and the lane-change heading are computed
-in ``step.py``; ``sin``, ``cos`` and ``sqrt`` agree and are used here.
+Everything transcendental is libm's, through numba: the car-following models are
+the scalar functions of :mod:`safeplan.sim.dynamics` (``tanh``, powers), the
+steering's ``tan`` and the lane-change heading's ``atan2`` are computed here. NumPy's
+own versions of these differ from libm's in the last bit, so the numbers of this
+build and of a NumPy build agree to rounding, not bit for bit (docs/decisions.md).
 
 Compiled on first use and cached next to this file (``cache=True``), so later
 processes load the machine code instead of compiling it again.
@@ -22,10 +21,12 @@ import math
 import numpy as np
 from numba import njit
 
+from safeplan.sim.dynamics import idm_accel_one, ovm_accel_one
 from safeplan.sim.geometry import box_pair_overlaps
 from safeplan.sim.manoeuvres import LC_MIN_SPEED_MPS
-from safeplan.sim.state import NEVER_S
+from safeplan.sim.state import NEVER_S, NO_VEHICLE
 
+CF_OVM, CF_IDM = 0, 1  # car-following models
 MAX_SWEEP_SAMPLES = 4096  # per pair and step: 0.9 km of relative motion at 0.45 m spacing
 
 
@@ -455,8 +456,8 @@ MIN_SPEED_FOR_YAW_MPS = 1.0  # below this the yaw-rate bound uses this speed
 
 @njit(cache=True)
 def trigger_lane_changes(
-    x, length, present, crashed, lc_has_script, lc_start_s, lc_trigger_ref,
-    lc_trigger_gap_m, lc_latest_s, time_s, no_vehicle,
+    x, length, valid, arrived, crashed, lc_has_script, lc_start_s, lc_trigger_ref,
+    lc_trigger_gap_m, lc_latest_s, time_s,
 ):  # fmt: skip
     """Start the scripted lane changes whose trigger fired by ``time_s`` (E,): the
     bumper gap along x to the reference vehicle fell to the trigger gap, or the
@@ -467,14 +468,49 @@ def trigger_lane_changes(
         for v in range(num_vehicles):
             if not (lc_has_script[e, v] and lc_start_s[e, v] >= NEVER_S):
                 continue
-            if crashed[e, v] or not present[e, v]:
+            if crashed[e, v] or not valid[e, v] or arrived[e, v]:
                 continue
             ref = lc_trigger_ref[e, v]
-            has_ref = ref != no_vehicle
+            has_ref = ref != NO_VEHICLE
             r = ref if has_ref else 0
             gap = abs(x[e, r] - x[e, v]) - 0.5 * (length[e, r] + length[e, v])
             if (has_ref and gap <= lc_trigger_gap_m[e, v]) or t >= lc_latest_s[e, v]:
                 lc_start_s[e, v] = t
+
+
+@njit(cache=True)
+def car_following(
+    x, vx, length, desired_speed, cruise, valid, arrived, leader, leader_has, first_substep,
+    model, constants,
+):  # fmt: skip
+    """(E, V) car-following acceleration of every slot by the CV model (``model``
+    CF_OVM or CF_IDM with its :mod:`safeplan.sim.dynamics` constants) [m/s^2].
+
+    ``leader`` is kept through the step; on its first sub-step ``leader_has`` (E, V)
+    is set to whether that leader is present (and reused on the later sub-steps).
+    Without a leader, or while cruising through a lane change, the gap is
+    FREE_ROAD_GAP_M and the closing speed 0."""
+    num_envs, num_vehicles = x.shape
+    accel = np.empty((num_envs, num_vehicles))
+    for e in range(num_envs):
+        for v in range(num_vehicles):
+            ahead = leader[e, v]
+            lead = v if ahead == NO_VEHICLE else ahead  # own slot: no leader
+            if first_substep:
+                leader_has[e, v] = ahead != NO_VEHICLE and valid[e, lead] and not arrived[e, lead]
+            has = leader_has[e, v]
+            gap = FREE_ROAD_GAP_M
+            if has and not cruise[e, v]:
+                gap = x[e, lead] - x[e, v] - 0.5 * (length[e, lead] + length[e, v])
+            if model == CF_OVM:
+                headway = gap + length[e, lead]  # front to front
+                accel[e, v] = ovm_accel_one(vx[e, v], headway, desired_speed[e, v], constants)
+            else:
+                closing = 0.0
+                if has and not cruise[e, v]:
+                    closing = vx[e, v] - vx[e, lead]
+                accel[e, v] = idm_accel_one(vx[e, v], gap, closing, desired_speed[e, v], constants)
+    return accel
 
 
 @njit(cache=True)
@@ -489,27 +525,24 @@ def move_vehicles(
     # vehicle limits and sizes
     max_accel, max_brake, wheelbase, length,
     # this sub-step
-    car_following_accel, av_accel, av_tan_steer, t_start, t_end, h, crash_decel, mu_g,
-    road_length, changed_lane,
+    car_following_accel, av_action, max_steer_rad, t_start, t_end, h, crash_decel, mu_g,
+    road_length,
 ):  # fmt: skip
     """One physics sub-step of ``h`` seconds for every vehicle, after
-    :func:`trigger_lane_changes` and the car-following accelerations (NumPy: their
-    tanh and power are NumPy's own; ``car_following_accel`` is overwritten).
+    :func:`trigger_lane_changes` and :func:`car_following`.
 
     Per vehicle, in the order of ``step.py``'s module doc: scripted braking
-    overrides car following; AVs take their commanded acceleration; limits;
-    crashed cars brake at ``crash_decel``. Then the move: along x at the along-road
-    speed (CVs keeping their lane); the kinematic bicycle with midpoint heading (AVs,
-    yaw rate bounded by friction ``mu_g / max(v, 1)``); crashed cars slide along
-    their velocity as it was before the sub-step; CVs in a lane change follow the
-    scripted lateral profile (paused below LC_MIN_SPEED_MPS). Then lane changes
-    that ended release cruise and start cut-in braking; arrivals are marked.
-
-    ``changed_lane`` (E, V) bool is set where a lane-change profile was applied: their
-    heading ``arctan2(vy, vx)`` is left to the caller (NumPy's arctan2, which can
-    differ from libm's in the last bit)."""
+    overrides car following; AVs take the acceleration of their action
+    ``[steer, throttle, brake]`` (E, A, 3), ``throttle * max_accel - brake *
+    max_brake``; limits; crashed cars brake at ``crash_decel``. Then the move: along
+    x at the along-road speed (CVs keeping their lane); the kinematic bicycle with
+    midpoint heading (AVs, steering angle ``steer * max_steer_rad``, yaw rate bounded
+    by friction ``mu_g / max(v, 1)``); crashed cars slide along their velocity as it
+    was before the sub-step; CVs in a lane change follow the scripted lateral profile
+    (paused below LC_MIN_SPEED_MPS), heading along their velocity. Then lane changes
+    that ended release cruise and start cut-in braking; arrivals are marked."""
     num_envs, num_vehicles = x.shape
-    first_av = num_vehicles - av_accel.shape[1]
+    first_av = num_vehicles - av_action.shape[1]
     for e in range(num_envs):
         for v in range(num_vehicles):
             present = valid[e, v] and not arrived[e, v]
@@ -522,14 +555,16 @@ def move_vehicles(
             braking[e, v] = active
             if active:
                 a = max(-brake_decel[e, v], (brake_to_speed[e, v] - speed[e, v]) / h)
+            tan_steer = 0.0
             if v >= first_av:
-                a = av_accel[e, v - first_av]
+                act = av_action[e, v - first_av]
+                a = act[1] * max_accel[e, v] - act[2] * max_brake[e, v]
+                tan_steer = math.tan(act[0] * max_steer_rad)
             a = min(max(a, -max_brake[e, v]), max_accel[e, v])
             if crashed[e, v]:
                 a = -crash_decel
             _move_one(
-                e, v, a * (1.0 if present else 0.0), present, v >= first_av,
-                av_tan_steer[e, v - first_av] if v >= first_av else 0.0,
+                e, v, a * (1.0 if present else 0.0), present, v >= first_av, tan_steer,
                 x, y, vx, vy, speed, heading, course, accel_out, yaw_rate, lateral_accel,
                 crashed, is_av, wheelbase, h, mu_g,
             )  # fmt: skip
@@ -544,11 +579,11 @@ def move_vehicles(
                 if vx[e, v] < LC_MIN_SPEED_MPS:
                     lc_start_s[e, v] = lc_start_s[e, v] + h  # hold it: nearly at rest
                 else:
-                    changed_lane[e, v] = True
                     _change_lane(
                         e, v, t_end[e], y, vx, vy, speed, lateral_accel,
                         lc_start_s, lc_duration_s, lc_from_y_m, lc_to_y_m,
                     )  # fmt: skip
+                    heading[e, v] = course[e, v] = math.atan2(vy[e, v], vx[e, v])
             if lc_has_script[e, v]:
                 if t_end[e] >= lc_start_s[e, v] + lc_duration_s[e, v]:
                     cruise[e, v] = False
@@ -557,6 +592,38 @@ def move_vehicles(
             if present and x[e, v] + 0.5 * length[e, v] >= road_length:
                 arrived[e, v] = True
                 arrival_time_s[e, v] = t_end[e]
+
+
+@njit(cache=True)
+def substep(
+    x, y, vx, vy, speed, heading, course, accel_out, yaw_rate, lateral_accel,
+    valid, arrived, arrival_time_s, crashed, is_av, desired_speed, braking,
+    brake_time_s, brake_decel, brake_to_speed, brake_after_lane_change,
+    lc_has_script, lc_start_s, lc_duration_s, lc_from_y_m, lc_to_y_m, lc_trigger_ref,
+    lc_trigger_gap_m, lc_latest_s, cruise, max_accel, max_brake, wheelbase, length,
+    leader, leader_has, first_substep, cf_model, cf_constants,
+    av_action, max_steer_rad, t_start, t_end, h, crash_decel, mu_g, road_length,
+):  # fmt: skip
+    """One physics sub-step in one call: :func:`trigger_lane_changes`, then
+    :func:`car_following` from the positions at its start, then
+    :func:`move_vehicles`."""
+    trigger_lane_changes(
+        x, length, valid, arrived, crashed, lc_has_script, lc_start_s, lc_trigger_ref,
+        lc_trigger_gap_m, lc_latest_s, t_start,
+    )  # fmt: skip
+    following = car_following(
+        x, vx, length, desired_speed, cruise, valid, arrived, leader, leader_has,
+        first_substep, cf_model, cf_constants,
+    )  # fmt: skip
+    move_vehicles(
+        x, y, vx, vy, speed, heading, course, accel_out, yaw_rate, lateral_accel,
+        valid, arrived, arrival_time_s, crashed, is_av, desired_speed, braking,
+        brake_time_s, brake_decel, brake_to_speed, brake_after_lane_change,
+        lc_has_script, lc_start_s, lc_duration_s, lc_from_y_m, lc_to_y_m, cruise,
+        max_accel, max_brake, wheelbase, length,
+        following, av_action, max_steer_rad, t_start, t_end, h, crash_decel, mu_g,
+        road_length,
+    )  # fmt: skip
 
 
 @njit(cache=True)
@@ -626,8 +693,7 @@ def _change_lane(
 ):  # fmt: skip
     """A CV in a scripted lane change at time ``t``: y from the smooth profile
     ``s(tau) = (1 - cos(pi tau)) / 2``, tau the elapsed fraction of the duration: zero
-    lateral speed at both ends, peak ``pi/2`` lane widths per duration. Its heading
-    along the motion is set by the caller."""
+    lateral speed at both ends, peak ``pi/2`` lane widths per duration."""
     duration = lc_duration_s[e, v]
     tau = min(max((t - lc_start_s[e, v]) / duration, 0.0), 1.0)
     frac = 0.5 * (1.0 - math.cos(math.pi * tau))

@@ -19,14 +19,14 @@ The state is updated in place (use ``state.copy()`` to keep the old one).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
 
 import numpy as np
 
 from safeplan.sim import kernels
 from safeplan.sim.collisions import ImpactEvents, Pose, resolve_collisions
-from safeplan.sim.dynamics import idm_accel, ovm_accel
-from safeplan.sim.kernels import FREE_ROAD_GAP_M, surroundings
+from safeplan.sim.dynamics import idm_constants, ovm_constants
+from safeplan.sim.kernels import surroundings
 from safeplan.sim.neighbours import x_order
 from safeplan.sim.params import GRAVITY_MPS2, SimParams
 from safeplan.sim.state import NO_VEHICLE, SimState
@@ -58,45 +58,6 @@ def checked_av_action(av_action: np.ndarray, state: SimState) -> np.ndarray:
     return np.minimum(np.maximum(action, ACTION_LOW), ACTION_HIGH)  # np.clip costs more
 
 
-@dataclass
-class LeaderLink:
-    """Each vehicle's leader as flat indices into (E, V) arrays, fixed for one step."""
-
-    flat: np.ndarray  # (E, V) flat index of the leader (own index where none)
-    has: np.ndarray  # (E, V) bool
-    half_lengths_m: np.ndarray  # (L_leader + L_own) / 2
-    leader_length_m: np.ndarray
-
-    @staticmethod
-    def of(state: SimState) -> LeaderLink:
-        """From ``state.leader_flat`` (kept by :func:`refresh_surroundings`)."""
-        flat = state.leader_flat
-        has = (state.leader != NO_VEHICLE) & state.present.ravel()[flat]
-        lead_len = state.length_m.ravel()[flat]
-        return LeaderLink(flat, has, 0.5 * (lead_len + state.length_m), lead_len)
-
-    def gap_m(self, state: SimState) -> np.ndarray:
-        """Bumper-to-bumper gap along x (FREE_ROAD_GAP_M where no leader)."""
-        gap = state.x_m.ravel()[self.flat] - state.x_m - self.half_lengths_m
-        return np.where(self.has, gap, FREE_ROAD_GAP_M)
-
-    def leader_vx(self, state: SimState) -> np.ndarray:
-        return state.vx_mps.ravel()[self.flat] * self.has
-
-
-def car_following_accel(state: SimState, link: LeaderLink, params: SimParams) -> np.ndarray:
-    """(E, V) car-following acceleration of every slot by the CV model [m/s^2]."""
-    gap = link.gap_m(state)
-    if state.cruise.any():
-        gap = np.where(state.cruise, FREE_ROAD_GAP_M, gap)
-    vx = state.vx_mps
-    if params.cv_model == "ovm":
-        headway = gap + link.leader_length_m  # front to front
-        return ovm_accel(vx, headway, state.desired_speed_mps, params.ovm)
-    closing = (vx - link.leader_vx(state)) * (link.has & ~state.cruise)
-    return idm_accel(vx, gap, closing, state.desired_speed_mps, params.idm)
-
-
 def step(state: SimState, av_action: np.ndarray, params: SimParams) -> ImpactEvents:
     """Advance every env copy by ``params.dt_s``; returns this step's impacts."""
     return advance(state, checked_av_action(av_action, state), params)
@@ -105,55 +66,38 @@ def step(state: SimState, av_action: np.ndarray, params: SimParams) -> ImpactEve
 def advance(state: SimState, action: np.ndarray, params: SimParams) -> ImpactEvents:
     """:func:`step` for an action already checked and clipped as by
     :func:`checked_av_action` (for callers that check it themselves)."""
-    av = slice(state.num_vehicles - state.n_avs, state.num_vehicles)
-    steer_rad = action[..., 0] * np.radians(params.vehicle.max_steer_deg)
-    av_accel = (
-        action[..., 1] * state.max_accel_mps2[:, av] - action[..., 2] * state.max_brake_mps2[:, av]
-    )
-    tan_steer = np.tan(steer_rad)  # NumPy's tan, as the bicycle model always used
+    if params.cv_model == "ovm":
+        cf_model, cf_constants = kernels.CF_OVM, ovm_constants(params.ovm)
+    else:
+        cf_model, cf_constants = kernels.CF_IDM, idm_constants(params.idm)
+    max_steer_rad = math.radians(params.vehicle.max_steer_deg)
     mu_g = params.vehicle.friction_mu * GRAVITY_MPS2
     h = params.substep_s
     accel_before = state.accel_mps2.copy()
-    link = LeaderLink.of(state)
-    changed_lane = np.zeros(state.x_m.shape, dtype=bool)
+    leader_has = np.empty(state.x_m.shape, dtype=bool)  # set on the first sub-step
     events = []
     for k in range(params.substeps):
         t_start = state.time_s + k * h
         t_end = state.time_s + (k + 1) * h
         before = Pose.of(state)
-        present = state.present
-        kernels.trigger_lane_changes(
-            state.x_m, state.length_m, present, state.crashed, state.lc_has_script,
-            state.lc_start_s, state.lc_trigger_ref, state.lc_trigger_gap_m,
-            state.lc_latest_s, t_start, NO_VEHICLE,
-        )  # fmt: skip
-        kernels.move_vehicles(
+        kernels.substep(
             state.x_m, state.y_m, state.vx_mps, state.vy_mps, state.speed_mps,
             state.heading_rad, state.course_rad, state.accel_mps2, state.yaw_rate_radps,
             state.lateral_accel_mps2, state.valid, state.arrived, state.arrival_time_s,
             state.crashed, state.is_av, state.desired_speed_mps, state.braking,
             state.brake_time_s, state.brake_decel_mps2, state.brake_to_speed_mps,
             state.brake_after_lane_change, state.lc_has_script, state.lc_start_s,
-            state.lc_duration_s, state.lc_from_y_m, state.lc_to_y_m, state.cruise,
-            state.max_accel_mps2, state.max_brake_mps2, state.wheelbase_m, state.length_m,
-            car_following_accel(state, link, params), av_accel, tan_steer, t_start, t_end,
-            h, params.crash_decel_mps2, mu_g, params.road.length_m, changed_lane,
+            state.lc_duration_s, state.lc_from_y_m, state.lc_to_y_m, state.lc_trigger_ref,
+            state.lc_trigger_gap_m, state.lc_latest_s, state.cruise, state.max_accel_mps2,
+            state.max_brake_mps2, state.wheelbase_m, state.length_m, state.leader,
+            leader_has, k == 0, cf_model, cf_constants, action, max_steer_rad, t_start,
+            t_end, h, params.crash_decel_mps2, mu_g, params.road.length_m,
         )  # fmt: skip
-        if changed_lane.any():
-            _head_along_motion(state, np.flatnonzero(changed_lane))
-            changed_lane[:] = False
         events.append(resolve_collisions(state, t_end, before))
     state.time_s = state.time_s + params.dt_s
     state.jerk_mps3 = (state.accel_mps2 - accel_before) / params.dt_s
     refresh_surroundings(state, params, state.x_order)  # sorted by the collision test
     return ImpactEvents.concatenate(events)
-
-
-def _head_along_motion(state: SimState, flat: np.ndarray) -> None:
-    """Heading (and course) of CVs in a lane change along their velocity."""
-    heading = np.arctan2(state.vy_mps.ravel()[flat], state.vx_mps.ravel()[flat])
-    np.put(state.heading_rad, flat, heading)
-    np.put(state.course_rad, flat, heading)
 
 
 def refresh_surroundings(state: SimState, params: SimParams, order: np.ndarray | None = None):

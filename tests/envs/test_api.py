@@ -98,3 +98,35 @@ def test_parallel_step_needs_an_action_for_every_live_agent():
     env.reset(seed=0)
     with pytest.raises(ConfigError, match=r"no action for agents in the episode: \['av_1'\]"):
         env.step({"av_0": np.zeros(3)})
+
+
+@pytest.mark.parametrize(
+    ("slot", "value", "message"),
+    [
+        (2, np.nan, r"AV action is not finite: env 1, AV 0, brake = nan"),
+        (0, np.inf, r"action outside the box at \(1, 0\): steer = inf not in \[-1, 1\]"),
+        (1, 1.5, r"action outside the box at \(1, 0\): throttle = 1.5 not in \[0, 1\]"),
+    ],
+)
+def test_bad_actions_are_refused_naming_the_value_and_change_nothing(slot, value, message):
+    env = safeplan.envs.BatchedEmergencyEnv(num_envs=3)
+    env.reset(seed=0)
+    before = env.core.state.copy()
+    actions = np.zeros((3, 1, 3), dtype=np.float32)
+    actions[1, 0, slot] = value
+    with pytest.raises(safeplan.sim.InvalidActionError, match=message):
+        env.step(actions)
+    assert np.array_equal(env.core.state.x_m, before.x_m)
+    assert np.array_equal(env.core.state.time_s, before.time_s)
+    env.step(np.zeros((3, 1, 3), dtype=np.float32))  # the env still works
+
+
+def test_the_core_clips_and_stops_finished_avs_without_the_box_check():
+    # the learners' noisy actions go to the core directly: clipped there, not refused
+    core = safeplan.envs.EmergencyCore(safeplan.envs.EnvConfig.make(), num_envs=2, seed=0)
+    core.active[1, 0] = False  # copy 1's AV has finished: its car brakes straight
+    core.step(np.array([[[3.0, 2.0, -1.0]], [[0.5, 1.0, 0.0]]]))
+    assert core.last_action.tolist() == [[[1.0, 1.0, 0.0]], [[0.0, 0.0, 0.0]]]
+    assert core.state.accel_mps2[1, -1] < 0.0
+    with pytest.raises(safeplan.sim.InvalidActionError, match="env 0, AV 0, throttle = inf"):
+        core.step(np.array([[[0.0, np.inf, 0.0]], [[0.0, 0.0, 0.0]]]))

@@ -513,7 +513,9 @@ def car_following(
     return accel
 
 
-@njit(cache=True)
+# the motion divides only by validated positive sizes and times, or where guarded:
+# NumPy's error model drops the zero-division checks (measured: 1.5x at 256 copies)
+@njit(cache=True, error_model="numpy")
 def move_vehicles(
     # kinematic state, updated in place
     x, y, vx, vy, speed, heading, course, accel_out, yaw_rate, lateral_accel,
@@ -626,7 +628,7 @@ def substep(
     )  # fmt: skip
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", error_model="numpy")
 def _move_one(
     e, v, a, present, is_av_column, tan_steer, x, y, vx, vy, speed, heading, course,
     accel_out, yaw_rate, lateral_accel, crashed, is_av, wheelbase, h, mu_g,
@@ -686,7 +688,7 @@ def _move_one(
         lateral_accel[e, v] = 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _change_lane(
     e, v, t, y, vx, vy, speed, lateral_accel,
     lc_start_s, lc_duration_s, lc_from_y_m, lc_to_y_m,

@@ -70,7 +70,7 @@ class RewardConfig:
             check_range("reward", name, getattr(self, name), 1e-3, 1e6)
 
 
-# the order of RewardConfig's values in ``RewardConfig.as_array`` (what the kernel reads)
+# the order of RewardConfig's values in ``config_array`` (what the kernel reads)
 _KERNEL_FIELDS = (
     "w_progress", "w_collision", "w_too_close", "w_comfort", "w_lane", "w_off_road",
     "w_arrival", "v_max_mps", "delta_v_ref_mps", "ttc_threshold_s", "headway_threshold_s",

@@ -516,22 +516,25 @@ def car_following(
 # the motion divides only by validated positive sizes and times, or where guarded:
 # NumPy's error model drops the zero-division checks (measured: 1.5x at 256 copies)
 @njit(cache=True, error_model="numpy")
-def move_vehicles(
+def substep(
     # kinematic state, updated in place
     x, y, vx, vy, speed, heading, course, accel_out, yaw_rate, lateral_accel,
     # flags and scripts (desired speed, braking, lane-change start, cruise, brake
     # time and arrivals are updated in place)
     valid, arrived, arrival_time_s, crashed, is_av, desired_speed, braking,
     brake_time_s, brake_decel, brake_to_speed, brake_after_lane_change,
-    lc_has_script, lc_start_s, lc_duration_s, lc_from_y_m, lc_to_y_m, cruise,
+    lc_has_script, lc_start_s, lc_duration_s, lc_from_y_m, lc_to_y_m, lc_trigger_ref,
+    lc_trigger_gap_m, lc_latest_s, cruise,
     # vehicle limits and sizes
     max_accel, max_brake, wheelbase, length,
+    # car following (``leader_has`` is set on the first sub-step, see car_following)
+    leader, leader_has, first_substep, cf_model, cf_constants,
     # this sub-step
-    car_following_accel, av_action, max_steer_rad, t_start, t_end, h, crash_decel, mu_g,
-    road_length,
+    av_action, max_steer_rad, t_start, t_end, h, crash_decel, mu_g, road_length,
 ):  # fmt: skip
-    """One physics sub-step of ``h`` seconds for every vehicle, after
-    :func:`trigger_lane_changes` and :func:`car_following`.
+    """One physics sub-step of ``h`` seconds for every vehicle, in one call:
+    :func:`trigger_lane_changes`, then :func:`car_following` from the positions at
+    its start, then the move.
 
     Per vehicle, in the order of ``step.py``'s module doc: scripted braking
     overrides car following; AVs take the acceleration of their action
@@ -543,12 +546,20 @@ def move_vehicles(
     was before the sub-step; CVs in a lane change follow the scripted lateral profile
     (paused below LC_MIN_SPEED_MPS), heading along their velocity. Then lane changes
     that ended release cruise and start cut-in braking; arrivals are marked."""
+    trigger_lane_changes(
+        x, length, valid, arrived, crashed, lc_has_script, lc_start_s, lc_trigger_ref,
+        lc_trigger_gap_m, lc_latest_s, t_start,
+    )  # fmt: skip
+    following = car_following(
+        x, vx, length, desired_speed, cruise, valid, arrived, leader, leader_has,
+        first_substep, cf_model, cf_constants,
+    )  # fmt: skip
     num_envs, num_vehicles = x.shape
     first_av = num_vehicles - av_action.shape[1]
     for e in range(num_envs):
         for v in range(num_vehicles):
             present = valid[e, v] and not arrived[e, v]
-            a = car_following_accel[e, v]
+            a = following[e, v]
             # scripted braking; its target speed becomes the desired speed
             due = t_start[e] >= brake_time_s[e, v] and not crashed[e, v] and present
             active = due and speed[e, v] > brake_to_speed[e, v] + 1e-9
@@ -594,38 +605,6 @@ def move_vehicles(
             if present and x[e, v] + 0.5 * length[e, v] >= road_length:
                 arrived[e, v] = True
                 arrival_time_s[e, v] = t_end[e]
-
-
-@njit(cache=True)
-def substep(
-    x, y, vx, vy, speed, heading, course, accel_out, yaw_rate, lateral_accel,
-    valid, arrived, arrival_time_s, crashed, is_av, desired_speed, braking,
-    brake_time_s, brake_decel, brake_to_speed, brake_after_lane_change,
-    lc_has_script, lc_start_s, lc_duration_s, lc_from_y_m, lc_to_y_m, lc_trigger_ref,
-    lc_trigger_gap_m, lc_latest_s, cruise, max_accel, max_brake, wheelbase, length,
-    leader, leader_has, first_substep, cf_model, cf_constants,
-    av_action, max_steer_rad, t_start, t_end, h, crash_decel, mu_g, road_length,
-):  # fmt: skip
-    """One physics sub-step in one call: :func:`trigger_lane_changes`, then
-    :func:`car_following` from the positions at its start, then
-    :func:`move_vehicles`."""
-    trigger_lane_changes(
-        x, length, valid, arrived, crashed, lc_has_script, lc_start_s, lc_trigger_ref,
-        lc_trigger_gap_m, lc_latest_s, t_start,
-    )  # fmt: skip
-    following = car_following(
-        x, vx, length, desired_speed, cruise, valid, arrived, leader, leader_has,
-        first_substep, cf_model, cf_constants,
-    )  # fmt: skip
-    move_vehicles(
-        x, y, vx, vy, speed, heading, course, accel_out, yaw_rate, lateral_accel,
-        valid, arrived, arrival_time_s, crashed, is_av, desired_speed, braking,
-        brake_time_s, brake_decel, brake_to_speed, brake_after_lane_change,
-        lc_has_script, lc_start_s, lc_duration_s, lc_from_y_m, lc_to_y_m, cruise,
-        max_accel, max_brake, wheelbase, length,
-        following, av_action, max_steer_rad, t_start, t_end, h, crash_decel, mu_g,
-        road_length,
-    )  # fmt: skip
 
 
 @njit(cache=True, inline="always", error_model="numpy")

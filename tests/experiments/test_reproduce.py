@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from safeplan.errors import ConfigError
-from safeplan.experiments.report import blocks, bootstrap_ci, episodes_to_zero
+from safeplan.experiments.report import blocks, bootstrap_ci, episodes_to_zero, reward_curves
 from safeplan.experiments.reproduce import (
     Protocol,
     Task,
@@ -158,6 +158,18 @@ def test_claim_statistics_on_known_data():
     assert episodes_to_zero(rows[:4], 2) == 4.0  # never collision-free: the budget
     value, low, high = bootstrap_ci(lambda a: float(a.mean()), np.array([1.0, 2.0, 3.0]))
     assert value == 2.0 and 1.0 <= low < 2.0 < high <= 3.0
+
+
+def test_reward_curves_run_to_the_second_longest_seed():
+    def seed(n_episodes, steps_each, ret):
+        return [{"env_step": steps_each * (e + 1) - 1, "return": ret} for e in range(n_episodes)]
+
+    runs = [seed(10, 5, 1.0), seed(10, 10, 2.0), seed(10, 20, 3.0)]  # ends 50, 100, 200 steps
+    steps, curves = reward_curves(runs, envs_per_seed=2, block=2)
+    assert steps[-1] == 200  # the second-longest seed's end: 100 decision steps x 2 copies
+    np.testing.assert_array_equal(np.isnan(curves[0]), steps > 100)  # the first ends at 100
+    assert not np.isnan(curves[1:]).any()
+    np.testing.assert_allclose(curves[2], 3.0)
 
 
 def test_cli_quick_help_and_bad_backend(tmp_path):

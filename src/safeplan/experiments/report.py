@@ -3,6 +3,8 @@
 - ``fig5_rewards.png`` (paper Figure 5): episode return against training env steps,
   per (mode, AVs) and for the PPO baseline: mean across seeds with a 95% t band; each
   seed's curve is a moving mean over one Figure-6 block, put on a common step grid.
+  Seeds spend their episode budget in different numbers of steps; a line is thick
+  while every seed has data and thin after, the mean of the seeds still training.
 - ``fig6_collisions.png`` (paper Figure 6): AV collisions per block of episodes (50 of
   500) during training, mean across seeds with a 95% t band.
 - ``claims.json`` / ``claims.md``: each claim of the paper, ours with a 95% interval
@@ -254,27 +256,43 @@ def _save(fig, ax, path: Path, xlabel: str, ylabel: str, title: str) -> Path:
     return path
 
 
+def reward_curves(runs: list[list[dict]], envs_per_seed: int, block: int):
+    """(steps, curves): each seed's episode return, a moving mean over ``block``
+    episodes, on a common grid of env steps per seed; NaN past the seed's last
+    episode. The grid runs to the second-longest seed's end, so that every point has
+    two seeds or more (a band); seeds that learn to survive run longer episodes, and so
+    more steps in their episode budget."""
+    ends = sorted((rows[-1]["env_step"] + 1) * envs_per_seed for rows in runs)
+    horizon = ends[-2] if len(ends) > 1 else ends[-1]
+    steps = np.linspace(0, horizon, 300)
+    curves = np.full((len(runs), len(steps)), np.nan)
+    for i, rows in enumerate(runs):
+        x = (np.array([r["env_step"] for r in rows]) + 1) * envs_per_seed
+        y = np.array([r["return"] for r in rows])
+        k = min(block, len(y))
+        smooth = np.convolve(y, np.ones(k) / k, mode="valid")
+        reached = steps <= x[-1]
+        curves[i, reached] = np.interp(steps[reached], x[k - 1 :], smooth)
+    return steps, curves
+
+
 def figure5(out: Path, protocol, train_tasks) -> Path:
     fig, ax = _axes()
     for task, title in run_groups(train_tasks):
-        runs = group_runs(out, task)
-        m = task.args["envs_per_seed"]
-        horizon = min((r[-1]["env_step"] + 1) * m for r in runs)
-        steps = np.linspace(0, horizon, 200)
-        curves = []
-        for rows in runs:
-            x = (np.array([r["env_step"] for r in rows]) + 1) * m
-            y = np.array([r["return"] for r in rows])
-            k = min(protocol.block, len(y))
-            smooth = np.convolve(y, np.ones(k) / k, mode="valid")
-            curves.append(np.interp(steps, x[k - 1 :], smooth))
-        mean, low, high = _band(np.array(curves))
+        steps, curves = reward_curves(
+            group_runs(out, task), task.args["envs_per_seed"], protocol.block
+        )
+        stats = np.array([mean_ci(column[~np.isnan(column)]) for column in curves.T])
+        every_seed = ~np.isnan(curves).any(axis=0)
         style = "--" if task.kind != "ddpg" else "-"
-        ax.plot(steps, mean, style, label=title)
-        ax.fill_between(steps, low, high, alpha=0.2)
+        (line,) = ax.plot(steps[every_seed], stats[every_seed, 0], style, label=title)
+        # thin: past the first seed's end, the mean of the seeds still training
+        ax.plot(steps[~every_seed], stats[~every_seed, 0], style, lw=0.7, color=line.get_color())
+        ax.fill_between(steps, stats[:, 1], stats[:, 2], alpha=0.2, color=line.get_color())
     return _save(fig, ax, out / "fig5_rewards.png", "training time step (env steps per seed)",
                  f"episode reward (moving mean of {protocol.block})",
-                 f"Figure 5: average reward, {protocol.seeds} seeds, 95% band")  # fmt: skip
+                 f"Figure 5: average reward, {protocol.seeds} seeds, 95% band "
+                 "(thin: seeds still training)")  # fmt: skip
 
 
 def figure6(out: Path, protocol, train_tasks) -> Path:
@@ -412,7 +430,10 @@ def _report_text(out, protocol, train_tasks, claims, wall_s, gif_paths) -> str:
             "",
             "## How to read the outputs",
             "- `fig5_rewards.png` (paper Fig. 5): training episode reward against env steps; a line per "
-            "configuration is the mean across seeds, the band its 95% t interval. Rewards of the two modes "
+            "configuration is the mean across seeds, the band its 95% t interval. Seeds spend their "
+            f"{protocol.episodes} episodes in different numbers of steps (a seed that survives runs longer episodes): a line is "
+            "thick while every seed has data and thin after the first has finished, where it is the mean of "
+            "the seeds still training (to the second-longest). Rewards of the two modes "
             "are not the same quantity (the cooperative one adds neighbours' rewards, the competitive one a "
             "zero-sum arrival term), as in the paper.",
             f"- `fig6_collisions.png` (paper Fig. 6): AV collisions per block of {protocol.block} training "

@@ -89,16 +89,92 @@ def test_followers_receive_the_leaders_actor_only_in_range_and_when_due():
     in_range = np.zeros((4, 2, 2), dtype=bool)
     in_range[0, 0, 1] = True  # copy 0: follower 1 within 80 m of leader 0; others out
     followers.episode_step[:] = 3  # not due
-    followers.broadcast(learner, in_range)
+    followers.broadcast(learner, in_range, trainer.learner_row())
     obs = trainer.obs
     mine = learner.act(trainer.layout.to_slots(obs))
     theirs = trainer.layout.to_slots(followers.act(obs))
     assert not np.allclose(theirs[0, 1], mine[0, 1])  # not due: nothing sent
     followers.episode_step[:] = 5  # due
-    followers.broadcast(learner, in_range)
+    followers.broadcast(learner, in_range, trainer.learner_row())
     theirs = trainer.layout.to_slots(followers.act(obs))
     np.testing.assert_allclose(theirs[0, 1], mine[0, 1], atol=1e-6)  # copy 0, AV 1
     assert not np.allclose(theirs[0, 3], mine[0, 3])  # copy 1, AV 1: out of range
+
+
+def episode_trainer(sharing="shared", seeds=(0, 1)) -> Trainer:
+    return tiny_trainer(sharing, seeds=seeds, env_steps=None, episodes=3)
+
+
+def run_to_first_retirement(trainer: Trainer) -> None:
+    while len(trainer.live) == trainer.layout.n_slots:
+        trainer.run(stop_after_steps=1)
+
+
+def test_a_seed_that_has_spent_its_budget_leaves_the_learner():
+    trainer = episode_trainer()
+    finals = {}
+
+    def keep(slot, learner, _layout):
+        finals[slot] = learner
+
+    while not finals:
+        trainer.run(on_seed_done=keep, stop_after_steps=1)
+    (first,) = finals
+    assert trainer.live.tolist() == [1 - first] and trainer.learner.num_seeds == 1
+    stored = trainer.replay.size[first]
+    trainer.run(on_seed_done=keep, stop_after_steps=5)
+    assert trainer.replay.size[first] == stored  # its copies run on, nothing is kept
+    trainer.run(on_seed_done=keep)
+    for slot, seed in enumerate((0, 1)):  # each seed ends as it would have alone
+        alone, final_alone = episode_trainer(seeds=(seed,)), {}
+        alone.run(on_seed_done=lambda s, learner, _, out=final_alone: out.setdefault(s, learner))
+        for together, by_itself in zip(
+            trainer.records[slot][:3], alone.records[0][:3], strict=True
+        ):
+            assert together == pytest.approx(by_itself, rel=1e-6)  # batched-matmul rounding
+        for a, b in zip(weights_of(finals[slot]), weights_of(final_alone[0]), strict=True):
+            assert torch.allclose(a, b, atol=1e-5, rtol=1e-4)
+
+
+def weights_of(learner) -> list[torch.Tensor]:
+    return [p.detach() for net in (learner.actor, learner.critic) for p in net.parameters()]
+
+
+@pytest.mark.parametrize("sharing", ["shared", "independent", "leader-follower"])
+def test_resumed_after_a_seed_retired_equals_uninterrupted(tmp_path, sharing):
+    whole = episode_trainer(sharing)
+    whole.run()
+    first = episode_trainer(sharing)
+    run_to_first_retirement(first)
+    first.run(stop_after_steps=3)
+    folder = save_checkpoint(first, tmp_path, wall_s=1.0)
+    resumed = episode_trainer(sharing)
+    load_checkpoint(resumed, folder)
+    assert resumed.live.tolist() == first.live.tolist()
+    resumed.run()
+    for a, b in zip(weights(whole), weights(resumed), strict=True):
+        assert torch.equal(a, b)
+    assert resumed.records == whole.records
+
+
+def test_a_version_1_checkpoint_retires_its_finished_seeds_on_resume(tmp_path, monkeypatch):
+    whole = episode_trainer()
+    whole.run()
+    old = episode_trainer()
+    monkeypatch.setattr(old, "_retire", lambda slot: None)  # version 1 kept every seed in
+    while not any(old.seed_done):
+        old.run(stop_after_steps=1)
+    folder = save_checkpoint(old, tmp_path, wall_s=0.0)
+    meta = json.loads((folder / "trainer.json").read_text())
+    del meta["live"]
+    (folder / "trainer.json").write_text(json.dumps({**meta, "version": 1}))
+    resumed = episode_trainer()
+    load_checkpoint(resumed, folder)
+    assert resumed.learner.num_seeds == 1
+    resumed.run()
+    assert resumed.records == whole.records
+    for a, b in zip(weights(whole), weights(resumed), strict=True):
+        assert torch.allclose(a, b, atol=1e-5, rtol=1e-4)
 
 
 def test_unknown_sharing_mode_is_refused():

@@ -28,6 +28,11 @@ class OUNoise:
         else:
             self.x[mask] = 0.0
 
+    def keep(self, rows: list[int], rngs: list[np.random.Generator]) -> None:
+        """Only the processes of seed rows ``rows`` go on, drawing from ``rngs``."""
+        self.x = self.x[rows]
+        self.shape, self.rngs = self.x.shape, rngs
+
 
 class GaussianNoise:
     def __init__(self, shape: tuple[int, ...], rngs: list[np.random.Generator], sigma: float = 0.1):
@@ -38,3 +43,7 @@ class GaussianNoise:
 
     def reset(self, mask: np.ndarray | None = None) -> None:
         pass
+
+    def keep(self, rows: list[int], rngs: list[np.random.Generator]) -> None:
+        """Only the seed rows ``rows`` go on, drawing from ``rngs``."""
+        self.shape, self.rngs = (len(rows), *self.shape[1:]), rngs

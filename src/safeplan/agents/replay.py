@@ -37,12 +37,17 @@ class SeedReplay:
         self.position[seed] = (self.position[seed] + n) % self.capacity
         self.size[seed] = min(self.size[seed] + n, self.capacity)
 
-    def sample(self, batch: int, rngs: list[np.random.Generator]) -> dict[str, np.ndarray]:
-        """``batch`` transitions per seed, each seed drawing from its own generator."""
-        idx = np.stack(
-            [rng.integers(0, size, size=batch) for rng, size in zip(rngs, self.size, strict=True)]
-        )
-        rows = np.arange(idx.shape[0])[:, None]
+    def sample(
+        self, batch: int, rngs: list[np.random.Generator], seeds: np.ndarray | None = None
+    ) -> dict[str, np.ndarray]:
+        """``batch`` transitions of each seed in ``seeds`` (default: all), each seed
+        drawing from its own generator (``rngs[k]`` for ``seeds[k]``)."""
+        rows = np.arange(len(self.size)) if seeds is None else np.asarray(seeds)
+        idx = np.stack([
+            rng.integers(0, size, size=batch)
+            for rng, size in zip(rngs, self.size[rows], strict=True)
+        ])  # fmt: skip
+        rows = rows[:, None]
         return {
             "obs": self.obs[rows, idx],
             "action": self.action[rows, idx],

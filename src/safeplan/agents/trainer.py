@@ -22,6 +22,17 @@ Sharing modes (how the AVs of one seed relate to its learners, "slots"):
   they received, deterministically, and never learn. Each follower of each env copy
   holds its own copy of the parameters, since copies differ in who was in range.
 
+Retiring seeds. With an episode budget, a seed that has finished its episodes leaves
+the learner: its rows of the stacked networks, optimizer moments, noise and random
+streams go, so each update costs only the seeds still training. Seeds learn to
+survive at different rates and a surviving seed's episodes are longer, so in the
+paper's grid the slowest seed needs 1.4-1.7x the env steps of the mean one (measured
+on the committed grid; docs/decisions.md). A retired seed's env copies run on with
+``RETIRED_ACTION`` (the simulator steps every copy together, and a step costs little
+beside an update); their episodes, past the budget, are not stored. The seeds still
+training compute what they would without it, up to the float rounding of batched
+matmuls, as for any seeds trained together.
+
 ``Trainer`` holds every piece of a run and steps it; ``snapshot``/``restore`` save and
 load all of it (env, buffers, noise, random streams, counters, episode records), so a
 resumed run ends with the same weights as an uninterrupted one.
@@ -49,6 +60,7 @@ ENV_SEED_STRIDE = 1000  # env copy k of seed s is seeded 1000 * s + k
 AGENT_SEED_STRIDE = 1000  # independent learner of AV a of seed s is seeded 1000 * s + a
 SHARING_MODES = ("shared", "leader-follower", "independent")
 ACTION_LOW, ACTION_HIGH = np.array([-1.0, 0.0, 0.0]), np.ones(3)
+RETIRED_ACTION = np.zeros(3)  # what a retired seed's AVs do: straight, no pedals
 
 
 @dataclass
@@ -141,17 +153,26 @@ class Followers:
         return np.arange(self.layout.n_avs)[None, :] == self.leader[:, None]
 
     @torch.no_grad()
-    def receive(self, learner: SeedBatchedDDPG, mask: np.ndarray) -> None:
-        """AVs where ``mask`` (E, A) is True get their seed's current actor."""
+    def receive(
+        self, learner: SeedBatchedDDPG, mask: np.ndarray, learner_row: np.ndarray | None = None
+    ) -> None:
+        """AVs where ``mask`` (E, A) is True get their seed's current actor: seed s's
+        is row ``learner_row[s]`` of the learner (default s; -1: retired, none sent)."""
         rows = np.flatnonzero(mask.reshape(-1))
+        seed_of_row = rows // (self.layout.m * self.layout.n_avs)
+        if learner_row is not None:
+            seed_of_row = learner_row[seed_of_row]
+            rows = rows[seed_of_row >= 0]
+            seed_of_row = seed_of_row[seed_of_row >= 0]
         if rows.size == 0:
             return
-        seed_of_row = torch.as_tensor(rows // (self.layout.m * self.layout.n_avs))
-        index = torch.as_tensor(rows)
+        source, index = torch.as_tensor(seed_of_row), torch.as_tensor(rows)
         for p_dst, p_src in zip(self.actor.parameters(), learner.actor.parameters(), strict=True):
-            p_dst.index_copy_(0, index, p_src.index_select(0, seed_of_row))
+            p_dst.index_copy_(0, index, p_src.index_select(0, source))
 
-    def broadcast(self, learner: SeedBatchedDDPG, in_range: np.ndarray) -> None:
+    def broadcast(
+        self, learner: SeedBatchedDDPG, in_range: np.ndarray, learner_row: np.ndarray
+    ) -> None:
         """Every ``every`` steps of a copy's episode, the followers in the leader's
         range (``in_range`` (E, A, A) from the env) receive its parameters."""
         due = self.episode_step % self.every == 0
@@ -159,7 +180,7 @@ class Followers:
             return
         copies = np.arange(len(self.leader))
         reached = in_range[copies, self.leader] & due[:, None]  # (E, A) from the leader
-        self.receive(learner, reached & ~self.is_leader())
+        self.receive(learner, reached & ~self.is_leader(), learner_row)
 
     @torch.no_grad()
     def act(self, obs: np.ndarray) -> np.ndarray:
@@ -220,6 +241,7 @@ class Trainer:
         self.layout = SlotLayout(sharing, n_seeds, m, n_avs)
         lay = self.layout
         self.learner = SeedBatchedDDPG(config, env_config.obs_dim, lay.learner_seeds(seeds))
+        self.live = np.arange(lay.n_slots)  # the learner's rows: slots still training
         self.replay = SeedReplay(lay.n_slots, config.buffer_size, env_config.obs_dim)
         self.action_shape = (lay.n_slots, n_seeds * m * n_avs // lay.n_slots, 3)
         noise_cls = OUNoise if config.noise == "ou" else GaussianNoise
@@ -262,20 +284,49 @@ class Trainer:
                         self.seed_done[slot] = True
                         if on_seed_done is not None:
                             on_seed_done(slot, *self.seed_learner(slot))
+                        self._retire(slot)
             self._learn()
             self.step_count += 1
 
     def seed_learner(self, slot: int) -> tuple[SeedBatchedDDPG, str]:
         """Seed ``slot``'s learner(s) alone, and how its slots act (checkpoint layout)."""
         layout = "per-agent" if self.layout.per_agent else "shared"
-        return self.learner.subset(self.layout.slots_of_seed(slot)), layout
+        rows = self.learner_row()[self.layout.slots_of_seed(slot)]
+        if (rows < 0).any():
+            raise ValueError(f"seed slot {slot} has retired; its learner was handed over then")
+        return self.learner.subset(rows.tolist()), layout
+
+    def learner_row(self) -> np.ndarray:
+        """(slots,) each slot's row in the learner, -1 for retired slots."""
+        row = np.full(self.layout.n_slots, -1)
+        row[self.live] = np.arange(len(self.live))
+        return row
+
+    def _retire(self, slot: int) -> None:
+        """Seed ``slot`` has spent its episode budget: its slots leave the learner and
+        the noise (the last seed to finish stays: nothing runs after it)."""
+        gone = self.layout.slots_of_seed(slot)
+        staying = [s for s in self.live.tolist() if s not in gone]
+        if staying:
+            self._keep_slots(staying)
+
+    def _keep_slots(self, slots: list[int]) -> None:
+        """Only ``slots`` (a subset of the live ones, in order) go on training."""
+        rows = self.learner_row()[slots]
+        if (rows < 0).any() or len(rows) == 0:
+            raise ValueError(f"cannot keep slots {slots}: the live ones are {self.live.tolist()}")
+        if len(rows) == len(self.live):
+            return
+        self.learner = self.learner.subset(rows.tolist())
+        self.noise.keep(rows.tolist(), self.learner.noise_rngs)
+        self.live = np.array(slots, dtype=np.int64)
 
     def step(self) -> list[tuple[int, dict]]:
         """One env step for every copy; returns the episodes it finished (seed slot, record)."""
         lay = self.layout
         active = self.env.core.active.copy()  # (E, A) AVs in the episode before this step
         if self.followers is not None:
-            self.followers.broadcast(self.learner, self.env.core.avs_in_range())
+            self.followers.broadcast(self.learner, self.env.core.avs_in_range(), self.learner_row())
         action = self._actions()
         next_obs, reward, terminated, _truncated, info = self.env.step(action)
         restarted = info["autoreset"]
@@ -298,7 +349,8 @@ class Trainer:
         self.episode_return[done_env] = 0.0
         for total in self.term_sums.values():
             total[done_env] = 0.0
-        self.noise.reset(lay.to_slots(np.repeat(done_env[:, None], lay.n_avs, axis=1)))
+        restart_noise = lay.to_slots(np.repeat(done_env[:, None], lay.n_avs, axis=1))
+        self.noise.reset(restart_noise[self.live])
         if self.followers is not None:
             self.followers.advance(restarted)
             self.followers.choose_leaders(self._av_x(), restarted)
@@ -307,7 +359,8 @@ class Trainer:
 
     def _actions(self) -> np.ndarray:
         """(E, A, 3): uniform during the warm-up, then actor + noise (leader-follower:
-        followers act with the parameters they hold, without noise)."""
+        followers act with the parameters they hold, without noise; retired seeds:
+        ``RETIRED_ACTION``)."""
         lay = self.layout
         if self.step_count < self.config.warmup_steps and self.config.warmup_actions == "uniform":
             explored = np.stack([
@@ -315,7 +368,11 @@ class Trainer:
                 for rng in self.learner.noise_rngs
             ])  # fmt: skip
         else:
-            explored = self.learner.act(lay.to_slots(self.obs)) + self.noise.sample()
+            explored = self.learner.act(lay.to_slots(self.obs)[self.live]) + self.noise.sample()
+        if len(self.live) < lay.n_slots:
+            every = np.broadcast_to(RETIRED_ACTION, self.action_shape).copy()
+            every[self.live] = explored
+            explored = every
         action = lay.from_slots(np.clip(explored, ACTION_LOW, ACTION_HIGH))
         if self.followers is not None:
             lead = self.followers.is_leader()[..., None]
@@ -327,7 +384,7 @@ class Trainer:
         obs, act, nxt = lay.to_slots(self.obs), lay.to_slots(action), lay.to_slots(next_obs)
         rew, term = lay.to_slots(reward), lay.to_slots(terminated.astype(np.float32))
         keep = lay.to_slots(stored)
-        for s in range(lay.n_slots):
+        for s in self.live:
             k = keep[s]
             self.replay.add(s, obs[s][k], act[s][k], rew[s][k], nxt[s][k], term[s][k],
                             self.agent_index[s][k])  # fmt: skip
@@ -336,14 +393,17 @@ class Trainer:
         # learning starts after the warm-up whatever the other seeds hold (step 0 put
         # every slot's first transitions in its buffer; a slot with none yet waits)
         cfg = self.config
-        if self.step_count < max(cfg.warmup_steps, 1) or (self.replay.size == 0).any():
+        live = self.live
+        if self.step_count < max(cfg.warmup_steps, 1) or (self.replay.size[live] == 0).any():
             return
         self.grad_credit += cfg.gradient_steps_per_env_step
         while self.grad_credit >= 1.0:
             losses = self.learner.update(
-                self.replay.sample(cfg.batch_size, self.learner.sample_rngs)
+                self.replay.sample(cfg.batch_size, self.learner.sample_rngs, live)
             )
-            self.last_losses.update(losses)
+            for name, per_row in losses.items():  # per slot; a retired slot keeps its last
+                per_slot = self.last_losses.setdefault(name, np.zeros(self.layout.n_slots))
+                per_slot[live] = per_row
             self.grad_credit -= 1.0
 
     def _av_x(self) -> np.ndarray:
@@ -385,6 +445,7 @@ class Trainer:
             "step_count": self.step_count,
             "grad_credit": self.grad_credit,
             "seed_done": self.seed_done,
+            "live": self.live.tolist(),
             "records": self.records,
             "last_losses": {k: v.tolist() for k, v in self.last_losses.items()},
         }
@@ -402,6 +463,10 @@ class Trainer:
         self.replay.position[:] = arrays["replay.position"]
         self.replay.size[:] = arrays["replay.size"]
         self.episode_return = np.array(arrays["episode_return"], dtype=np.float64)
+        # the snapshot's learner holds its live slots (before "live" was kept: all)
+        self.seed_done = [bool(x) for x in meta["seed_done"]]
+        if "live" in meta:
+            self._keep_slots([int(s) for s in meta["live"]])
         if isinstance(self.noise, OUNoise):
             self.noise.x = np.array(arrays["noise.x"], dtype=np.float64)
         self.term_sums = {k[5:]: np.array(v) for k, v in arrays.items() if k.startswith("term.")}
@@ -409,13 +474,15 @@ class Trainer:
             getattr(self.learner, name).load_state_dict(tensors[name])
         self.learner.set_random_state(meta["learner_random"])
         self.learner.updates = int(meta["updates"])
+        if "live" not in meta:
+            for slot in np.flatnonzero(self.seed_done):
+                self._retire(int(slot))
         if self.followers is not None:
             self.followers.leader = np.array(arrays["followers.leader"], dtype=np.int64)
             self.followers.episode_step = np.array(arrays["followers.episode_step"], dtype=np.int64)
             self.followers.actor.load_state_dict(tensors["followers"])
         self.step_count = int(meta["step_count"])
         self.grad_credit = float(meta["grad_credit"])
-        self.seed_done = [bool(x) for x in meta["seed_done"]]
         self.records = [list(r) for r in meta["records"]]
         self.last_losses = {k: np.array(v) for k, v in meta["last_losses"].items()}
 
@@ -431,7 +498,9 @@ def train(
     share_every_steps: int = 10,
 ) -> tuple[SeedBatchedDDPG, EpisodeLog]:
     """Train ``len(seeds)`` independent runs for ``env_steps`` steps of their envs, or
-    (with ``episodes``) until every seed has finished that many episodes."""
+    (with ``episodes``) until every seed has finished that many episodes. Returns the
+    learner as it ends (with ``episodes``: the last seed to finish, the others having
+    retired; ``log.final[s]`` is seed s's) and the log."""
     trainer = Trainer(
         env_config, seeds, config, envs_per_seed, sharing, share_every_steps,
         episodes=episodes, env_steps=None if episodes is not None else env_steps,

@@ -39,7 +39,8 @@ from safeplan.envs import EnvConfig
 from safeplan.errors import ConfigError
 from safeplan.experiments.reproduce import EVAL_SEED
 
-TRAINER_FORMAT, TRAINER_VERSION = "safeplan-trainer", 1
+TRAINER_FORMAT, TRAINER_VERSION = "safeplan-trainer", 2  # 2: which seeds still train
+TRAINER_READABLE = (1, 2)  # a version-1 run kept every seed in its learner to the end
 ROLLING_EPISODES = 100  # rollout/ep_rew_mean is a mean over this many episodes, as in SB3
 HELD_OUT_SEED = EVAL_SEED  # first held-out episode seed (evaluate's and reproduce's default)
 MAX_SEED = HELD_OUT_SEED // ENV_SEED_STRIDE - 1  # training episodes stay below held-out ones
@@ -275,8 +276,11 @@ def load_checkpoint(trainer: Trainer, folder: Path) -> float:
     nothing in the files runs."""
     try:
         meta = json.loads((folder / "trainer.json").read_text())
-        if meta.get("format") != TRAINER_FORMAT or meta.get("version") != TRAINER_VERSION:
-            raise CheckpointError(f"checkpoint {folder}: not a safeplan trainer checkpoint v1")
+        if meta.get("format") != TRAINER_FORMAT or meta.get("version") not in TRAINER_READABLE:
+            raise CheckpointError(
+                f"checkpoint {folder}: not a safeplan trainer checkpoint of version "
+                f"{' or '.join(map(str, TRAINER_READABLE))}"
+            )
         with np.load(folder / "trainer.npz", allow_pickle=False) as npz:
             arrays = {key: npz[key] for key in npz.files}
         payload = torch.load(folder / "learner.pt", map_location="cpu", weights_only=True)

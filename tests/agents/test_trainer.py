@@ -124,6 +124,7 @@ def test_a_seed_that_has_spent_its_budget_leaves_the_learner():
     stored = trainer.replay.size[first]
     trainer.run(on_seed_done=keep, stop_after_steps=5)
     assert trainer.replay.size[first] == stored  # its copies run on, nothing is kept
+    assert len(trainer.records[first]) == 3
     trainer.run(on_seed_done=keep)
     for slot, seed in enumerate((0, 1)):  # each seed ends as it would have alone
         alone, final_alone = episode_trainer(seeds=(seed,)), {}

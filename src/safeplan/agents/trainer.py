@@ -343,6 +343,8 @@ class Trainer:
         finished = []
         for e in np.flatnonzero(done_env):
             slot = e // lay.m
+            if self.seed_done[slot]:
+                continue  # a retired seed's copies: past its budget, nothing is kept
             record = episode_record(e, self.episode_return, self.term_sums, info, self.step_count)
             self.records[slot].append(record)
             finished.append((slot, record))

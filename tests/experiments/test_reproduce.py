@@ -154,8 +154,11 @@ def test_ray_backend_without_ray_says_how_to_install(tmp_path, monkeypatch):
 def test_claim_statistics_on_known_data():
     rows = [{"av_collisions": float(c)} for c in [1, 1, 0, 1, 0, 0, 0, 0]]
     np.testing.assert_array_equal(blocks(rows, 2), [2, 1, 0, 0])
-    assert episodes_to_zero(rows, 2) == 6.0
-    assert episodes_to_zero(rows[:4], 2) == 4.0  # never collision-free: the budget
+    assert episodes_to_zero(rows, 2) == 4.0  # collisions stop after the second block
+    assert episodes_to_zero(rows[:4], 2) == 4.0  # the last block has one: the budget
+    late = [{"av_collisions": float(c)} for c in [0, 0, 1, 0, 0, 0]]
+    assert episodes_to_zero(late, 2) == 4.0  # a collision-free first block does not count
+    assert episodes_to_zero(late[:2], 2) == 0.0  # never a collision
     value, low, high = bootstrap_ci(lambda a: float(a.mean()), np.array([1.0, 2.0, 3.0]))
     assert value == 2.0 and 1.0 <= low < 2.0 < high <= 3.0
 

@@ -101,11 +101,16 @@ def blocks(rows: list[dict[str, float]], block: int, key: str = "av_collisions")
 
 
 def episodes_to_zero(rows: list[dict[str, float]], block: int) -> float:
-    """Episodes until the end of the first block without an AV collision (the budget
-    when none: censored)."""
+    """Episodes until AV collisions stop for good: the end of the last block with one,
+    after which every block is collision-free (0 when no block has one; the budget
+    when the last block has one: never reached, censored). Not the first collision-free
+    block: untrained AVs often leave the road or stop before they can collide, so an
+    early block without collisions says nothing about learning."""
     per_block = blocks(rows, block)
-    zero = np.flatnonzero(per_block == 0)
-    return float((zero[0] + 1) * block) if zero.size else float(len(per_block) * block)
+    colliding = np.flatnonzero(per_block > 0)
+    if colliding.size == 0:
+        return 0.0
+    return float((colliding[-1] + 1) * block)
 
 
 def _ratio_pct(a: np.ndarray, b: np.ndarray) -> float:
@@ -148,14 +153,18 @@ def compute_claims(out: Path, protocol, train_tasks) -> list[dict[str, Any]]:
         to_zero = lambda rows: episodes_to_zero(rows, block)  # noqa: E731
         coop_z, comp_z = per_seed("cooperative", to_zero), per_seed("competitive", to_zero)
         value = bootstrap_ci(lambda a, b: -_ratio_pct(a, b), coop_z, comp_z)
-        budget = protocol.episodes * len(both)
+
+        def censored(mode: str) -> int:  # runs whose last block still has a collision
+            return sum(blocks(rows, block)[-1] > 0 for n in both for rows in ddpg[(mode, n)])
+
         claims.append(_claim(
-            "zero-collisions-sooner", "Cooperative DDPG reaches a collision-free block sooner than competitive",
+            "zero-collisions-sooner", "Cooperative DDPG reaches zero collisions sooner than competitive",
             "13% faster", value, "% faster", holds=value[1] > 0,
-            detail=f"episodes until the first {block}-episode block without AV collisions (summed over {both} AVs; "
-                   f"never reached counts as the budget): cooperative {coop_z.mean():.0f} vs competitive "
-                   f"{comp_z.mean():.0f}; censored runs: cooperative {(coop_z >= budget).sum()}, "
-                   f"competitive {(comp_z >= budget).sum()} of {len(coop_z)}",
+            detail=f"episodes until AV collisions stop for good (the end of the last {block}-episode block with one; "
+                   f"summed over {both} AVs; a run whose last block has one counts as the budget): "
+                   f"cooperative {coop_z.mean():.0f} vs competitive {comp_z.mean():.0f}; runs that never got there: "
+                   f"cooperative {censored('cooperative')}, competitive {censored('competitive')} of "
+                   f"{len(coop_z) * len(both)}",
         ))  # fmt: skip
     for task, title in run_groups(train_tasks):
         runs = group_runs(out, task)

@@ -236,8 +236,9 @@ def claims_markdown(claims: list[dict[str, Any]]) -> str:
 
 # -- figures ----------------------------------------------------------------------
 def _band(curves: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Mean and 95% t band across the rows of ``curves``."""
-    stats = np.array([mean_ci(curves[:, j]) for j in range(curves.shape[1])])
+    """Mean and 95% t band across the rows of ``curves``, per column over the rows
+    that have a value there (NaN: a seed with no data at that point)."""
+    stats = np.array([mean_ci(column[~np.isnan(column)]) for column in curves.T])
     return stats[:, 0], stats[:, 1], stats[:, 2]
 
 
@@ -291,13 +292,13 @@ def figure5(out: Path, protocol, train_tasks) -> Path:
         steps, curves = reward_curves(
             group_runs(out, task), task.args["envs_per_seed"], protocol.block
         )
-        stats = np.array([mean_ci(column[~np.isnan(column)]) for column in curves.T])
+        mean, low, high = _band(curves)
         every_seed = ~np.isnan(curves).any(axis=0)
         style = "--" if task.kind != "ddpg" else "-"
-        (line,) = ax.plot(steps[every_seed], stats[every_seed, 0], style, label=title)
+        (line,) = ax.plot(steps[every_seed], mean[every_seed], style, label=title)
         # thin: past the first seed's end, the mean of the seeds still training
-        ax.plot(steps[~every_seed], stats[~every_seed, 0], style, lw=0.7, color=line.get_color())
-        ax.fill_between(steps, stats[:, 1], stats[:, 2], alpha=0.2, color=line.get_color())
+        ax.plot(steps[~every_seed], mean[~every_seed], style, lw=0.7, color=line.get_color())
+        ax.fill_between(steps, low, high, alpha=0.2, color=line.get_color())
     return _save(fig, ax, out / "fig5_rewards.png", "training time step (env steps per seed)",
                  f"episode reward (moving mean of {protocol.block})",
                  f"Figure 5: average reward, {protocol.seeds} seeds, 95% band "

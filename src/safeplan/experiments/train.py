@@ -244,7 +244,10 @@ def save_checkpoint(trainer: Trainer, out: Path, wall_s: float) -> Path:
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir()
     arrays, meta, tensors = trainer.snapshot()
-    np.savez_compressed(tmp / "trainer.npz", **arrays)
+    # raw, not zlib: a reproduce group's full replay (1.3 GB) writes in 2 s instead of
+    # 35 s, nine times per group (benchmarks/checkpoint_cost.py); the disk holds it
+    # until the group ends, when the checkpoints are removed
+    np.savez(tmp / "trainer.npz", **arrays)
     header = {"format": TRAINER_FORMAT, "version": TRAINER_VERSION, "wall_s": wall_s}
     (tmp / "trainer.json").write_text(json.dumps({**header, **meta}))
     torch.save({"format": TRAINER_FORMAT, "tensors": tensors}, tmp / "learner.pt")

@@ -130,3 +130,32 @@ def test_the_core_clips_and_stops_finished_avs_without_the_box_check():
     assert core.state.accel_mps2[1, -1] < 0.0
     with pytest.raises(safeplan.sim.InvalidActionError, match="env 0, AV 0, throttle = inf"):
         core.step(np.array([[[0.0, np.inf, 0.0]], [[0.0, 0.0, 0.0]]]))
+
+
+def test_reset_copies_restarts_those_copies_as_a_fresh_env_would_and_leaves_the_rest():
+    from safeplan.envs import BatchedEmergencyEnv
+
+    def env():
+        return BatchedEmergencyEnv(num_envs=3, scenario="mixed", n_avs=2, n_cvs=2)
+
+    rng = np.random.default_rng(0)
+    actions = [rng.uniform([-0.2, 0, 0], [0.2, 1, 1], (3, 2, 3)) for _ in range(40)]
+    fresh = env()
+    fresh_obs = [fresh.reset(seed=[7, 8, 9])[0]]
+    for a in actions:
+        fresh_obs.append(fresh.step(a)[0])
+    reused, other = env(), env()
+    reused.reset(seed=[1, 2, 3])
+    other.reset(seed=[1, 2, 3])
+    for a in actions[:25]:  # run into the episodes (and autoresets) first
+        reused.step(a)
+        other.step(a)
+    mask = np.array([False, True, True])
+    obs = [reused.reset_copies(mask, [7, 8, 9])]
+    for a in actions:
+        obs.append(reused.step(a)[0])
+    untouched = [other.step(a)[0] for a in actions]
+    for ours, theirs, kept, old in zip(obs[1:], fresh_obs[1:], obs[1:], untouched, strict=True):
+        np.testing.assert_array_equal(ours[1:], theirs[1:])  # the restarted copies
+        np.testing.assert_array_equal(kept[0], old[0])  # copy 0 went on as it was
+    np.testing.assert_array_equal(obs[0][1:], fresh_obs[0][1:])

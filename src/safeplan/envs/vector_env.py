@@ -60,6 +60,19 @@ class BatchedEmergencyEnv:
         self._needs_reset[:] = False
         return obs, {}
 
+    def reset_copies(self, env_mask: np.ndarray, seed: list[int]) -> np.ndarray:
+        """New episodes for the copies in ``env_mask`` only, each with a fresh generator
+        seeded ``seed[e]`` (one seed per copy, as ``reset`` takes them; the others are
+        not read): such a copy then runs as copy e of a fresh env reset with those
+        seeds would. The other copies go on as they were. Returns every copy's
+        observations."""
+        if self.core is None:
+            raise ConfigError("call reset() before reset_copies()")
+        mask = np.asarray(env_mask, dtype=bool)
+        self.core.reset(seed=seed, env_mask=mask, observe=False)
+        self._needs_reset[mask] = False
+        return self.core.observe()
+
     def step(self, actions: np.ndarray):
         """(E, A, 3) actions -> obs (E, A, D), reward, terminated, truncated (E, A), info."""
         if self.core is None:

@@ -28,6 +28,7 @@ from safeplan.agents.long2018 import (
     save_long2018,
     train_long2018,
 )
+from safeplan.agents.long2018_seeds import train_long2018_seeds
 from safeplan.agents.trainer import episode_record
 from safeplan.envs import BatchedEmergencyEnv, EnvConfig
 from safeplan.errors import ConfigError
@@ -128,20 +129,24 @@ def test_stage_plan_splits_the_budget():
 def test_same_seed_same_weights_other_seed_other_weights(run):
     folder, _ = run
     saved = load_long2018(folder / "final.pt").policy
-    again, _ = train_long2018(stage2_env(), 3, EPISODES, TINY, envs_per_seed=2)
-    other, _ = train_long2018(stage2_env(), 4, EPISODES, TINY, envs_per_seed=2)
+    ((again, _),) = train_long2018_seeds(stage2_env(), [3], EPISODES, TINY, envs_per_seed=2)
+    ((other, _),) = train_long2018_seeds(stage2_env(), [4], EPISODES, TINY, envs_per_seed=2)
     assert saved.keys() == again.policy.keys()
     assert all(torch.equal(saved[k], again.policy[k]) for k in saved)
     assert not all(torch.equal(saved[k], other.policy[k]) for k in saved)
 
 
-def test_training_leaves_the_callers_global_generators_as_they_were():
+@pytest.mark.parametrize("train", [
+    lambda: train_long2018(stage2_env(), 3, 2, TINY, envs_per_seed=1),
+    lambda: train_long2018_seeds(stage2_env(), [3, 4], 2, TINY, envs_per_seed=1),
+], ids=["sb3", "seed-batched"])  # fmt: skip
+def test_training_leaves_the_callers_global_generators_as_they_were(train):
     import random
 
     random.seed(11)
     np.random.seed(11)  # noqa: NPY002  (the caller's own legacy use)
     torch.manual_seed(11)
-    train_long2018(stage2_env(), 3, 2, TINY, envs_per_seed=1)
+    train()
     draws = (random.random(), np.random.random(), torch.rand(1).item())  # noqa: NPY002
     random.seed(11)
     np.random.seed(11)  # noqa: NPY002

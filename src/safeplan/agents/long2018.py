@@ -8,6 +8,11 @@ pooled into one PPO update (centralized learning), a two-stage curriculum, and t
 reward shape (progress to the goal, arrival bonus, collision penalty, penalty on large
 steering).
 
+Two trainers. :func:`train_long2018` trains one seed with SB3's ``PPO`` itself; the
+run-folder writer (``safeplan train --algo long2018-ppo``, ``safeplan reproduce``)
+trains several seeds at once with :mod:`safeplan.agents.long2018_seeds`, the same
+algorithm per seed with the seeds' weights stacked, tested against this one.
+
 Sub-envs. :class:`AVVecEnv` is an SB3 ``VecEnv`` over a
 :class:`~safeplan.envs.BatchedEmergencyEnv` of E copies x A AVs: AV i of copy e is
 sub-env ``e * A + i``, so the one policy sees every AV's own observation.

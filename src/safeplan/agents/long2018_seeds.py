@@ -1,0 +1,697 @@
+"""Seed-batched training of the ``long2018-ppo`` baseline: S seeds' runs in one
+process, each the same algorithm as :func:`safeplan.agents.long2018.train_long2018`
+(Stable-Baselines3's PPO, clipped objective, GAE, the finished-AV masking and the
+two-stage curriculum), with every seed's weights stacked on a leading seed axis so
+that one batched matmul serves all seeds, as the DDPG learner does.
+
+Why. SB3 trains one seed per process, and its minibatch step (batch 64, two small
+MLPs) is bound by per-op overhead, not arithmetic: ten seeds cost ten times one.
+Stacked, the per-op overhead is paid once per step for all seeds.
+
+What each seed keeps from SB3, exactly:
+- its initial weights: each seed's ``ActorCriticPolicy`` is built by SB3 itself,
+  after ``torch.manual_seed(seed)`` as ``PPO(seed=seed)`` does, and copied in (bit
+  for bit, tested);
+- its action noise: a ``torch.Generator`` started from the torch RNG state SB3's PPO
+  samples from after building the policy, drawing the same standard normals;
+- its minibatch order: ``numpy`` ``default_rng(seed)``, one permutation per epoch of
+  the rollout's live entries, as ``LiveRolloutBuffer`` draws them;
+- its env copies, rewards, episode records and stage schedule: ``AVVecEnv``'s, with
+  every seed's copies of a stage in one batched env (:class:`StageEnv`; a seed's
+  copies start, seeded as ``AVVecEnv`` seeds them, when it enters the stage);
+- the update: the clipped surrogate, advantage normalization per minibatch, value
+  MSE, entropy term, gradient clipping by the global norm of that seed's gradients,
+  Adam (eps 1e-5) with that seed's own step count and learning rate.
+What differs: floating-point rounding (a batched matmul sums in another order than
+SB3's per-seed one), so runs agree with SB3's to float tolerance at first and then
+drift apart as any two rounding orders of the same training do; they are the same
+algorithm, not the same bits (``tests/agents/test_long2018_seeds.py`` checks
+initial weights, the first rollout and one update against SB3).
+
+Lockstep. Every seed collects ``n_steps`` steps per rollout, then all train. A seed
+whose stage ends inside a rollout drops that unfinished rollout (as SB3's ``learn``
+does when the episode callback stops it) and waits, stepping nothing, until the
+rollout boundary, where it starts its next stage or retires; its own sequence of env
+steps and updates is SB3's. Seeds that have retired cost nothing.
+
+Weights of one seed live in one row of a flat (S, P) tensor, in the order of SB3's
+``policy.parameters()`` (matrices transposed, :class:`ParamLayout`); layers are
+views into it. Gradient clipping runs on the whole (S, P) block, and Adam is torch's
+fused one with one parameter (a row view) per seed.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from torch import nn
+
+from safeplan.agents import long2018
+from safeplan.agents.cpu import configure_cpu, flushed_denormals
+from safeplan.agents.long2018 import (
+    ACTION_HIGH,
+    ACTION_LOW,
+    Long2018Config,
+    Long2018State,
+    _AVVecEnvLogic,
+    _check_run,
+    _constant_schedule,
+    _global_random_state_kept,
+    _meta,
+    actor_mlp,
+    long2018_reward,
+    stage_plan,
+)
+from safeplan.agents.trainer import episode_record
+from safeplan.envs import EnvConfig
+from safeplan.errors import ConfigError
+
+ADAM_BETAS = (0.9, 0.999)
+ADAM_EPS = 1e-5  # SB3's PPO optimizer eps
+CLIP_EPS = 1e-6  # torch.nn.utils.clip_grad_norm_'s
+ADV_EPS = 1e-8  # SB3's advantage normalization
+LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))
+
+
+# -- SB3's initial policy --------------------------------------------------------------
+def sb3_initial_policy(obs_space, action_space, config: Long2018Config, seed: int,
+                       learning_rate: float):  # fmt: skip
+    """SB3's ``ActorCriticPolicy`` for ``seed``, built as ``PPO(seed=seed)`` builds it.
+    Returns (its named parameters, in ``parameters()`` order, and the torch RNG state
+    PPO goes on to sample actions from); the caller's RNG state is left as it was."""
+    from stable_baselines3.common.policies import ActorCriticPolicy
+
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        policy = ActorCriticPolicy(
+            obs_space, action_space, _constant_schedule(learning_rate),
+            net_arch={"pi": list(config.hidden), "vf": list(config.hidden)},
+            activation_fn=nn.ReLU, log_std_init=config.log_std_init, use_sde=False,
+            optimizer_kwargs={"eps": ADAM_EPS},
+        )  # fmt: skip
+        rng_state = torch.get_rng_state()
+    named = [(name, p.detach().clone()) for name, p in policy.named_parameters()]
+    return named, rng_state
+
+
+@dataclass(frozen=True)
+class ParamLayout:
+    """Where each SB3 parameter sits in a seed's flat row. Weight matrices are stored
+    transposed, (in, out): ``x @ W`` then needs no transposed operand, and the
+    batched matmuls of forward and backward run 1.2-1.8x faster that way here."""
+
+    names: tuple[str, ...]
+    sb3_shapes: tuple[tuple[int, ...], ...]  # as SB3 holds them; (out, in) for weights
+
+    @staticmethod
+    def of(named: list[tuple[str, torch.Tensor]]) -> ParamLayout:
+        return ParamLayout(tuple(n for n, _ in named), tuple(tuple(p.shape) for _, p in named))
+
+    @functools.cached_property
+    def shapes(self) -> tuple[tuple[int, ...], ...]:
+        """Stored shapes: matrices transposed."""
+        return tuple(shape[::-1] if len(shape) == 2 else shape for shape in self.sb3_shapes)
+
+    @functools.cached_property
+    def offsets(self) -> list[int]:
+        sizes = [math.prod(s) for s in self.shapes]
+        return [sum(sizes[:k]) for k in range(len(sizes) + 1)]
+
+    def views(self, flat: torch.Tensor) -> dict[str, torch.Tensor]:
+        """(S, P) -> name: (S, *stored shape) views."""
+        off = self.offsets
+        return {
+            name: flat[:, off[k] : off[k + 1]].view(flat.shape[0], *shape)
+            for k, (name, shape) in enumerate(zip(self.names, self.shapes, strict=True))
+        }
+
+    def row(self, named: list[tuple[str, torch.Tensor]]) -> torch.Tensor:
+        """SB3's parameters (name, tensor), in order -> one flat row."""
+        return torch.cat([_stored(p).reshape(-1) for _, p in named])
+
+    def sb3(self, row: torch.Tensor) -> list[torch.Tensor]:
+        """One flat row (P,) -> every parameter in SB3's layout (copies), in order."""
+        off = self.offsets
+        return [_stored(row[off[k] : off[k + 1]].view(shape)).clone()
+                for k, shape in enumerate(self.shapes)]  # fmt: skip
+
+
+def _stored(t: torch.Tensor) -> torch.Tensor:
+    """A matrix transposed (its own inverse), anything else as it is."""
+    return t.T.contiguous() if t.dim() == 2 else t
+
+
+# -- the stacked policy -----------------------------------------------------------------
+def _mlp(x: torch.Tensor, p: dict[str, torch.Tensor], prefix: str, n_layers: int) -> torch.Tensor:
+    """SB3's ``mlp_extractor`` branch: Linear + ReLU per hidden layer, x (S, B, in)."""
+    for k in range(n_layers):
+        w, b = p[f"{prefix}.{2 * k}.weight"], p[f"{prefix}.{2 * k}.bias"]
+        x = torch.relu(torch.baddbmm(b.unsqueeze(1), x, w))
+    return x
+
+
+def _head(x: torch.Tensor, p: dict[str, torch.Tensor], name: str) -> torch.Tensor:
+    w, b = p[f"{name}.weight"], p[f"{name}.bias"]
+    return torch.baddbmm(b.unsqueeze(1), x, w)
+
+
+def mean_and_value(p: dict[str, torch.Tensor], obs: torch.Tensor, n_layers: int):
+    """Gaussian mean (S, B, 3) and value (S, B) of obs (S, B, D)."""
+    mean = _head(_mlp(obs, p, "mlp_extractor.policy_net", n_layers), p, "action_net")
+    value = _head(_mlp(obs, p, "mlp_extractor.value_net", n_layers), p, "value_net")
+    return mean, value.squeeze(-1)
+
+
+def value_only(p: dict[str, torch.Tensor], obs: torch.Tensor, n_layers: int) -> torch.Tensor:
+    return _head(_mlp(obs, p, "mlp_extractor.value_net", n_layers), p, "value_net").squeeze(-1)
+
+
+def gaussian_log_prob(actions, mean, log_std) -> torch.Tensor:
+    """torch ``Normal(mean, ones * exp(log_std)).log_prob(actions).sum(-1)``, op for op
+    as SB3's ``DiagGaussianDistribution`` computes it; log_std (S, 3)."""
+    scale = torch.ones_like(mean) * log_std.exp().unsqueeze(1)
+    var = scale**2
+    return (-((actions - mean) ** 2) / (2 * var) - scale.log() - LOG_SQRT_2PI).sum(-1)
+
+
+# -- per-seed Adam ------------------------------------------------------------------
+class SeedAdam:
+    """SB3's optimizer (``torch.optim.Adam``, fused, eps 1e-5) for every seed: seed s's
+    weights are one parameter, a view of row s of the flat block, so each seed has its
+    own moments and step count; seeds sharing a learning rate share a param group
+    (one fused kernel per group and step); a seed without a gradient this step does
+    not step."""
+
+    def __init__(self, flat: torch.Tensor, lr: list[float]):
+        self.rows = [nn.Parameter(flat[s]) for s in range(flat.shape[0])]  # views, not copies
+        self.lr = list(lr)
+        groups = [{"params": [row for row, rate in zip(self.rows, self.lr, strict=True)
+                              if rate == value], "lr": value} for value in dict.fromkeys(self.lr)]  # fmt: skip
+        self.torch = torch.optim.Adam(groups, betas=ADAM_BETAS, eps=ADAM_EPS, fused=True)
+
+    def set_lr(self, s: int, lr: float) -> None:
+        """Move seed s to the param group of ``lr`` (its moments stay with it)."""
+        if lr == self.lr[s]:
+            return
+        row, groups = self.rows[s], self.torch.param_groups
+        old = next(g for g in groups if g["lr"] == self.lr[s])
+        old["params"] = [p for p in old["params"] if p is not row]
+        if not old["params"]:
+            groups.remove(old)
+        new = next((g for g in groups if g["lr"] == lr), None)
+        if new is None:
+            self.torch.add_param_group({"params": [row], "lr": lr})
+        else:
+            new["params"].append(row)
+        self.lr[s] = lr
+
+    def step(self, grad: torch.Tensor, seeds: np.ndarray) -> None:
+        """grad (S, P): rows ``seeds`` hold their gradients; only those seeds step."""
+        stepping = set(seeds.tolist())
+        for s, row in enumerate(self.rows):
+            row.grad = grad[s] if s in stepping else None
+        self.torch.step()
+
+    def steps(self, s: int) -> int:
+        state = self.torch.state.get(self.rows[s])
+        return int(state["step"]) if state else 0
+
+    def sb3_state_dict(self, s: int, layout: ParamLayout) -> dict:
+        """Seed s's moments as SB3's ``policy.optimizer.state_dict()`` (one entry per
+        policy parameter, in ``parameters()`` order, in SB3's layout)."""
+        state = self.torch.state.get(self.rows[s], {})
+        entries = {}
+        if state:
+            moments = zip(
+                layout.sb3(state["exp_avg"]), layout.sb3(state["exp_avg_sq"]), strict=True
+            )
+            for k, (exp_avg, exp_avg_sq) in enumerate(moments):
+                entries[k] = {"step": state["step"].clone(), "exp_avg": exp_avg,
+                              "exp_avg_sq": exp_avg_sq}  # fmt: skip
+        group = next(
+            g for g in self.torch.param_groups if any(p is self.rows[s] for p in g["params"])
+        )
+        group = {key: value for key, value in group.items() if key != "params"}
+        group["params"] = list(range(len(layout.names)))
+        return {"state": entries, "param_groups": [group]}
+
+
+# -- one stage's env for every seed ------------------------------------------------------
+class StageEnv(_AVVecEnvLogic):
+    """One curriculum stage's env for every seed of a group, stepped as one batched
+    env: copies ``[k E, (k+1) E)`` are those of the group's k-th seed, AV i of copy e
+    is sub-env ``e A + i`` (as in ``AVVecEnv``). A seed's copies start when it enters
+    the stage, seeded as ``AVVecEnv`` seeds them (``env_seed_base + j``), and run as
+    that seed's own ``AVVecEnv`` would (copies never share a number; the reward,
+    records and ``live`` flags are ``AVVecEnv``'s); once the seed has left, its
+    copies are stepped with zero actions and ignored. Outputs are per seed:
+    (S, E A, ...)."""
+
+    def __init__(self, env_config: EnvConfig, envs_per_seed: int, seed_bases: list[int],
+                 reward) -> None:  # fmt: skip
+        self.n_seeds, self.m = len(seed_bases), envs_per_seed
+        self.batched = long2018._batched_env(env_config, self.n_seeds * envs_per_seed)
+        self.n_copies, self.n_avs = self.n_seeds * envs_per_seed, self.batched.n_avs
+        self.seed_env_seeds = [[base + j for j in range(envs_per_seed)] for base in seed_bases]
+        self.copy_seeds = [seed for seeds in self.seed_env_seeds for seed in seeds]
+        self.reward_config = reward
+        self.road_length_m = env_config.params.road.length_m
+        self.member = np.zeros(self.n_seeds, dtype=bool)
+        self.records: list[list[dict]] = [[] for _ in range(self.n_seeds)]
+        self.env_steps = np.zeros(self.n_seeds, dtype=np.int64)
+        self.step_offset = np.zeros(self.n_seeds, dtype=np.int64)
+        shape = (self.n_copies, self.n_avs)
+        self.episode_return, self.long_return = np.zeros(shape), np.zeros(shape)
+        self.term_sums: dict[str, np.ndarray] = {}
+        self.live = np.zeros((self.n_seeds, envs_per_seed * self.n_avs), dtype=bool)
+
+    def _copies_of(self, k: int) -> np.ndarray:
+        mask = np.zeros(self.n_copies, dtype=bool)
+        mask[k * self.m : (k + 1) * self.m] = True
+        return mask
+
+    def enter(self, k: int, step_offset: int) -> np.ndarray:
+        """Seed k starts the stage (``AVVecEnv.reset``); its observations (E A, D)."""
+        mask = self._copies_of(k)
+        if self.batched.core is None:
+            obs, _ = self.batched.reset(seed=self.copy_seeds)
+        else:
+            obs = self.batched.reset_copies(mask, self.copy_seeds)
+        self._clear_sums(mask)
+        self.member[k], self.records[k] = True, []
+        self.env_steps[k], self.step_offset[k] = 0, step_offset
+        return obs[mask].reshape(self.m * self.n_avs, -1)
+
+    def leave(self, k: int) -> None:
+        self.member[k] = False
+
+    def step(self, actions: np.ndarray):
+        """actions (S, E A, 3) -> obs (S, E A, D), Long-2018 rewards (float32), dones,
+        time-outs (S, E A); ``AVVecEnv.step_wait`` for every member seed at once."""
+        core = self.batched.core
+        av = core.av_slice
+        was_active = core.active.copy()
+        before = (core.state.x_m[:, av].copy(), core.last_action[..., 0].copy(),
+                  core.state.crashed[:, av].copy())  # fmt: skip
+        acts = np.asarray(actions, dtype=np.float64).reshape(self.n_copies, self.n_avs, 3)
+        obs, reward, terminated, truncated, info = self.batched.step(acts)
+        step = self._long_step(was_active, *before)
+        long_reward = long2018_reward(step, self.reward_config, self.road_length_m)
+        self._accumulate(reward, long_reward, info, was_active & ~info["autoreset"][:, None])
+        self._record_finished(info)
+        self.live = was_active.reshape(self.n_seeds, -1)
+        self.env_steps[self.member] += 1
+        per_seed = (self.n_seeds, self.m * self.n_avs)
+        return (obs.reshape(*per_seed, -1), long_reward.reshape(per_seed).astype(np.float32),
+                (terminated | truncated).reshape(per_seed),
+                (truncated & ~terminated).reshape(per_seed))  # fmt: skip
+
+    def _record_finished(self, info) -> None:
+        done_env = self.batched.core.episode_over & ~info["autoreset"]
+        for e in np.flatnonzero(done_env):
+            k = e // self.m
+            if self.member[k]:
+                step = int(self.step_offset[k] + self.env_steps[k])
+                row = episode_record(e, self.episode_return, self.term_sums, info, step)
+                row["long2018_return"] = float(self.long_return[e].sum())
+                self.records[k].append(row)
+        self._clear_sums(done_env)
+
+
+# -- one seed's run -----------------------------------------------------------------------
+@dataclass(eq=False)
+class SeedRun:
+    """One seed's state outside the weights: stage, observations, SB3's counters."""
+
+    slot: int  # the seed's row in the weights, its place in the group
+    seed: int
+    stages: list
+    action_gen: torch.Generator
+    minibatch_rng: np.random.Generator
+    stage_index: int = -1
+    last_obs: np.ndarray | None = None
+    last_episode_starts: np.ndarray | None = None
+    collecting: bool = False  # False: waiting for the rollout boundary (or retired)
+    retired: bool = False
+    n_updates: int = 0  # SB3's _n_updates: epochs over rollouts
+    num_timesteps: int = 0
+    records: list = field(default_factory=list)
+    stages_meta: list = field(default_factory=list)
+
+    @property
+    def stage(self):
+        return self.stages[self.stage_index]
+
+
+class SeedBatchedLong2018:
+    """S seeds of the long2018-ppo baseline, trained in lockstep (module docstring)."""
+
+    def __init__(self, env_config: EnvConfig, seeds: list[int], episodes: int,
+                 config: Long2018Config, envs_per_seed: int):  # fmt: skip
+        checked = [_check_run(s, episodes, envs_per_seed) for s in seeds]
+        self.seeds = [c[0] for c in checked]
+        self.episodes, self.envs_per_seed = checked[0][1], checked[0][2]
+        if len(set(self.seeds)) != len(self.seeds):
+            raise ConfigError(f"long2018: seeds repeat: {seeds}")
+        self.env_config, self.config = env_config, config
+        self.n_layers = len(config.hidden)
+        self.runs = [SeedRun(k, s, stage_plan(env_config, config, self.episodes, s),
+                             torch.Generator(), np.random.default_rng(s))
+                     for k, s in enumerate(self.seeds)]  # fmt: skip
+        self.stage_envs: list[StageEnv | None] = [None] * len(self.runs[0].stages)
+        first = self._stage_env(0)
+        self.n_envs = first.m * first.n_avs  # SB3's sub-envs per seed: copies x AVs
+        self.n_steps = max(2, math.ceil(config.rollout_steps / self.n_envs))
+        self.obs_dim = env_config.obs_dim
+        self.flat, self.layout = self._initial_weights()
+        self.params = self.layout.views(self.flat)  # name -> (S, *shape) views
+        self.flat_grad = torch.zeros_like(self.flat)
+        self.grads = self.layout.views(self.flat_grad)
+        self.optimizer = SeedAdam(self.flat, [run.stages[0].learning_rate for run in self.runs])
+        for run in self.runs:
+            self._enter_stage(run)
+
+    # -- setup ------------------------------------------------------------------------
+    def _stage_env(self, index: int) -> StageEnv:
+        """Stage ``index``'s env, built when the first seed enters it."""
+        if self.stage_envs[index] is None:
+            stages = [run.stages[index] for run in self.runs]
+            self.stage_envs[index] = StageEnv(stages[0].env_config, self.envs_per_seed,
+                                              [s.env_seed_base for s in stages], self.config.reward)  # fmt: skip
+        return self.stage_envs[index]
+
+    def _initial_weights(self) -> tuple[torch.Tensor, ParamLayout]:
+        env = self.stage_envs[0].batched
+        rows, layout = [], None
+        for run in self.runs:
+            named, rng_state = sb3_initial_policy(
+                env.single_observation_space, env.single_action_space, self.config, run.seed,
+                run.stages[0].learning_rate,
+            )  # fmt: skip
+            run.action_gen.set_state(rng_state)
+            layout = ParamLayout.of(named)
+            rows.append(layout.row(named))
+        return torch.stack(rows), layout
+
+    def _enter_stage(self, run: SeedRun) -> None:
+        """Next stage: its env copies start, the stage's learning rate; SB3's
+        ``set_env(force_reset=True)`` then ``learn(reset_num_timesteps=False)``."""
+        k = run.slot
+        run.stage_index += 1
+        steps_before = sum(m["env_steps"] for m in run.stages_meta)
+        run.last_obs = self._stage_env(run.stage_index).enter(k, steps_before)
+        run.last_episode_starts = np.ones(self.n_envs, dtype=bool)
+        self.optimizer.set_lr(k, run.stage.learning_rate)
+        run.collecting = True
+
+    def _finish_stage(self, run: SeedRun) -> None:
+        k, stage = run.slot, run.stage
+        env = self.stage_envs[run.stage_index]
+        run.records += env.records[k][: stage.episodes]
+        run.stages_meta.append({
+            "stage": stage.number, "scenario": stage.env_config.scenario,
+            "scenario_fields": stage.env_config.built_scenario.fields_dict(),
+            "episodes": stage.episodes, "env_steps": int(env.env_steps[k]),
+            "learning_rate": stage.learning_rate, "env_seeds": env.seed_env_seeds[k],
+            "ppo_epochs_so_far": run.n_updates,
+        })  # fmt: skip
+        env.leave(k)
+        run.collecting = False
+
+    # -- the loop ---------------------------------------------------------------------
+    @property
+    def done(self) -> bool:
+        return all(run.retired for run in self.runs)
+
+    def train(self, on_seed_done=None) -> list[tuple[Long2018State, list[dict]]]:
+        """Run every seed to its budget; (state, records) per seed, in seed order.
+        ``on_seed_done(seed, state, records)`` is called as each seed retires."""
+        configure_cpu()
+        with _global_random_state_kept(), flushed_denormals():
+            while not self.done:
+                self._rollout_boundary(on_seed_done)
+                rows = [k for k, run in enumerate(self.runs) if run.collecting]
+                if not rows:
+                    continue
+                buffer = self._collect(rows)
+                complete = [k for k in rows if self.runs[k].collecting]  # a stage may end
+                if complete:
+                    self._learn(buffer, rows, complete)
+            return [self._final_state(run) for run in self.runs]  # actor_mlp draws: inside
+
+    def _rollout_boundary(self, on_seed_done) -> None:
+        for run in self.runs:
+            if run.collecting or run.retired:
+                continue
+            if run.stage_index + 1 < len(run.stages):
+                self._enter_stage(run)
+            else:
+                run.retired = True
+                if on_seed_done is not None:
+                    on_seed_done(run.seed, *self._final_state(run))
+
+    # -- collection -------------------------------------------------------------------
+    def _collect(self, rows: list[int]) -> dict[str, np.ndarray]:
+        """n_steps steps of every seed in ``rows``: SB3's ``collect_rollouts``."""
+        s, t, e, d = len(rows), self.n_steps, self.n_envs, self.obs_dim
+        buffer = {
+            "obs": np.zeros((s, t, e, d), np.float32), "actions": np.zeros((s, t, e, 3), np.float32),
+            "rewards": np.zeros((s, t, e), np.float32), "episode_starts": np.zeros((s, t, e), np.float32),
+            "values": np.zeros((s, t, e), np.float32), "log_probs": np.zeros((s, t, e), np.float32),
+            "live": np.zeros((s, t, e), bool), "last_values": np.zeros((s, e), np.float32),
+            "last_dones": np.zeros((s, e), bool),
+        }  # fmt: skip
+        index = torch.as_tensor(rows)
+        params = self.layout.views(self.flat.index_select(0, index))
+        log_std = params["log_std"]
+        for step in range(t):
+            obs = torch.as_tensor(np.stack([self.runs[k].last_obs for k in rows]))
+            with torch.no_grad():
+                mean, values = mean_and_value(params, obs, self.n_layers)
+                scale = torch.ones_like(mean) * log_std.exp().unsqueeze(1)
+                noise = torch.stack([self._action_noise(self.runs[k]) for k in rows])
+                actions = mean + noise * scale
+                log_probs = gaussian_log_prob(actions, mean, log_std)
+            outcome = self._step_envs(rows, actions.numpy())
+            for j, k in enumerate(rows):
+                run = self.runs[k]
+                if run.collecting:
+                    stepped = [part[k] for part in outcome[run.stage_index]]
+                    self._record_step(run, j, step, buffer, params, actions[j].numpy(),
+                                      values[j], log_probs[j], *stepped)  # fmt: skip
+        for j, k in enumerate(rows):
+            run = self.runs[k]
+            if run.collecting:
+                obs = torch.as_tensor(run.last_obs).unsqueeze(0)
+                with torch.no_grad():
+                    buffer["last_values"][j] = value_only(_row(params, j), obs, self.n_layers)[0]
+                buffer["last_dones"][j] = run.last_episode_starts
+        return buffer
+
+    def _action_noise(self, run: SeedRun) -> torch.Tensor:
+        """The standard normals SB3's ``Normal.rsample`` draws; none once the seed
+        has stopped collecting (SB3 draws nothing after ``learn`` returns)."""
+        if not run.collecting:
+            return torch.zeros((self.n_envs, 3))
+        return torch.empty((self.n_envs, 3)).normal_(generator=run.action_gen)
+
+    def _step_envs(self, rows: list[int], actions: np.ndarray) -> dict[int, tuple]:
+        """One step of every stage env with seeds in it; seed k's actions (``rows[j]``:
+        ``actions[j]``) clipped to the box as SB3 clips them. Returns, per stage
+        index, (obs, rewards, dones, time-outs), arrays (S, E A, ...)."""
+        outcome = {}
+        for index, env in enumerate(self.stage_envs):
+            if env is None or not env.member.any():
+                continue
+            full = np.zeros((len(self.runs), self.n_envs, 3), dtype=np.float32)
+            for j, k in enumerate(rows):
+                if env.member[k]:
+                    full[k] = np.clip(actions[j], ACTION_LOW, ACTION_HIGH)
+            outcome[index] = env.step(full)
+        return outcome
+
+    def _record_step(self, run: SeedRun, j, step, buffer, params, actions, values, log_probs,
+                     new_obs, rewards, dones, timed_out) -> None:  # fmt: skip
+        """What SB3's ``collect_rollouts`` does after ``env.step`` for one seed."""
+        run.num_timesteps += self.n_envs
+        env = self.stage_envs[run.stage_index]
+        k = run.slot
+        if len(env.records[k]) >= run.stage.episodes:  # SB3's callback stops learn here
+            self._finish_stage(run)
+            return
+        for idx in np.flatnonzero(dones & timed_out):  # bootstrap through time-outs (SB3 #633)
+            obs = torch.as_tensor(new_obs[idx]).view(1, 1, -1)  # one at a time, as SB3
+            with torch.no_grad():
+                terminal_value = value_only(_row(params, j), obs, self.n_layers)[0, 0]
+            rewards[idx] += (self.config.gamma * terminal_value).numpy()
+        buffer["obs"][j, step] = run.last_obs
+        buffer["actions"][j, step] = actions
+        buffer["rewards"][j, step] = rewards
+        buffer["episode_starts"][j, step] = run.last_episode_starts
+        buffer["values"][j, step] = values.numpy()
+        buffer["log_probs"][j, step] = log_probs.numpy()
+        buffer["live"][j, step] = env.live[k]
+        run.last_obs, run.last_episode_starts = new_obs.copy(), dones.copy()
+
+    # -- learning ---------------------------------------------------------------------
+    def _learn(self, buffer: dict[str, np.ndarray], collected: list[int], rows: list[int]):
+        """SB3's ``compute_returns_and_advantage`` then ``PPO.train`` for each seed in
+        ``rows`` (those of ``collected``, the buffer's seeds, whose rollouts are complete)."""
+        slot = [collected.index(k) for k in rows]
+        data = _flatten({key: buffer[key][slot] for key in buffer}, self.config)
+        k_rows = np.asarray(rows)
+        for _epoch in range(self.config.n_epochs):
+            batches = [self._minibatch_order(self.runs[k], data["live"][j])
+                       for j, k in enumerate(rows)]  # fmt: skip
+            for b in range(max(len(x) for x in batches)):
+                have = [j for j, x in enumerate(batches) if b < len(x)]
+                self._minibatch_step(data, [batches[j][b] for j in have], np.asarray(have),
+                                     k_rows[have])  # fmt: skip
+            for k in rows:
+                self.runs[k].n_updates += 1
+
+    def _minibatch_order(self, run: SeedRun, live: np.ndarray) -> list[np.ndarray]:
+        """``LiveRolloutBuffer.get``'s minibatches: one permutation of all entries,
+        the live ones kept, cut into batch_size pieces."""
+        order = run.minibatch_rng.permutation(len(live))
+        order = order[live[order]]
+        size = self.config.batch_size
+        return [order[start : start + size] for start in range(0, len(order), size)]
+
+    def _minibatch_step(self, data, pieces, local: np.ndarray, seeds: np.ndarray) -> None:
+        """One gradient step of every seed in ``seeds`` on its minibatch ``pieces``
+        (index arrays into that seed's rows of ``data``, ``local`` the seed's place
+        in ``data``); pieces may differ in length (the last of an epoch): padded
+        entries are masked out of every sum."""
+        cfg = self.config
+        width = max(len(p) for p in pieces)
+        index = np.zeros((len(pieces), width), dtype=np.int64)
+        mask = np.zeros((len(pieces), width), dtype=bool)
+        for j, piece in enumerate(pieces):
+            index[j, : len(piece)], mask[j, : len(piece)] = piece, True
+        at = (torch.as_tensor(local)[:, None], torch.as_tensor(index))
+        batch = {key: value[at] for key, value in data.items() if key != "live"}
+        m = torch.as_tensor(mask, dtype=torch.float32)
+        n = m.sum(1)
+        every = len(seeds) == len(self.runs)  # seeds are sorted: then they are 0..S-1
+        rows = torch.as_tensor(seeds)
+        leaves = {name: (view if every else view.index_select(0, rows)).detach().requires_grad_()
+                  for name, view in self.params.items()}  # fmt: skip
+        mean, values = mean_and_value(leaves, batch["obs"], self.n_layers)
+        log_prob = gaussian_log_prob(batch["actions"], mean, leaves["log_std"])
+        adv = _normalized(batch["advantages"], m, n)
+        ratio = torch.exp(log_prob - batch["old_log_prob"])
+        clipped = torch.clamp(ratio, 1 - cfg.clip_range, 1 + cfg.clip_range)
+        policy_loss = -(torch.min(adv * ratio, adv * clipped) * m).sum(1) / n
+        value_loss = (((batch["returns"] - values) ** 2) * m).sum(1) / n
+        entropy = (0.5 + 0.5 * math.log(2 * math.pi) + leaves["log_std"]).sum(1)  # per entry
+        loss = policy_loss + cfg.ent_coef * (-entropy) + cfg.vf_coef * value_loss
+        # seeds do not mix: d(sum of losses) / d(seed s's weights) = d loss_s / d(...)
+        grads = torch.autograd.grad(loss.sum(), list(leaves.values()))
+        for name, grad in zip(leaves, grads, strict=True):
+            if every:
+                self.grads[name].copy_(grad)
+            else:
+                self.grads[name].index_copy_(0, rows, grad)
+        self._clip_gradients(rows, every)
+        self.optimizer.step(self.flat_grad, seeds)
+
+    def _clip_gradients(self, rows: torch.Tensor, every: bool) -> None:
+        """``clip_grad_norm_(max_grad_norm)`` per seed, over all of its gradients."""
+        grad = self.flat_grad if every else self.flat_grad.index_select(0, rows)
+        total_norm = torch.linalg.vector_norm(grad, dim=1, keepdim=True)
+        coef = torch.clamp(self.config.max_grad_norm / (total_norm + CLIP_EPS), max=1.0)
+        if every:
+            self.flat_grad.mul_(coef)
+        else:
+            self.flat_grad.index_copy_(0, rows, grad * coef)
+
+    # -- results ----------------------------------------------------------------------
+    def sb3_policy(self, s: int) -> dict[str, torch.Tensor]:
+        """Seed s's weights as SB3's ``policy.state_dict()``."""
+        return dict(zip(self.layout.names, self.layout.sb3(self.flat[s]), strict=True))
+
+    def _final_state(self, run: SeedRun) -> tuple[Long2018State, list[dict]]:
+        s = run.slot
+        policy = self.sb3_policy(s)
+        meta = _meta(self.config, self.env_config, run.seed, self.envs_per_seed,
+                     run.stages_meta, _Counters(run.num_timesteps, self.n_steps))  # fmt: skip
+        actor = actor_mlp(self.obs_dim, self.config.hidden)
+        linears = [m for m in actor if isinstance(m, nn.Linear)]
+        sources = [f"mlp_extractor.policy_net.{2 * k}" for k in range(self.n_layers)] + [
+            "action_net"
+        ]
+        with torch.no_grad():
+            for layer, name in zip(linears, sources, strict=True):
+                layer.weight.copy_(policy[f"{name}.weight"])
+                layer.bias.copy_(policy[f"{name}.bias"])
+        optimizer = self.optimizer.sb3_state_dict(s, self.layout)
+        return Long2018State(meta, actor.state_dict(), policy, optimizer), run.records
+
+
+@dataclass
+class _Counters:
+    """What :func:`long2018._meta` reads of an SB3 PPO."""
+
+    num_timesteps: int
+    n_steps: int
+
+
+def _row(params: dict[str, torch.Tensor], j: int) -> dict[str, torch.Tensor]:
+    return {name: v[j : j + 1] for name, v in params.items()}
+
+
+def _flatten(buffer: dict[str, np.ndarray], config: Long2018Config) -> dict[str, torch.Tensor]:
+    """GAE (SB3's ``compute_returns_and_advantage``, vectorized over seeds and
+    sub-envs), then each seed's entries in SB3's ``swap_and_flatten`` order (sub-env
+    major) as tensors."""
+    values, rewards, starts = buffer["values"], buffer["rewards"], buffer["episode_starts"]
+    advantages = np.zeros_like(values)
+    last_gae = np.zeros_like(values[:, 0])
+    gamma, lam = config.gamma, config.gae_lambda
+    n_steps = values.shape[1]
+    for step in reversed(range(n_steps)):
+        if step == n_steps - 1:
+            non_terminal = 1.0 - buffer["last_dones"].astype(np.float32)
+            next_values = buffer["last_values"]
+        else:
+            non_terminal = 1.0 - starts[:, step + 1]
+            next_values = values[:, step + 1]
+        delta = rewards[:, step] + gamma * next_values * non_terminal - values[:, step]
+        last_gae = delta + gamma * lam * non_terminal * last_gae
+        advantages[:, step] = last_gae
+    returns = advantages + values
+
+    def flat(a: np.ndarray) -> np.ndarray:  # (S, T, E, ...) -> (S, E * T, ...)
+        a = a.swapaxes(1, 2)
+        return a.reshape(a.shape[0], a.shape[1] * a.shape[2], *a.shape[3:])
+
+    out = {"obs": buffer["obs"], "actions": buffer["actions"], "old_log_prob": buffer["log_probs"],
+           "advantages": advantages, "returns": returns}  # fmt: skip
+    tensors = {key: torch.as_tensor(flat(value)) for key, value in out.items()}
+    tensors["live"] = flat(buffer["live"])
+    return tensors
+
+
+def _normalized(adv: torch.Tensor, m: torch.Tensor, n: torch.Tensor) -> torch.Tensor:
+    """SB3's per-minibatch (adv - mean) / (std + 1e-8), std unbiased, over the unmasked
+    entries; a minibatch of one is left as it is (SB3 skips it too)."""
+    mean = (adv * m).sum(1, keepdim=True) / n.unsqueeze(1)
+    var = (((adv - mean) ** 2) * m).sum(1, keepdim=True) / (n.unsqueeze(1) - 1).clamp(min=1)
+    normalized = (adv - mean) / (var.sqrt() + ADV_EPS)
+    return torch.where((n > 1).unsqueeze(1), normalized, adv)
+
+
+def train_long2018_seeds(
+    env_config: EnvConfig, seeds: list[int], episodes: int,
+    config: Long2018Config | None = None, envs_per_seed: int = 1,
+) -> list[tuple[Long2018State, list[dict]]]:  # fmt: skip
+    """Train ``seeds`` at once; (state, records) per seed, as ``train_long2018`` gives
+    for each alone (the same algorithm; module docstring)."""
+    trainer = SeedBatchedLong2018(env_config, list(seeds), episodes,
+                                  config or Long2018Config(), envs_per_seed)  # fmt: skip
+    return trainer.train()

@@ -165,7 +165,8 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def _train_long2018(opts: argparse.Namespace, given: set[str]) -> int:
-    """The PPO baseline: seeds in turn, no checkpoints (its runs are short)."""
+    """The PPO baseline: the seeds trained together (seed-batched); no checkpoints,
+    but each seed's folder is written as soon as it finishes."""
     from pathlib import Path
 
     from safeplan.experiments.train import OWN_OPTIONS, check_training_seeds, parse_seeds

@@ -111,13 +111,17 @@ def test_another_protocol_in_the_same_folder_is_refused(micro_run):
         reproduce(micro_run, Protocol.quick(**{**MICRO, "episodes": 5}), workers=1, log=quiet)
 
 
-def test_status_tells_a_started_ppo_seed_from_a_queued_one(tmp_path):
+def test_status_tells_a_started_ppo_group_from_a_queued_one_and_counts_its_seeds(tmp_path):
     units = work_units(grid(Protocol.quick(seeds=2))[0])
     ppo = next(t for t in units if t.kind == "long2018-ppo")
     assert task_progress(ppo, tmp_path) is None  # queued
     (tmp_path / "timings").mkdir()
     (tmp_path / "timings" / f"{ppo.key}.started").touch()
-    assert task_progress(ppo, tmp_path) == f"{ppo.name} seed_0"  # running
+    assert task_progress(ppo, tmp_path) == f"{ppo.name} started"  # running, no seed done
+    seed_1 = tmp_path / "runs" / ppo.name / "seed_1"
+    seed_1.mkdir(parents=True)
+    (seed_1 / "progress.csv").write_text("episode\n0\n")
+    assert task_progress(ppo, tmp_path) == f"{ppo.name} seeds done 1/2"
 
 
 def test_grid_is_modes_by_avs_plus_ppo_and_evaluates_on_held_out_seeds():
@@ -134,14 +138,13 @@ def test_grid_is_modes_by_avs_plus_ppo_and_evaluates_on_held_out_seeds():
     assert len(evaluate[1].args["policies"]) == 3 * 10 + 5
 
 
-def test_work_units_run_the_longest_first_and_ppo_seed_by_seed():
+def test_work_units_run_the_longest_first_one_per_group():
     units = work_units(grid(Protocol(seeds=3))[0])
     assert [u.key for u in units] == [
         "ddpg_cooperative_2av", "ddpg_competitive_2av", "ddpg_cooperative_1av",
-        *(f"long2018-ppo_2av.seed_{s}" for s in range(3)),
-        *(f"long2018-ppo_1av.seed_{s}" for s in range(3)),
+        "long2018-ppo_2av", "long2018-ppo_1av",
     ]  # fmt: skip
-    assert [u.args["seeds"] for u in units[3:]] == [[0], [1], [2]] * 2
+    assert all(u.args["seeds"] == [0, 1, 2] for u in units)
     assert all(isinstance(u, Task) and u.runs == u.name for u in units)
 
 
@@ -304,3 +307,20 @@ def test_records_of_other_runs_do_not_count_as_this_runs_time(micro_run, tmp_pat
     assert len(times) == 5 and max(times) < 9999  # 3 DDPG groups (no PPO here), 2 evaluations
     assert "ddpg_competitive_1" not in report
     assert "DDPG cooperative = competitive, 1 AV: " in report
+
+
+def test_an_interrupted_ppo_group_keeps_its_finished_seeds_and_trains_the_rest(tmp_path):
+    from safeplan.experiments.reproduce import run_task
+
+    (task,) = [u for u in work_units(grid(Protocol.quick(seeds=2, episodes=1, n_avs=(1,),
+                                                         envs_per_seed=1))[0])
+               if u.kind == "long2018-ppo"]  # fmt: skip
+    run_task(task, str(tmp_path))
+    folder = tmp_path / "runs" / task.name
+    kept = (folder / "seed_0" / "final.pt").read_bytes()
+    (folder / "seed_1" / "final.pt").unlink()  # as if killed before seed 1 finished
+    shutil.rmtree(folder / "seed_1")
+    run_task(task, str(tmp_path))
+    assert (folder / "seed_0" / "final.pt").read_bytes() == kept  # not retrained
+    config = json.loads((folder / "seed_1" / "config.json").read_text())
+    assert config["seeds_trained_together"] == [1] and (folder / "seed_1" / "final.pt").is_file()

@@ -385,10 +385,8 @@ def write_report(out: Path, protocol, train_tasks, wall_s: float, gifs: bool, lo
 
 
 def task_times(out: Path, protocol, train_tasks) -> tuple[list[str], float]:
-    """Report lines of each training group's recorded time (``OUT/timings``, summed
-    over its units: ``NAME.json`` for a DDPG group, ``NAME.seed_K.json`` for PPO
-    seeds, or a whole-group ``NAME.json`` written before seeds were units; for DDPG
-    runs from before any records, the run's own ``done.json``), then each
+    """Report lines of each training group's recorded time (``OUT/timings/NAME.json``;
+    for DDPG runs from before any records, the run's own ``done.json``), then each
     evaluation's, and their sum [s]. Records of tasks not in this grid are ignored."""
     from safeplan.experiments.reproduce import work_units
 
@@ -407,9 +405,8 @@ def task_times(out: Path, protocol, train_tasks) -> tuple[list[str], float]:
 
     for task, title in run_groups(train_tasks):
         units = [recorded[u.key] for u in work_units([task]) if u.key in recorded]
-        legacy = [recorded[task.name]] if task.name in recorded else []
         done = out / "runs" / task.name / "done.json"
-        add(title, units or legacy or ([done] if done.is_file() else []))
+        add(title, units or ([done] if done.is_file() else []))
     for n in protocol.n_avs:
         add(f"evaluation, {n} AV", [recorded[f"{n}av"]] if f"{n}av" in recorded else [])
     return lines, total

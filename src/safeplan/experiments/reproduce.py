@@ -14,17 +14,20 @@ Two things keep the grid short without changing a number:
   beat), so the 1-AV group of the first mode is trained once and the other modes'
   1-AV groups read its runs (``Task.runs``); training both would give the same
   weights bit for bit (tested).
-- PPO has no seed batching, so each PPO seed is its own unit of work
-  (``work_units``), and the units run longest first: the pool's two workers finish
-  together instead of one waiting on a queue of PPO seeds.
+- The PPO baseline trains its seeds at once too (``agents.long2018_seeds``: per seed,
+  SB3's PPO algorithm, with the seeds' weights stacked), one task per AV count; the
+  tasks run longest first, so the pool's two workers finish close together.
 
 Outputs in ``OUT`` (see ``write_report``): ``runs/`` (every run folder),
 ``evaluation/*.json``, ``fig5_rewards.png``, ``fig6_collisions.png``,
 ``claims.{md,json}``, ``evaluation.md``, ``episode_*.gif``, ``report.md``.
 
 Rerunning resumes: a finished task is skipped, an interrupted DDPG group resumes from
-its checkpoint, an interrupted PPO seed is retrained (its runs are short); every task
-is deterministic, so the numbers do not depend on the backend or the worker count.
+its checkpoint, an interrupted PPO group keeps its finished seeds (each is written as
+it ends) and retrains the others together; every task is deterministic, so the
+numbers do not depend on the backend or the worker count (a PPO seed retrained after
+an interruption, in a smaller group, can differ from the uninterrupted run by float
+rounding: the batched kernels round differently for other group sizes).
 """
 
 from __future__ import annotations
@@ -101,7 +104,6 @@ class Task:
     kind: str  # "ddpg", "long2018-ppo" or "evaluate"
     name: str  # folder or file name under OUT
     args: dict[str, Any]
-    part: str = ""  # a unit's part of its configuration ("seed_3"), "" for the whole
 
     @property
     def runs(self) -> str:
@@ -112,7 +114,7 @@ class Task:
     @property
     def key(self) -> str:
         """The unit's name, unique in the grid (its time and status files)."""
-        return f"{self.name}.{self.part}" if self.part else self.name
+        return self.name
 
 
 def grid(protocol: Protocol) -> tuple[list[Task], list[Task]]:
@@ -164,17 +166,9 @@ def grid(protocol: Protocol) -> tuple[list[Task], list[Task]]:
 
 def work_units(configurations: list[Task]) -> list[Task]:
     """What runs for the training configurations, longest first (the DDPG groups,
-    then the PPO seeds; more AVs first within each): a configuration reading another's
-    runs runs nothing, a PPO configuration runs one unit per seed."""
-    units = []
-    for task in configurations:
-        if task.runs != task.name:
-            continue
-        if task.kind == "long2018-ppo":
-            units += [Task(task.kind, task.name, {**task.args, "seeds": [s]}, f"seed_{s}")
-                      for s in task.args["seeds"]]  # fmt: skip
-        else:
-            units.append(task)
+    then the PPO groups; more AVs first within each): a configuration reading
+    another's runs runs nothing."""
+    units = [task for task in configurations if task.runs == task.name]
     return sorted(units, key=lambda t: (t.kind != "ddpg", -t.args["n_avs"]))
 
 
@@ -182,7 +176,8 @@ def work_units(configurations: list[Task]) -> list[Task]:
 def run_task(task: Task, out: str) -> str:
     """Run (or resume, or skip when finished) one task; returns its key. The time it
     took goes to ``OUT/timings/<key>.json``: added to the time already there when a
-    DDPG group resumes from its checkpoint, in place of it when the task starts from
+    DDPG group resumes from its checkpoint or a PPO group keeps finished seeds, in
+    place of it when the task starts from
     scratch (a record left by other runs, e.g. one committed with the results, is not
     this run's time)."""
     root = Path(out)
@@ -192,7 +187,10 @@ def run_task(task: Task, out: str) -> str:
     started = root / "timings" / f"{task.key}.started"  # for the status line
     started.parent.mkdir(parents=True, exist_ok=True)
     started.touch()
-    resumes = task.kind == "ddpg" and (root / "runs" / task.name / "train.json").is_file()
+    folder = root / "runs" / task.name
+    resumes = (task.kind == "ddpg" and (folder / "train.json").is_file()) or (
+        task.kind == "long2018-ppo" and any(folder.glob("seed_*/final.pt"))
+    )  # then the time of the earlier invocation counts too
     if not resumes:
         (root / "timings" / f"{task.key}.json").unlink(missing_ok=True)
     _run_task_body(task, root)
@@ -226,11 +224,11 @@ def _run_task_body(task: Task, root: Path) -> None:
 
         args = task.args
         folder = root / "runs" / task.name
-        for seed in args["seeds"]:  # one seed at a time (a unit has one): a finished seed is kept
-            if not (folder / f"seed_{seed}" / "final.pt").is_file():
-                run_long2018_training(folder, args["scenario"], args["mode"], args["n_avs"],
-                                      args["episodes"], [seed], args["envs_per_seed"],
-                                      **args["fields"])  # fmt: skip
+        todo = [s for s in args["seeds"] if not (folder / f"seed_{s}" / "final.pt").is_file()]
+        if todo:  # the seeds not finished by an earlier invocation, together
+            run_long2018_training(folder, args["scenario"], args["mode"], args["n_avs"],
+                                  args["episodes"], todo, args["envs_per_seed"],
+                                  **args["fields"])  # fmt: skip
     elif task.kind == "evaluate":
         from safeplan.experiments import jsonio
         from safeplan.experiments.evaluate import evaluate
@@ -289,13 +287,12 @@ def task_done(task: Task, out: Path) -> bool:
 
 
 def task_progress(task: Task, out: Path) -> str | None:
-    """``name ep K/N`` (the slowest seed's finished episodes), ``name seed_K`` for a
-    running PPO unit, or None while the task has not started."""
+    """``name ep K/N`` (the slowest seed's finished episodes), ``name seeds done K/N``
+    for a PPO group (a seed's progress is written when it ends), or None while the
+    task has not started."""
     if task.kind == "evaluate":
         return task.name
     started = (out / "timings" / f"{task.key}.started").is_file()
-    if task.kind == "long2018-ppo" and task.part:  # a seed's progress is written at its end
-        return f"{task.name} {task.part}" if started else None
     folder = out / "runs" / task.name
     counts = []
     for seed in task.args["seeds"]:
@@ -304,7 +301,7 @@ def task_progress(task: Task, out: Path) -> str | None:
             counts.append(max(csv_path.read_text().count("\n") - 1, 0))
     if not counts:
         return f"{task.name} started" if started else None
-    if task.kind == "long2018-ppo":  # seeds in turn, each written when finished
+    if task.kind == "long2018-ppo":  # each seed written when it finishes
         return f"{task.name} seeds done {len(counts)}/{len(task.args['seeds'])}"
     return f"{task.name} ep {min(counts)}/{task.args['episodes']}"
 

@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 
 import torch
+import torch._dynamo  # fused Adam imports it on first use: here, out of the timing
 
 from safeplan.agents.long2018 import train_long2018
 from safeplan.agents.long2018_seeds import train_long2018_seeds
@@ -36,8 +37,6 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=10, help="trained at once, batched")
     parser.add_argument("--sb3-seeds", type=int, default=2, help="trained in turn by SB3")
     args = parser.parse_args()
-    import torch._dynamo  # noqa: F401  (both use fused Adam, which imports it once: not timed)
-
     env = EnvConfig.make("mixed", mode="cooperative", n_avs=args.n_avs, n_cvs=2)
     sb3_s, sb3_transitions = 0.0, 0
     for seed in range(args.sb3_seeds):

@@ -111,17 +111,18 @@ def test_another_protocol_in_the_same_folder_is_refused(micro_run):
         reproduce(micro_run, Protocol.quick(**{**MICRO, "episodes": 5}), workers=1, log=quiet)
 
 
-def test_status_tells_a_started_ppo_group_from_a_queued_one_and_counts_its_seeds(tmp_path):
+def test_status_shows_a_ppo_groups_slowest_seed_and_its_finished_seeds(tmp_path):
     units = work_units(grid(Protocol.quick(seeds=2))[0])
     ppo = next(t for t in units if t.kind == "long2018-ppo")
     assert task_progress(ppo, tmp_path) is None  # queued
     (tmp_path / "timings").mkdir()
     (tmp_path / "timings" / f"{ppo.key}.started").touch()
-    assert task_progress(ppo, tmp_path) == f"{ppo.name} started"  # running, no seed done
-    seed_1 = tmp_path / "runs" / ppo.name / "seed_1"
-    seed_1.mkdir(parents=True)
-    (seed_1 / "progress.csv").write_text("episode\n0\n")
-    assert task_progress(ppo, tmp_path) == f"{ppo.name} seeds done 1/2"
+    assert task_progress(ppo, tmp_path) == f"{ppo.name} started"  # no rollout done yet
+    folder = tmp_path / "runs" / ppo.name
+    (folder / "seed_1").mkdir(parents=True)
+    (folder / "seed_1" / "final.pt").write_bytes(b"")
+    (folder / "progress.json").write_text(json.dumps({"seeds": [0, 1], "episodes": [7, 50]}))
+    assert task_progress(ppo, tmp_path) == f"{ppo.name} ep 7/50 (1/2 seeds done)"
 
 
 def test_grid_is_modes_by_avs_plus_ppo_and_evaluates_on_held_out_seeds():

@@ -427,9 +427,10 @@ class SeedBatchedLong2018:
     def done(self) -> bool:
         return all(run.retired for run in self.runs)
 
-    def train(self, on_seed_done=None) -> list[tuple[Long2018State, list[dict]]]:
+    def train(self, on_seed_done=None, on_rollout=None) -> list[tuple[Long2018State, list[dict]]]:
         """Run every seed to its budget; (state, records) per seed, in seed order.
-        ``on_seed_done(seed, state, records)`` is called as each seed retires."""
+        ``on_seed_done(seed, state, records)`` is called as each seed retires,
+        ``on_rollout(episodes)`` after each rollout with each seed's episodes so far."""
         configure_cpu()
         with _global_random_state_kept(), flushed_denormals():
             while not self.done:
@@ -441,7 +442,18 @@ class SeedBatchedLong2018:
                 complete = [k for k in rows if self.runs[k].collecting]  # a stage may end
                 if complete:
                     self._learn(buffer, rows, complete)
+                if on_rollout is not None:
+                    on_rollout(self.episodes_done())
             return [self._final_state(run) for run in self.runs]  # actor_mlp draws: inside
+
+    def episodes_done(self) -> list[int]:
+        """Each seed's finished training episodes (both stages), at most its budget."""
+        done = []
+        for run in self.runs:
+            env = self.stage_envs[run.stage_index]
+            running = len(env.records[run.slot]) if env is not None and env.member[run.slot] else 0
+            done.append(min(len(run.records) + running, self.episodes))
+        return done
 
     def _rollout_boundary(self, on_seed_done) -> None:
         for run in self.runs:

@@ -177,9 +177,8 @@ def run_task(task: Task, out: str) -> str:
     """Run (or resume, or skip when finished) one task; returns its key. The time it
     took goes to ``OUT/timings/<key>.json``: added to the time already there when a
     DDPG group resumes from its checkpoint or a PPO group keeps finished seeds, in
-    place of it when the task starts from
-    scratch (a record left by other runs, e.g. one committed with the results, is not
-    this run's time)."""
+    place of it when the task starts from scratch (a record left by other runs, e.g.
+    one committed with the results, is not this run's time)."""
     root = Path(out)
     if task_done(task, root):
         return task.key
@@ -287,13 +286,14 @@ def task_done(task: Task, out: Path) -> bool:
 
 
 def task_progress(task: Task, out: Path) -> str | None:
-    """``name ep K/N`` (the slowest seed's finished episodes), ``name seeds done K/N``
-    for a PPO group (a seed's progress is written when it ends), or None while the
-    task has not started."""
+    """``name ep K/N`` (the slowest seed's finished episodes; for a PPO group also
+    ``(J/S seeds done)``), or None while the task has not started."""
     if task.kind == "evaluate":
         return task.name
     started = (out / "timings" / f"{task.key}.started").is_file()
     folder = out / "runs" / task.name
+    if task.kind == "long2018-ppo":
+        return _ppo_progress(task, folder, started)
     counts = []
     for seed in task.args["seeds"]:
         csv_path = folder / f"seed_{seed}" / "progress.csv"
@@ -301,9 +301,23 @@ def task_progress(task: Task, out: Path) -> str | None:
             counts.append(max(csv_path.read_text().count("\n") - 1, 0))
     if not counts:
         return f"{task.name} started" if started else None
-    if task.kind == "long2018-ppo":  # each seed written when it finishes
-        return f"{task.name} seeds done {len(counts)}/{len(task.args['seeds'])}"
     return f"{task.name} ep {min(counts)}/{task.args['episodes']}"
+
+
+def _ppo_progress(task: Task, folder: Path, started: bool) -> str | None:
+    """A PPO group's status from its ``progress.json`` (written after each rollout) and
+    the seeds whose ``final.pt`` is there."""
+    seeds = task.args["seeds"]
+    finished = sum((folder / f"seed_{s}" / "final.pt").is_file() for s in seeds)
+    try:
+        episodes = json.loads((folder / "progress.json").read_text())["episodes"]
+    except (OSError, ValueError, KeyError, TypeError):
+        episodes = None  # not written yet (or torn: shown at the next status line)
+    if not started:
+        return None
+    if not episodes:
+        return f"{task.name} started"
+    return f"{task.name} ep {min(episodes)}/{task.args['episodes']} ({finished}/{len(seeds)} seeds done)"
 
 
 # -- backends ---------------------------------------------------------------------

@@ -8,7 +8,7 @@ the PPO config and both stages), ``progress.csv`` (one row per training episode,
 tensors-only checkpoint). The seeds train together, seed-batched
 (:mod:`safeplan.agents.long2018_seeds`: per seed, SB3's PPO algorithm); each seed's
 folder is written when that seed finishes, so a run killed midway keeps the seeds
-already done.
+already done; ``OUT/progress.json`` holds each seed's episodes so far.
 """
 
 from __future__ import annotations
@@ -57,7 +57,13 @@ def run_long2018_training(
         save_long2018(folder / "final.pt", state)  # last: a folder with final.pt is complete
         folders.append(folder)
 
-    trainer.train(on_seed_done=write_seed)
+    def write_progress(episodes: list[int]) -> None:  # for `safeplan reproduce`'s status
+        tmp = Path(out) / ".progress.json.tmp"
+        tmp.write_text(json.dumps({"seeds": list(seeds), "episodes": episodes}))
+        tmp.replace(Path(out) / "progress.json")
+
+    Path(out).mkdir(parents=True, exist_ok=True)
+    trainer.train(on_seed_done=write_seed, on_rollout=write_progress)
     return sorted(folders, key=lambda f: seeds.index(int(f.name.removeprefix("seed_"))))
 
 

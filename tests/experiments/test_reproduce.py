@@ -325,3 +325,40 @@ def test_an_interrupted_ppo_group_keeps_its_finished_seeds_and_trains_the_rest(t
     assert (folder / "seed_0" / "final.pt").read_bytes() == kept  # not retrained
     config = json.loads((folder / "seed_1" / "config.json").read_text())
     assert config["seeds_trained_together"] == [1] and (folder / "seed_1" / "final.pt").is_file()
+
+
+def test_a_task_starts_as_soon_as_what_it_needs_is_done():
+    """The 2-AV evaluation starts when the 2-AV training ends, beside the 1-AV
+    training still running, not after it; nothing starts before what it needs."""
+    from safeplan.experiments.reproduce import run_when_ready
+
+    train_2av, train_1av = Task("ddpg", "t2", {}), Task("ddpg", "t1", {})
+    eval_2av, eval_1av = Task("evaluate", "2av", {}), Task("evaluate", "1av", {})
+    needs = {"2av": {"t2"}, "1av": {"t1"}}
+
+    def schedule(tasks, limit):
+        events, running = [], []
+
+        def start(task):
+            events.append(f"start {task.key}")
+            running.append(task.key)
+            return task.key
+
+        def wait_some(handles):  # tasks finish in the order they started
+            events.append(f"end {running[0]}")
+            return [running.pop(0)]
+
+        run_when_ready(tasks, needs, limit, start, wait_some, lambda handle: None,
+                       lambda pending, all_tasks: None)  # fmt: skip
+        return events
+
+    assert schedule([train_2av, train_1av, eval_2av, eval_1av], 2) == [
+        "start t2", "start t1", "end t2", "start 2av", "end t1", "start 1av", "end 2av",
+        "end 1av",
+    ]  # fmt: skip
+    assert schedule([train_2av, eval_2av, train_1av, eval_1av], 1) == [
+        "start t2", "end t2", "start 2av", "end 2av", "start t1", "end t1", "start 1av",
+        "end 1av",
+    ]  # fmt: skip
+    # an evaluation listed first still waits for its training
+    assert schedule([eval_2av, train_2av], 2)[:3] == ["start t2", "end t2", "start 2av"]

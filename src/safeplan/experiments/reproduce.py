@@ -288,9 +288,9 @@ def task_done(task: Task, out: Path) -> bool:
 def task_progress(task: Task, out: Path) -> str | None:
     """``name ep K/N`` (the slowest seed's finished episodes; for a PPO group also
     ``(J/S seeds done)``), or None while the task has not started."""
-    if task.kind == "evaluate":
-        return task.name
     started = (out / "timings" / f"{task.key}.started").is_file()
+    if task.kind == "evaluate":
+        return f"evaluation {task.name}" if started else None
     folder = out / "runs" / task.name
     if task.kind == "long2018-ppo":
         return _ppo_progress(task, folder, started)
@@ -321,25 +321,48 @@ def _ppo_progress(task: Task, folder: Path, started: bool) -> str | None:
 
 
 # -- backends ---------------------------------------------------------------------
-def run_local(tasks: list[Task], out: Path, workers: int, status: Callable) -> None:
-    """A process pool (spawned workers: no torch state is forked)."""
-    if workers == 1:
+def run_local(tasks: list[Task], out: Path, workers: int, status: Callable,
+              needs: dict[str, set[str]] | None = None) -> None:  # fmt: skip
+    """A process pool (spawned workers: no torch state is forked). A task starts once
+    the tasks it ``needs`` (keys) have finished; ready tasks start in list order."""
+    if workers == 1:  # in list order, which puts what a task needs before it
         for k, task in enumerate(tasks):
             run_task(task, str(out))
             status(tasks[k + 1 :], tasks)  # the tasks still to run
         return
     with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-        pending = {pool.submit(run_task, task, str(out)): task for task in tasks}
-        while pending:
-            done, _ = wait(pending, timeout=STATUS_EVERY_S, return_when=FIRST_COMPLETED)
-            for future in done:
-                future.result()  # a failed task stops the run with its error
-                del pending[future]
-            status(list(pending.values()), tasks)
+        run_when_ready(
+            tasks, needs or {}, workers, lambda task: pool.submit(run_task, task, str(out)),
+            lambda futures: wait(futures, timeout=STATUS_EVERY_S, return_when=FIRST_COMPLETED)[0],
+            lambda future: future.result(),  # a failed task stops the run with its error
+            status,
+        )  # fmt: skip
 
 
-def run_ray(tasks: list[Task], out: Path, workers: int, address: str | None, status) -> None:
-    """Each task a Ray task (retried on worker failure). ``out`` must be a path every
+def run_when_ready(tasks, needs, limit, start, wait_some, result, status) -> None:
+    """Keep up to ``limit`` tasks running, each started (``start(task)`` -> handle) once
+    every task it needs has finished; ``wait_some(handles)`` returns the finished ones
+    (or none after a while), ``result(handle)`` raises a task's error. ``status(pending,
+    tasks)`` after each wait. Tasks not in ``tasks`` count as finished."""
+    queue, running = list(tasks), {}
+    unfinished = {task.key for task in tasks}
+    while queue or running:
+        for task in list(queue):
+            if len(running) >= limit:
+                break
+            if not needs.get(task.key, set()) & unfinished:
+                queue.remove(task)
+                running[start(task)] = task
+        for handle in wait_some(list(running)):
+            result(handle)
+            unfinished.discard(running.pop(handle).key)
+        status(queue + list(running.values()), tasks)
+
+
+def run_ray(tasks: list[Task], out: Path, workers: int, address: str | None, status,
+            needs: dict[str, set[str]] | None = None) -> None:  # fmt: skip
+    """Each task a Ray task (retried on worker failure), started once the tasks it
+    ``needs`` have finished; Ray places them by their CPU. ``out`` must be a path every
     node sees (a shared file system) when the cluster has several machines."""
     try:
         import ray
@@ -354,13 +377,11 @@ def run_ray(tasks: list[Task], out: Path, workers: int, address: str | None, sta
         ray.init(address=address, log_to_driver=False)
     try:
         remote = ray.remote(num_cpus=1, max_retries=3)(run_task)
-        refs = {remote.remote(task, str(out.resolve())): task for task in tasks}
-        while refs:
-            done, _ = ray.wait(list(refs), num_returns=1, timeout=STATUS_EVERY_S)
-            for ref in done:
-                ray.get(ref)
-                del refs[ref]
-            status(list(refs.values()), tasks)
+        run_when_ready(
+            tasks, needs or {}, len(tasks), lambda task: remote.remote(task, str(out.resolve())),
+            lambda refs: ray.wait(refs, num_returns=1, timeout=STATUS_EVERY_S)[0], ray.get,
+            status,
+        )  # fmt: skip
     finally:
         ray.shutdown()
 
@@ -382,11 +403,19 @@ def reproduce(
         marker.unlink()
     train_tasks, eval_tasks = grid(protocol)
     started = time.perf_counter()
-    for stage, tasks in (("training", work_units(train_tasks)), ("evaluation", eval_tasks)):
-        todo = [t for t in tasks if not task_done(t, out)]
+    units = work_units(train_tasks)
+    # an evaluation needs its AV count's training, and starts as soon as that is done
+    # (beside the other AV count's last training task, instead of after it)
+    needs = {e.key: {u.key for u in units if u.args["n_avs"] == e.args["fields"]["n_avs"]}
+             for e in eval_tasks}  # fmt: skip
+    todo_units = [t for t in units if not task_done(t, out)]
+    todo_evals = [t for t in eval_tasks
+                  if not task_done(t, out) or needs[t.key] & {u.key for u in todo_units}]  # fmt: skip
+    for stage, tasks, todo in (("training", units, todo_units),
+                               ("evaluation", eval_tasks, todo_evals)):  # fmt: skip
         log(f"{stage}: {len(tasks) - len(todo)}/{len(tasks)} done already, {len(todo)} to run")
-        if not todo:
-            continue
+    todo = todo_units + todo_evals
+    if todo:
 
         def status(pending: list[Task], all_tasks: list[Task] = todo) -> None:
             shown = [task_progress(t, out) for t in pending]
@@ -397,9 +426,9 @@ def reproduce(
                 + (f"; {queued} queued" if queued else ""))  # fmt: skip
 
         if backend == "ray":
-            run_ray(todo, out, workers, address, status)
+            run_ray(todo, out, workers, address, status, needs)
         else:
-            run_local(todo, out, workers, status)
+            run_local(todo, out, workers, status, needs)
     from safeplan.experiments.report import write_report
 
     wall = time.perf_counter() - started

@@ -297,9 +297,10 @@ def test_records_of_other_runs_do_not_count_as_this_runs_time(micro_run, tmp_pat
     (out / "timings" / "ddpg_competitive_2av.started").touch()  # left by another run
     statuses = []
     reproduce(out, Protocol.quick(**MICRO), workers=1, gifs=False, log=statuses.append)
-    # after the first unit, the other two are queued, not "started" by the stale marker
+    # after the first unit, the other training units and both evaluations are queued,
+    # not "started" by the stale marker
     assert (
-        next(line for line in statuses if line.startswith("  1/3 done")) == "  1/3 done; 2 queued"
+        next(line for line in statuses if line.startswith("  1/5 done")) == "  1/5 done; 4 queued"
     )
     import re
 

@@ -648,19 +648,27 @@ def _meta(config, env_config: EnvConfig, seed, envs_per_seed, stages, model: PPO
 
 def _state_of(model: PPO, meta: dict) -> Long2018State:
     policy = model.policy
-    actor = actor_mlp(meta["obs_dim"], meta["config"]["hidden"])
-    linears = [m for m in policy.mlp_extractor.policy_net if isinstance(m, nn.Linear)]
-    targets = [m for m in actor if isinstance(m, nn.Linear)]
-    with torch.no_grad():
-        for src, dst in zip([*linears, policy.action_net], targets, strict=True):
-            dst.weight.copy_(src.weight)
-            dst.bias.copy_(src.bias)
+    weights = {k: v.detach().clone() for k, v in policy.state_dict().items()}
+    actor = actor_from_sb3(meta["obs_dim"], meta["config"]["hidden"], weights)
     return Long2018State(
         meta=meta,
         actor=actor.state_dict(),
-        policy={k: v.detach().clone() for k, v in policy.state_dict().items()},
+        policy=weights,
         optimizer=copy.deepcopy(policy.optimizer.state_dict()),
     )
+
+
+def actor_from_sb3(obs_dim: int, hidden, policy: dict[str, torch.Tensor]) -> nn.Sequential:
+    """The plain actor (:func:`actor_mlp`) holding the policy MLP and action head of an
+    SB3 ``ActorCriticPolicy`` state dict."""
+    actor = actor_mlp(obs_dim, hidden)
+    sources = [f"mlp_extractor.policy_net.{2 * k}" for k in range(len(hidden))] + ["action_net"]
+    targets = [m for m in actor if isinstance(m, nn.Linear)]
+    with torch.no_grad():
+        for name, layer in zip(sources, targets, strict=True):
+            layer.weight.copy_(policy[f"{name}.weight"])
+            layer.bias.copy_(policy[f"{name}.bias"])
+    return actor
 
 
 def actor_mlp(obs_dim: int, hidden) -> nn.Sequential:

@@ -62,7 +62,7 @@ from safeplan.agents.long2018 import (
     _constant_schedule,
     _global_random_state_kept,
     _meta,
-    actor_mlp,
+    actor_from_sb3,
     long2018_reward,
     stage_plan,
 )
@@ -632,15 +632,7 @@ class SeedBatchedLong2018:
         policy = self.sb3_policy(s)
         meta = _meta(self.config, self.env_config, run.seed, self.envs_per_seed,
                      run.stages_meta, _Counters(run.num_timesteps, self.n_steps))  # fmt: skip
-        actor = actor_mlp(self.obs_dim, self.config.hidden)
-        linears = [m for m in actor if isinstance(m, nn.Linear)]
-        sources = [f"mlp_extractor.policy_net.{2 * k}" for k in range(self.n_layers)] + [
-            "action_net"
-        ]
-        with torch.no_grad():
-            for layer, name in zip(linears, sources, strict=True):
-                layer.weight.copy_(policy[f"{name}.weight"])
-                layer.bias.copy_(policy[f"{name}.bias"])
+        actor = actor_from_sb3(self.obs_dim, self.config.hidden, policy)
         optimizer = self.optimizer.sb3_state_dict(s, self.layout)
         return Long2018State(meta, actor.state_dict(), policy, optimizer), run.records
 

@@ -170,10 +170,15 @@ def value_only(p: dict[str, torch.Tensor], obs: torch.Tensor, n_layers: int) -> 
     return _head(_mlp(obs, p, "mlp_extractor.value_net", n_layers), p, "value_net").squeeze(-1)
 
 
+def gaussian_scale(mean: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
+    """SB3's ``ones_like(mean) * exp(log_std)``: the std per entry; log_std (S, 3)."""
+    return torch.ones_like(mean) * log_std.exp().unsqueeze(1)
+
+
 def gaussian_log_prob(actions, mean, log_std) -> torch.Tensor:
     """torch ``Normal(mean, ones * exp(log_std)).log_prob(actions).sum(-1)``, op for op
     as SB3's ``DiagGaussianDistribution`` computes it; log_std (S, 3)."""
-    scale = torch.ones_like(mean) * log_std.exp().unsqueeze(1)
+    scale = gaussian_scale(mean, log_std)
     var = scale**2
     return (-((actions - mean) ** 2) / (2 * var) - scale.log() - LOG_SQRT_2PI).sum(-1)
 
@@ -188,17 +193,20 @@ class SeedAdam:
 
     def __init__(self, flat: torch.Tensor, lr: list[float]):
         self.rows = [nn.Parameter(flat[s]) for s in range(flat.shape[0])]  # views, not copies
-        self.lr = list(lr)
-        groups = [{"params": [row for row, rate in zip(self.rows, self.lr, strict=True)
-                              if rate == value], "lr": value} for value in dict.fromkeys(self.lr)]  # fmt: skip
+        groups = [{"params": [row for row, rate in zip(self.rows, lr, strict=True)
+                              if rate == value], "lr": value} for value in dict.fromkeys(lr)]  # fmt: skip
         self.torch = torch.optim.Adam(groups, betas=ADAM_BETAS, eps=ADAM_EPS, fused=True)
+
+    def _group_of(self, s: int) -> dict:
+        return next(
+            g for g in self.torch.param_groups if any(p is self.rows[s] for p in g["params"])
+        )
 
     def set_lr(self, s: int, lr: float) -> None:
         """Move seed s to the param group of ``lr`` (its moments stay with it)."""
-        if lr == self.lr[s]:
+        row, groups, old = self.rows[s], self.torch.param_groups, self._group_of(s)
+        if old["lr"] == lr:
             return
-        row, groups = self.rows[s], self.torch.param_groups
-        old = next(g for g in groups if g["lr"] == self.lr[s])
         old["params"] = [p for p in old["params"] if p is not row]
         if not old["params"]:
             groups.remove(old)
@@ -207,7 +215,6 @@ class SeedAdam:
             self.torch.add_param_group({"params": [row], "lr": lr})
         else:
             new["params"].append(row)
-        self.lr[s] = lr
 
     def step(self, grad: torch.Tensor, seeds: np.ndarray) -> None:
         """grad (S, P): rows ``seeds`` hold their gradients; only those seeds step."""
@@ -232,10 +239,7 @@ class SeedAdam:
             for k, (exp_avg, exp_avg_sq) in enumerate(moments):
                 entries[k] = {"step": state["step"].clone(), "exp_avg": exp_avg,
                               "exp_avg_sq": exp_avg_sq}  # fmt: skip
-        group = next(
-            g for g in self.torch.param_groups if any(p is self.rows[s] for p in g["params"])
-        )
-        group = {key: value for key, value in group.items() if key != "params"}
+        group = {key: value for key, value in self._group_of(s).items() if key != "params"}
         group["params"] = list(range(len(layout.names)))
         return {"state": entries, "param_groups": [group]}
 
@@ -337,6 +341,7 @@ class SeedRun:
     last_episode_starts: np.ndarray | None = None
     collecting: bool = False  # False: waiting for the rollout boundary (or retired)
     retired: bool = False
+    final: tuple | None = None  # (Long2018State, records), made when the seed retires
     n_updates: int = 0  # SB3's _n_updates: epochs over rollouts
     num_timesteps: int = 0
     records: list = field(default_factory=list)
@@ -444,7 +449,7 @@ class SeedBatchedLong2018:
                     self._learn(buffer, rows, complete)
                 if on_rollout is not None:
                     on_rollout(self.episodes_done())
-            return [self._final_state(run) for run in self.runs]  # actor_mlp draws: inside
+            return [run.final for run in self.runs]
 
     def episodes_done(self) -> list[int]:
         """Each seed's finished training episodes (both stages), at most its budget."""
@@ -463,8 +468,9 @@ class SeedBatchedLong2018:
                 self._enter_stage(run)
             else:
                 run.retired = True
+                run.final = self._final_state(run)  # inside train: actor_mlp draws
                 if on_seed_done is not None:
-                    on_seed_done(run.seed, *self._final_state(run))
+                    on_seed_done(run.seed, *run.final)
 
     # -- collection -------------------------------------------------------------------
     def _collect(self, rows: list[int]) -> dict[str, np.ndarray]:
@@ -484,9 +490,8 @@ class SeedBatchedLong2018:
             obs = torch.as_tensor(np.stack([self.runs[k].last_obs for k in rows]))
             with torch.no_grad():
                 mean, values = mean_and_value(params, obs, self.n_layers)
-                scale = torch.ones_like(mean) * log_std.exp().unsqueeze(1)
                 noise = torch.stack([self._action_noise(self.runs[k]) for k in rows])
-                actions = mean + noise * scale
+                actions = mean + noise * gaussian_scale(mean, log_std)
                 log_probs = gaussian_log_prob(actions, mean, log_std)
             outcome = self._step_envs(rows, actions.numpy())
             for j, k in enumerate(rows):

@@ -388,27 +388,22 @@ def task_times(out: Path, protocol, train_tasks) -> tuple[list[str], float]:
     """Report lines of each training group's recorded time (``OUT/timings/NAME.json``;
     for DDPG runs from before any records, the run's own ``done.json``), then each
     evaluation's, and their sum [s]. Records of tasks not in this grid are ignored."""
-    from safeplan.experiments.reproduce import work_units
-
     lines, total = [], 0.0
-    recorded = {p.stem: p for p in sorted((out / "timings").glob("*.json"))}
 
-    def add(title: str, sources: list[Path]) -> None:
+    def add(title: str, *candidates: Path) -> None:
         nonlocal total
-        if not sources:
+        source = next((path for path in candidates if path.is_file()), None)
+        if source is None:
             lines.append(f"  - {title}: not recorded (run before timings were kept)")
             return
-        seconds = sum(float(json.loads(p.read_text())["wall_s"]) for p in sources)
+        seconds = float(json.loads(source.read_text())["wall_s"])
         total += seconds
-        parts = f" ({len(sources)} units)" if len(sources) > 1 else ""
-        lines.append(f"  - {title}: {seconds:.0f} s{parts}")
+        lines.append(f"  - {title}: {seconds:.0f} s")
 
-    for task, title in run_groups(train_tasks):
-        units = [recorded[u.key] for u in work_units([task]) if u.key in recorded]
-        done = out / "runs" / task.name / "done.json"
-        add(title, units or ([done] if done.is_file() else []))
+    for task, title in run_groups(train_tasks):  # each group's owner: one task, one record
+        add(title, out / "timings" / f"{task.key}.json", out / "runs" / task.name / "done.json")
     for n in protocol.n_avs:
-        add(f"evaluation, {n} AV", [recorded[f"{n}av"]] if f"{n}av" in recorded else [])
+        add(f"evaluation, {n} AV", out / "timings" / f"{n}av.json")
     return lines, total
 
 

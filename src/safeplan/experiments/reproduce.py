@@ -307,14 +307,14 @@ def task_progress(task: Task, out: Path) -> str | None:
 def _ppo_progress(task: Task, folder: Path, started: bool) -> str | None:
     """A PPO group's status from its ``progress.json`` (written after each rollout) and
     the seeds whose ``final.pt`` is there."""
+    if not started:
+        return None
     seeds = task.args["seeds"]
     finished = sum((folder / f"seed_{s}" / "final.pt").is_file() for s in seeds)
     try:
         episodes = json.loads((folder / "progress.json").read_text())["episodes"]
     except (OSError, ValueError, KeyError, TypeError):
         episodes = None  # not written yet (or torn: shown at the next status line)
-    if not started:
-        return None
     if not episodes:
         return f"{task.name} started"
     return f"{task.name} ep {min(episodes)}/{task.args['episodes']} ({finished}/{len(seeds)} seeds done)"

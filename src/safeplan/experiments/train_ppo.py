@@ -38,7 +38,7 @@ def run_long2018_training(
             raise ConfigError(f"--out {out}: seed_{seed} holds a finished run; use another --out")
     trainer = SeedBatchedLong2018(env_config, list(seeds), episodes, config, envs_per_seed)
     started = time.perf_counter()
-    folders = []
+    folders: dict[int, Path] = {}
 
     def write_seed(seed: int, state, records: list[dict]) -> None:
         folder = Path(out) / f"seed_{seed}"
@@ -55,7 +55,7 @@ def run_long2018_training(
         (folder / "config.json").write_text(json.dumps(resolved, indent=2) + "\n")
         _write_progress(folder / "progress.csv", records[:episodes])
         save_long2018(folder / "final.pt", state)  # last: a folder with final.pt is complete
-        folders.append(folder)
+        folders[seed] = folder
 
     def write_progress(episodes: list[int]) -> None:  # for `safeplan reproduce`'s status
         tmp = Path(out) / ".progress.json.tmp"
@@ -64,7 +64,7 @@ def run_long2018_training(
 
     Path(out).mkdir(parents=True, exist_ok=True)
     trainer.train(on_seed_done=write_seed, on_rollout=write_progress)
-    return sorted(folders, key=lambda f: seeds.index(int(f.name.removeprefix("seed_"))))
+    return [folders[seed] for seed in seeds]
 
 
 def _write_progress(path: Path, rows: list[dict]) -> None:

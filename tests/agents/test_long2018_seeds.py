@@ -10,7 +10,7 @@ from stable_baselines3.common.utils import obs_as_tensor
 
 from safeplan.agents import long2018
 from safeplan.agents.long2018 import Long2018Config, Long2018Policy, save_long2018, train_long2018
-from safeplan.agents.long2018_seeds import SeedBatchedLong2018, train_long2018_seeds
+from safeplan.agents.long2018_seeds import SeedBatchedLong2018, _flatten, train_long2018_seeds
 from safeplan.envs import EnvConfig
 
 SMALL = Long2018Config(rollout_steps=64, batch_size=16, n_epochs=2, hidden=(32, 16))
@@ -88,7 +88,7 @@ def test_one_update_on_sb3s_rollout_matches_sb3s_update():
     }  # fmt: skip
     buffer = {key: np.array(value)[None] for key, value in buffer.items()}
     trainer = SeedBatchedLong2018(ENV, [seed], 40, SMALL, ENVS_PER_SEED)
-    data = long2018_seeds_flatten(buffer)
+    data = _flatten(buffer, SMALL)
     np.testing.assert_allclose(
         data["advantages"][0].numpy(), rb.swap_and_flatten(rb.advantages).reshape(-1), atol=1e-5
     )
@@ -104,12 +104,6 @@ def test_one_update_on_sb3s_rollout_matches_sb3s_update():
         moved = max(moved, float((ours[name] - initial[name]).abs().max()))
     assert moved > 1e-3  # the update did move the weights: the match is not trivial
     assert trainer.optimizer.steps(0) == model.policy.optimizer.state_dict()["state"][0]["step"]
-
-
-def long2018_seeds_flatten(buffer):
-    from safeplan.agents.long2018_seeds import _flatten
-
-    return _flatten(buffer, SMALL)
 
 
 def trainer_initial(seed: int) -> dict:

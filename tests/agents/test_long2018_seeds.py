@@ -9,6 +9,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.utils import obs_as_tensor
 
 from safeplan.agents import long2018
+from safeplan.agents.cpu import configure_cpu
 from safeplan.agents.long2018 import Long2018Config, Long2018Policy, save_long2018, train_long2018
 from safeplan.agents.long2018_seeds import SeedBatchedLong2018, _flatten, train_long2018_seeds
 from safeplan.envs import EnvConfig
@@ -30,6 +31,7 @@ def sb3_model(seed: int):
     (stage1, *_rest) = long2018.stage_plan(ENV, SMALL, 40, seed)
     adapter = long2018.AVVecEnv(stage1.env_config, ENVS_PER_SEED, stage1.env_seed_base,
                                 SMALL.reward, 0)  # fmt: skip
+    configure_cpu()  # as train_long2018 builds its PPO: on one thread
     with torch.random.fork_rng(devices=[]):
         model = long2018._make_ppo(adapter, SMALL, seed, stage1.learning_rate)
         model.rollout_buffer.rng = np.random.default_rng(seed)
@@ -55,6 +57,20 @@ def test_initial_weights_and_noise_stream_are_sb3s_bit_for_bit(models):
         for name, param in model.policy.named_parameters():
             assert torch.equal(ours[name], param.detach()), name
         assert torch.equal(trainer.runs[row].action_gen.get_state(), rng_after_init)
+
+
+def test_initial_weights_do_not_depend_on_the_callers_thread_count():
+    """SB3's orthogonal init is a QR factorization, which rounds differently on two
+    threads (2e-7 here): the trainer builds on one, whatever the caller had set."""
+    before = torch.get_num_threads()
+    try:
+        built = []
+        for threads in (2, 1):
+            torch.set_num_threads(threads)
+            built.append(SeedBatchedLong2018(ENV, SEEDS, 40, SMALL, ENVS_PER_SEED).flat)
+        assert torch.equal(*built)
+    finally:
+        torch.set_num_threads(before)
 
 
 def test_first_rollout_matches_sb3(models):

@@ -357,6 +357,9 @@ class SeedBatchedLong2018:
 
     def __init__(self, env_config: EnvConfig, seeds: list[int], episodes: int,
                  config: Long2018Config, envs_per_seed: int):  # fmt: skip
+        # one thread from here on, as train_long2018 sets it before building its PPO:
+        # SB3's orthogonal init (a QR factorization) rounds differently on two threads
+        configure_cpu()
         checked = [_check_run(s, episodes, envs_per_seed) for s in seeds]
         self.seeds = [c[0] for c in checked]
         self.episodes, self.envs_per_seed = checked[0][1], checked[0][2]

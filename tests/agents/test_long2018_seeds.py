@@ -168,3 +168,93 @@ def test_seeds_do_not_mix(trained):
         .ne(trained[1][0].policy["action_net.weight"])
         .any()
     )
+
+
+def _train_stopping_after(trainer: SeedBatchedLong2018, rollouts: int):
+    """Train until ``rollouts`` rollouts are done; then the snapshot, or None when the
+    run ended first."""
+    taken = []
+
+    class Stop(Exception):
+        pass
+
+    def on_rollout(_episodes):
+        if trainer.rollouts == rollouts:
+            taken.append(trainer.snapshot())
+            raise Stop
+
+    try:
+        trainer.train(on_rollout=on_rollout)
+    except Stop:
+        return taken[0]
+    return None
+
+
+def test_a_restored_snapshot_trains_on_as_if_never_stopped(trained):
+    """Stopped after 2 rollouts (both seeds in stage 1 or between stages), restored into
+    a fresh trainer through files (npz, JSON, weights-only tensors) and trained on: the
+    same weights, optimizer moments and records as the uninterrupted run, bit for bit."""
+    import json as _json
+
+    stopped = SeedBatchedLong2018(ENV, SEEDS, 12, SMALL, ENVS_PER_SEED)
+    arrays, meta, tensors = _train_stopping_after(stopped, 2)
+    meta = _json.loads(_json.dumps(meta))  # as a checkpoint file holds it
+    resumed = SeedBatchedLong2018(ENV, SEEDS, 12, SMALL, ENVS_PER_SEED)
+    resumed.restore({k: np.array(v) for k, v in arrays.items()}, meta,
+                    {k: v.clone() for k, v in tensors.items()})  # fmt: skip
+    finals = resumed.train()
+    for (state, records), (want_state, want_records) in zip(finals, trained, strict=True):
+        assert records == want_records
+        for name, tensor in want_state.policy.items():
+            assert torch.equal(state.policy[name], tensor), name
+        for k, entry in want_state.optimizer["state"].items():
+            for key, value in entry.items():
+                assert torch.equal(state.optimizer["state"][k][key], value), (k, key)
+
+
+def test_a_snapshot_of_another_run_is_refused():
+    stopped = SeedBatchedLong2018(ENV, SEEDS, 12, SMALL, ENVS_PER_SEED)
+    arrays, meta, tensors = _train_stopping_after(stopped, 1)
+    other = SeedBatchedLong2018(ENV, SEEDS, 13, SMALL, ENVS_PER_SEED)
+    with pytest.raises(ValueError, match="episodes: 12, not 13"):
+        other.restore(arrays, meta, tensors)
+    tensors["flat"] = tensors["flat"][:, :-1]
+    with pytest.raises(ValueError, match="'flat' is not"):
+        SeedBatchedLong2018(ENV, SEEDS, 12, SMALL, ENVS_PER_SEED).restore(arrays, meta, tensors)
+
+
+def test_a_group_killed_after_a_checkpoint_resumes_from_it_and_ends_as_uninterrupted(tmp_path):
+    """The run-folder writer checkpoints every 2 episodes of the slowest seed; killed
+    right after its first checkpoint (nothing finished yet) and resumed, it ends with
+    the uninterrupted run's progress files and policies, and its checkpoints gone."""
+    from safeplan.experiments import train_ppo
+
+    def train(out, **kwargs):
+        return train_ppo.run_long2018_training(
+            out, "sudden-slowdown", "cooperative", 2, 12, SEEDS, ENVS_PER_SEED,
+            ppo_config=SMALL, checkpoint_every=2, n_cvs=1, **kwargs,
+        )  # fmt: skip
+
+    class Killed(Exception):
+        pass
+
+    real_save = train_ppo.save_checkpoint
+
+    def save_then_die(*args, **kwargs):
+        real_save(*args, **kwargs)
+        raise Killed
+
+    whole = train(tmp_path / "whole")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(train_ppo, "save_checkpoint", save_then_die)
+        with pytest.raises(Killed):
+            train(tmp_path / "killed")
+    assert (tmp_path / "killed" / "checkpoints" / "LATEST").is_file()
+    assert not list((tmp_path / "killed").glob("seed_*/final.pt"))
+    resumed = train(tmp_path / "killed", resume=True)
+    assert not (tmp_path / "killed" / "checkpoints").exists()
+    for want, got in zip(whole, resumed, strict=True):
+        assert (got / "progress.csv").read_text() == (want / "progress.csv").read_text()
+        a, b = (long2018.load_long2018(f / "final.pt") for f in (want, got))
+        for name, tensor in a.policy.items():
+            assert torch.equal(b.policy[name], tensor), name

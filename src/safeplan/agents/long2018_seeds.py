@@ -42,9 +42,12 @@ fused one with one parameter (a row view) per seed.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+import json
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import torch
@@ -68,6 +71,7 @@ from safeplan.agents.long2018 import (
 )
 from safeplan.agents.trainer import episode_record
 from safeplan.envs import EnvConfig
+from safeplan.envs.core import matching_copy
 from safeplan.errors import ConfigError
 
 ADAM_BETAS = (0.9, 0.999)
@@ -380,6 +384,7 @@ class SeedBatchedLong2018:
         self.flat_grad = torch.zeros_like(self.flat)
         self.grads = self.layout.views(self.flat_grad)
         self.optimizer = SeedAdam(self.flat, [run.stages[0].learning_rate for run in self.runs])
+        self.rollouts = 0  # lockstep rollouts collected
         for run in self.runs:
             self._enter_stage(run)
 
@@ -436,7 +441,8 @@ class SeedBatchedLong2018:
         return all(run.retired for run in self.runs)
 
     def train(self, on_seed_done=None, on_rollout=None) -> list[tuple[Long2018State, list[dict]]]:
-        """Run every seed to its budget; (state, records) per seed, in seed order.
+        """Run every seed to its budget; (state, records) per seed, in seed order (None
+        for a seed that had retired before a :meth:`restore`).
         ``on_seed_done(seed, state, records)`` is called as each seed retires,
         ``on_rollout(episodes)`` after each rollout with each seed's episodes so far."""
         configure_cpu()
@@ -450,6 +456,7 @@ class SeedBatchedLong2018:
                 complete = [k for k in rows if self.runs[k].collecting]  # a stage may end
                 if complete:
                     self._learn(buffer, rows, complete)
+                self.rollouts += 1
                 if on_rollout is not None:
                     on_rollout(self.episodes_done())
             return [run.final for run in self.runs]
@@ -630,6 +637,128 @@ class SeedBatchedLong2018:
         else:
             self.flat_grad.index_copy_(0, rows, grad * coef)
 
+    # -- checkpoints ------------------------------------------------------------------
+    @property
+    def step_count(self) -> int:
+        """Rollouts done (a checkpoint's name)."""
+        return self.rollouts
+
+    def identity(self) -> dict[str, Any]:
+        """What a checkpoint must have been made from to be restored here (JSON)."""
+        env = self.env_config
+        return json.loads(json.dumps({
+            "seeds": self.seeds, "episodes": self.episodes, "envs_per_seed": self.envs_per_seed,
+            "config": dataclasses.asdict(self.config), "scenario": env.scenario,
+            "mode": env.mode, "n_avs": env.n_avs, "fields": env.built_scenario.fields_dict(),
+        }))  # fmt: skip
+
+    def snapshot(self) -> tuple[dict[str, np.ndarray], dict[str, Any], dict[str, torch.Tensor]]:
+        """Everything that evolves, between two rollouts (call it from ``on_rollout``):
+        (arrays, JSON, tensors), for :meth:`restore`. Restored into a trainer built
+        with the same arguments, training goes on bit for bit as if never stopped (the
+        group keeps its size, so its batched kernels round as before)."""
+        arrays: dict[str, np.ndarray] = {}
+        stages = []
+        for i, env in enumerate(self.stage_envs):
+            if env is None:
+                stages.append(None)
+                continue
+            env_arrays, env_meta = env.batched.snapshot()
+            own = {"member": env.member, "env_steps": env.env_steps, "step_offset": env.step_offset,
+                   "episode_return": env.episode_return, "long_return": env.long_return,
+                   "live": env.live}  # fmt: skip
+            own |= {f"term.{name}": total for name, total in env.term_sums.items()}
+            arrays |= {f"stage{i}.env.{k}": v for k, v in env_arrays.items()}
+            arrays |= {f"stage{i}.{k}": v for k, v in own.items()}
+            stages.append({"env": env_meta, "records": env.records})
+        obs_shape = (len(self.runs), self.n_envs, self.obs_dim)
+        arrays["last_obs"] = np.zeros(obs_shape, np.float32)
+        arrays["last_episode_starts"] = np.zeros(obs_shape[:2], bool)
+        for run in self.runs:
+            if run.last_obs is not None:
+                arrays["last_obs"][run.slot] = run.last_obs
+                arrays["last_episode_starts"][run.slot] = run.last_episode_starts
+        runs = [{
+            "stage_index": run.stage_index, "collecting": run.collecting, "retired": run.retired,
+            "n_updates": run.n_updates, "num_timesteps": run.num_timesteps,
+            "records": run.records, "stages_meta": run.stages_meta,
+            "minibatch_rng": run.minibatch_rng.bit_generator.state,
+            "has_obs": run.last_obs is not None,
+        } for run in self.runs]  # fmt: skip
+        meta = {"identity": self.identity(), "rollouts": self.rollouts, "runs": runs,
+                "stages": stages}  # fmt: skip
+        return {k: np.ascontiguousarray(v) for k, v in arrays.items()}, meta, self._tensors()
+
+    def _tensors(self) -> dict[str, torch.Tensor]:
+        """Weights, every seed's Adam moments and step count, action-noise streams."""
+        moments = torch.zeros((2, *self.flat.shape))
+        steps = torch.full((len(self.runs),), -1.0)  # -1: the seed has not stepped yet
+        for s, row in enumerate(self.optimizer.rows):
+            state = self.optimizer.torch.state.get(row)
+            if state:
+                moments[0, s], moments[1, s] = state["exp_avg"], state["exp_avg_sq"]
+                steps[s] = state["step"]
+        return {
+            "flat": self.flat.detach().clone(), "adam.exp_avg": moments[0],
+            "adam.exp_avg_sq": moments[1], "adam.step": steps,
+            "action_gen": torch.stack([run.action_gen.get_state() for run in self.runs]),
+        }  # fmt: skip
+
+    @torch.no_grad()
+    def restore(self, arrays: dict[str, np.ndarray], meta: dict[str, Any],
+                tensors: dict[str, torch.Tensor]) -> None:  # fmt: skip
+        """Continue from a :meth:`snapshot` of a trainer built with the same arguments
+        (else ``ValueError`` naming what differs). Seeds that had retired stay retired;
+        their ``final`` is not kept (it was handed to ``on_seed_done`` when they did)."""
+        mine = self.identity()
+        for key, value in meta["identity"].items():
+            if mine.get(key) != value:
+                raise ValueError(f"it holds another run ({key}: {value!r}, not {mine.get(key)!r})")
+        self.flat.copy_(_shaped(tensors, "flat", self.flat))
+        moments = [_shaped(tensors, f"adam.{k}", self.flat) for k in ("exp_avg", "exp_avg_sq")]
+        steps = _shaped(tensors, "adam.step", self.flat[:, 0])
+        gens = tensors["action_gen"]
+        for s, row in enumerate(self.optimizer.rows):
+            self.optimizer.torch.state.pop(row, None)
+            if steps[s] >= 0:
+                self.optimizer.torch.state[row] = {
+                    "step": steps[s].clone(), "exp_avg": moments[0][s].clone(),
+                    "exp_avg_sq": moments[1][s].clone(),
+                }  # fmt: skip
+        for i, stage in enumerate(meta["stages"]):
+            if stage is not None:
+                self._restore_stage_env(i, arrays, stage)
+        for run, saved in zip(self.runs, meta["runs"], strict=True):
+            run.stage_index, run.collecting = int(saved["stage_index"]), bool(saved["collecting"])
+            run.retired, run.final = bool(saved["retired"]), None
+            run.n_updates, run.num_timesteps = int(saved["n_updates"]), int(saved["num_timesteps"])
+            run.records, run.stages_meta = list(saved["records"]), list(saved["stages_meta"])
+            run.minibatch_rng.bit_generator.state = saved["minibatch_rng"]
+            run.action_gen.set_state(gens[run.slot].to(torch.uint8).clone())
+            run.last_obs = arrays["last_obs"][run.slot].copy() if saved["has_obs"] else None
+            run.last_episode_starts = arrays["last_episode_starts"][run.slot].copy()
+            self.optimizer.set_lr(run.slot, run.stage.learning_rate)
+        self.rollouts = int(meta["rollouts"])
+
+    def _restore_stage_env(self, i: int, arrays: dict[str, np.ndarray], stage: dict) -> None:
+        env = self._stage_env(i)
+        if env.batched.core is None:
+            env.batched.reset(seed=env.copy_seeds)
+        prefix = f"stage{i}.env."
+        env.batched.restore({k[len(prefix):]: v for k, v in arrays.items()
+                             if k.startswith(prefix)}, stage["env"])  # fmt: skip
+        for name in ("member", "env_steps", "step_offset", "episode_return", "long_return", "live"):
+            setattr(env, name, matching_copy(arrays, f"stage{i}.{name}", getattr(env, name)))
+        term = f"stage{i}.term."
+        env.term_sums = {
+            k[len(term) :]: np.array(v) for k, v in arrays.items() if k.startswith(term)
+        }
+        env.records = [list(r) for r in stage["records"]]
+        if len(env.records) != env.n_seeds:
+            raise ValueError(
+                f"stage {i} has records of {len(env.records)} seeds, need {env.n_seeds}"
+            )
+
     # -- results ----------------------------------------------------------------------
     def sb3_policy(self, s: int) -> dict[str, torch.Tensor]:
         """Seed s's weights as SB3's ``policy.state_dict()``."""
@@ -643,6 +772,18 @@ class SeedBatchedLong2018:
         actor = actor_from_sb3(self.obs_dim, self.config.hidden, policy)
         optimizer = self.optimizer.sb3_state_dict(s, self.layout)
         return Long2018State(meta, actor.state_dict(), policy, optimizer), run.records
+
+
+def _shaped(tensors: dict[str, torch.Tensor], name: str, like: torch.Tensor) -> torch.Tensor:
+    """``tensors[name]`` if it has the shape and dtype of ``like``."""
+    value = tensors[name]
+    if (
+        not isinstance(value, torch.Tensor)
+        or value.shape != like.shape
+        or value.dtype != like.dtype
+    ):
+        raise ValueError(f"{name!r} is not a {like.dtype} tensor of shape {list(like.shape)}")
+    return value
 
 
 @dataclass

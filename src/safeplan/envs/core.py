@@ -215,10 +215,10 @@ class EmergencyCore:
         """Load a ``snapshot`` of a core with the same config and number of copies;
         a mismatch raises ``ValueError`` naming the array."""
         for name in self._CORE_ARRAYS:
-            setattr(self, name, _matching(arrays, name, getattr(self, name)))
+            setattr(self, name, matching_copy(arrays, name, getattr(self, name)))
         for f in fields(SimState):
             key = f"state.{f.name}"
-            setattr(self.state, f.name, _matching(arrays, key, getattr(self.state, f.name)))
+            setattr(self.state, f.name, matching_copy(arrays, key, getattr(self.state, f.name)))
         if len(meta["rngs"]) != self.num_envs:
             raise ValueError(
                 f"snapshot has {len(meta['rngs'])} env generators, need {self.num_envs}"
@@ -231,7 +231,7 @@ class EmergencyCore:
         return ~self.active.any(axis=1)
 
 
-def _matching(arrays: dict[str, np.ndarray], name: str, like: np.ndarray) -> np.ndarray:
+def matching_copy(arrays: dict[str, np.ndarray], name: str, like: np.ndarray) -> np.ndarray:
     """``arrays[name]`` if it has the shape and dtype of ``like`` (a copy)."""
     if name not in arrays:
         raise ValueError(f"snapshot lacks {name!r}")

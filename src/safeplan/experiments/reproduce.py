@@ -22,12 +22,13 @@ Outputs in ``OUT`` (see ``write_report``): ``runs/`` (every run folder),
 ``evaluation/*.json``, ``fig5_rewards.png``, ``fig6_collisions.png``,
 ``claims.{md,json}``, ``evaluation.md``, ``episode_*.gif``, ``report.md``.
 
-Rerunning resumes: a finished task is skipped, an interrupted DDPG group resumes from
-its checkpoint, an interrupted PPO group keeps its finished seeds (each is written as
-it ends) and retrains the others together; every task is deterministic, so the
-numbers do not depend on the backend or the worker count (a PPO seed retrained after
-an interruption, in a smaller group, can differ from the uninterrupted run by float
-rounding: the batched kernels round differently for other group sizes).
+Rerunning resumes: a finished task is skipped, an interrupted training group (DDPG
+or PPO) resumes from its last checkpoint (written every 50 episodes of its slowest
+seed) and ends as if never stopped; every task is deterministic, so the numbers do
+not depend on the backend or the worker count. A PPO group killed before its first
+checkpoint keeps the seeds it finished (each is written as it ends) and retrains the
+others together; those can differ from the uninterrupted run by float rounding (the
+batched kernels round differently for another group size).
 """
 
 from __future__ import annotations
@@ -188,7 +189,8 @@ def run_task(task: Task, out: str) -> str:
     started.touch()
     folder = root / "runs" / task.name
     resumes = (task.kind == "ddpg" and (folder / "train.json").is_file()) or (
-        task.kind == "long2018-ppo" and any(folder.glob("seed_*/final.pt"))
+        task.kind == "long2018-ppo"
+        and (any(folder.glob("seed_*/final.pt")) or (folder / "checkpoints" / "LATEST").is_file())
     )  # then the time of the earlier invocation counts too
     if not resumes:
         (root / "timings" / f"{task.key}.json").unlink(missing_ok=True)
@@ -219,15 +221,14 @@ def _run_task_body(task: Task, root: Path) -> None:
             raise ConfigError(f"{folder}: holds a run of another protocol; use another --out")
         run_training(folder, spec, resume=resume)
     elif task.kind == "long2018-ppo":
+        from safeplan.experiments.train import TrainSpec
         from safeplan.experiments.train_ppo import run_long2018_training
 
-        args = task.args
-        folder = root / "runs" / task.name
-        todo = [s for s in args["seeds"] if not (folder / f"seed_{s}" / "final.pt").is_file()]
-        if todo:  # the seeds not finished by an earlier invocation, together
-            run_long2018_training(folder, args["scenario"], args["mode"], args["n_avs"],
-                                  args["episodes"], todo, args["envs_per_seed"],
-                                  **args["fields"])  # fmt: skip
+        args = task.args  # resume: from the group's checkpoint, else the unfinished seeds
+        run_long2018_training(root / "runs" / task.name, args["scenario"], args["mode"],
+                              args["n_avs"], args["episodes"], args["seeds"],
+                              args["envs_per_seed"], resume=True,
+                              checkpoint_every=TrainSpec().checkpoint_every, **args["fields"])  # fmt: skip
     elif task.kind == "evaluate":
         from safeplan.experiments import jsonio
         from safeplan.experiments.evaluate import evaluate

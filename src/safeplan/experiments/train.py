@@ -39,8 +39,20 @@ from safeplan.envs import EnvConfig
 from safeplan.errors import ConfigError
 from safeplan.experiments.reproduce import EVAL_SEED
 
-TRAINER_FORMAT, TRAINER_VERSION = "safeplan-trainer", 2  # 2: which seeds still train
-TRAINER_READABLE = (1, 2)  # a version-1 run kept every seed in its learner to the end
+
+@dataclass(frozen=True)
+class CheckpointFormat:
+    """A checkpoint kind: its name in the files, the version written, the versions
+    read, and what it is called in errors."""
+
+    name: str
+    version: int
+    readable: tuple[int, ...]
+    label: str
+
+
+# version 2: which seeds still train (a version-1 run kept every seed to the end)
+DDPG_CHECKPOINT = CheckpointFormat("safeplan-trainer", 2, (1, 2), "safeplan trainer")
 ROLLING_EPISODES = 100  # rollout/ep_rew_mean is a mean over this many episodes, as in SB3
 HELD_OUT_SEED = EVAL_SEED  # first held-out episode seed (evaluate's and reproduce's default)
 MAX_SEED = HELD_OUT_SEED // ENV_SEED_STRIDE - 1  # training episodes stay below held-out ones
@@ -235,8 +247,11 @@ def write_config(folder: Path, spec: TrainSpec, seed: int, env_config, config, w
 
 
 # -- checkpoints ----------------------------------------------------------------
-def save_checkpoint(trainer: Trainer, out: Path, wall_s: float) -> Path:
-    """Write the trainer's whole state as ``checkpoints/step_N`` and point LATEST at it."""
+def save_checkpoint(
+    trainer, out: Path, wall_s: float, kind: CheckpointFormat = DDPG_CHECKPOINT
+) -> Path:
+    """Write the trainer's whole state (its ``snapshot()``: arrays, JSON, tensors) as
+    ``checkpoints/step_N`` (N: its ``step_count``) and point LATEST at it."""
     root = Path(out) / "checkpoints"
     root.mkdir(parents=True, exist_ok=True)
     name = f"step_{trainer.step_count}"
@@ -248,9 +263,9 @@ def save_checkpoint(trainer: Trainer, out: Path, wall_s: float) -> Path:
     # 35 s, nine times per group (benchmarks/checkpoint_cost.py); the disk holds it
     # until the group ends, when the checkpoints are removed
     np.savez(tmp / "trainer.npz", **arrays)
-    header = {"format": TRAINER_FORMAT, "version": TRAINER_VERSION, "wall_s": wall_s}
+    header = {"format": kind.name, "version": kind.version, "wall_s": wall_s}
     (tmp / "trainer.json").write_text(json.dumps({**header, **meta}))
-    torch.save({"format": TRAINER_FORMAT, "tensors": tensors}, tmp / "learner.pt")
+    torch.save({"format": kind.name, "tensors": tensors}, tmp / "learner.pt")
     final = root / name
     shutil.rmtree(final, ignore_errors=True)
     tmp.rename(final)
@@ -273,21 +288,16 @@ def latest_checkpoint(out: Path) -> Path | None:
     return folder
 
 
-def load_checkpoint(trainer: Trainer, folder: Path) -> float:
-    """Restore ``trainer`` from a checkpoint folder; returns the wall time spent so far.
-    Arrays load with ``allow_pickle=False`` and tensors with ``weights_only=True``:
-    nothing in the files runs."""
+def load_checkpoint(trainer, folder: Path, kind: CheckpointFormat = DDPG_CHECKPOINT) -> float:
+    """Restore ``trainer`` (its ``restore(arrays, meta, tensors)``) from a checkpoint
+    folder; returns the wall time spent so far. Arrays load with ``allow_pickle=False``
+    and tensors with ``weights_only=True``: nothing in the files runs."""
     try:
-        meta = json.loads((folder / "trainer.json").read_text())
-        if meta.get("format") != TRAINER_FORMAT or meta.get("version") not in TRAINER_READABLE:
-            raise CheckpointError(
-                f"checkpoint {folder}: not a safeplan trainer checkpoint of version "
-                f"{' or '.join(map(str, TRAINER_READABLE))}"
-            )
+        meta = read_checkpoint_meta(folder, kind)
         with np.load(folder / "trainer.npz", allow_pickle=False) as npz:
             arrays = {key: npz[key] for key in npz.files}
         payload = torch.load(folder / "learner.pt", map_location="cpu", weights_only=True)
-        if not isinstance(payload, dict) or payload.get("format") != TRAINER_FORMAT:
+        if not isinstance(payload, dict) or payload.get("format") != kind.name:
             raise CheckpointError(f"checkpoint {folder}: learner.pt is not a trainer checkpoint")
         trainer.restore(arrays, meta, payload["tensors"])
     except CheckpointError:
@@ -296,6 +306,21 @@ def load_checkpoint(trainer: Trainer, folder: Path) -> float:
         reason = (str(err).strip().splitlines() or [type(err).__name__])[0][:120]
         raise CheckpointError(f"checkpoint {folder}: cannot resume from it ({reason})") from None
     return float(meta["wall_s"])
+
+
+def read_checkpoint_meta(folder: Path, kind: CheckpointFormat) -> dict[str, Any]:
+    """A checkpoint's JSON, refused unless it is of ``kind`` in a readable version."""
+    try:
+        meta = json.loads((folder / "trainer.json").read_text())
+    except (OSError, ValueError) as err:
+        raise CheckpointError(f"checkpoint {folder}: cannot read trainer.json ({err})") from None
+    if (not isinstance(meta, dict) or meta.get("format") != kind.name
+            or meta.get("version") not in kind.readable):  # fmt: skip
+        raise CheckpointError(
+            f"checkpoint {folder}: not a {kind.label} checkpoint of version "
+            f"{' or '.join(map(str, kind.readable))}"
+        )
+    return meta
 
 
 # -- logging ----------------------------------------------------------------------

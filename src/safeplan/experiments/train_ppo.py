@@ -7,8 +7,15 @@ the PPO config and both stages), ``progress.csv`` (one row per training episode,
 ``long2018_return``, the reward PPO learned from) and ``final.pt`` (a ``safeplan-ppo``
 tensors-only checkpoint). The seeds train together, seed-batched
 (:mod:`safeplan.agents.long2018_seeds`: per seed, SB3's PPO algorithm); each seed's
-folder is written when that seed finishes, so a run killed midway keeps the seeds
-already done; ``OUT/progress.json`` holds each seed's episodes so far.
+folder is written when that seed finishes; ``OUT/progress.json`` holds each seed's
+episodes so far.
+
+With ``checkpoint_every`` the group's whole state is written, between two rollouts,
+each time its slowest seed has finished that many more episodes
+(``OUT/checkpoints/``, as ``safeplan train`` writes them: arrays, JSON and tensors,
+nothing pickled); ``resume=True`` continues from the last one and, the training
+being deterministic and the group the same, ends with the same weights and records
+as if it had never stopped. The checkpoints are removed when the group ends.
 """
 
 from __future__ import annotations
@@ -16,55 +23,104 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
+import shutil
 import time
 from pathlib import Path
 
+from safeplan.agents.checkpoint import CheckpointError
 from safeplan.agents.long2018 import POLICY_NAME, Long2018Config, save_long2018
 from safeplan.agents.long2018_seeds import SeedBatchedLong2018
 from safeplan.envs import EnvConfig
 from safeplan.errors import ConfigError
+from safeplan.experiments.train import (
+    CheckpointFormat,
+    latest_checkpoint,
+    load_checkpoint,
+    read_checkpoint_meta,
+    save_checkpoint,
+)
+
+PPO_CHECKPOINT = CheckpointFormat("safeplan-ppo-group", 1, (1,), "safeplan PPO group")
 
 
 def run_long2018_training(
     out: Path, scenario: str, mode: str, n_avs: int, episodes: int, seeds: list[int],
-    envs_per_seed: int, *, ppo_config: Long2018Config | None = None, **fields,
+    envs_per_seed: int, *, ppo_config: Long2018Config | None = None,
+    checkpoint_every: int | None = None, resume: bool = False, **fields,
 ) -> list[Path]:  # fmt: skip
     """Train the seeds together; returns the run folders (in ``seeds`` order).
-    ``fields``: scenario fields of stage 2 (the scenario asked for)."""
+    ``fields``: scenario fields of stage 2 (the scenario asked for). ``resume``: go on
+    from ``OUT``'s last checkpoint (its group: ``seeds`` or some of them), or, without
+    one, train the seeds not finished yet."""
+    out = Path(out)
     env_config = EnvConfig.make(scenario, mode=mode, n_avs=n_avs, **fields)
     config = ppo_config or Long2018Config()
-    for seed in seeds:  # a finished run is never overwritten
-        if (Path(out) / f"seed_{seed}" / "final.pt").is_file():
-            raise ConfigError(f"--out {out}: seed_{seed} holds a finished run; use another --out")
-    trainer = SeedBatchedLong2018(env_config, list(seeds), episodes, config, envs_per_seed)
+    checkpoint = latest_checkpoint(out) if resume else None
+    finished = [s for s in seeds if (out / f"seed_{s}" / "final.pt").is_file()]
+    if finished and not resume:  # a finished run is never overwritten
+        raise ConfigError(
+            f"--out {out}: seed_{finished[0]} holds a finished run; use another --out"
+        )
+    if checkpoint is not None:  # the group that was training (maybe a resumed smaller one)
+        group = _checkpoint_group(checkpoint, seeds)
+    else:
+        group = [s for s in seeds if s not in finished]
+    if not group:
+        return [out / f"seed_{seed}" for seed in seeds]
+    trainer = SeedBatchedLong2018(env_config, group, episodes, config, envs_per_seed)
+    wall_before = (
+        0.0 if checkpoint is None else load_checkpoint(trainer, checkpoint, PPO_CHECKPOINT)
+    )
     started = time.perf_counter()
-    folders: dict[int, Path] = {}
 
     def write_seed(seed: int, state, records: list[dict]) -> None:
         folder = Path(out) / f"seed_{seed}"
         folder.mkdir(parents=True, exist_ok=True)
         resolved = {
             "algo": POLICY_NAME, "scenario": scenario, "mode": mode, "n_avs": n_avs,
-            "episodes": episodes, "seed": seed, "seeds_trained_together": list(seeds),
+            "episodes": episodes, "seed": seed, "seeds_trained_together": group,
             "envs_per_seed": envs_per_seed, "long2018": dataclasses.asdict(config),
             "stages": state.meta["stages"], "n_steps": state.meta["n_steps"],
             "scenario_fields": env_config.built_scenario.fields_dict(),
             "reward": dataclasses.asdict(env_config.reward),
-            "wall_s": time.perf_counter() - started,  # the group's, until this seed ended
+            # the group's, until this seed ended
+            "wall_s": wall_before + time.perf_counter() - started,
         }  # fmt: skip
         (folder / "config.json").write_text(json.dumps(resolved, indent=2) + "\n")
         _write_progress(folder / "progress.csv", records[:episodes])
         save_long2018(folder / "final.pt", state)  # last: a folder with final.pt is complete
-        folders[seed] = folder
 
-    def write_progress(episodes: list[int]) -> None:  # for `safeplan reproduce`'s status
-        tmp = Path(out) / ".progress.json.tmp"
-        tmp.write_text(json.dumps({"seeds": list(seeds), "episodes": episodes}))
-        tmp.replace(Path(out) / "progress.json")
+    next_checkpoint = None
+    if checkpoint_every is not None:
+        next_checkpoint = (min(trainer.episodes_done()) // checkpoint_every + 1) * checkpoint_every
 
-    Path(out).mkdir(parents=True, exist_ok=True)
-    trainer.train(on_seed_done=write_seed, on_rollout=write_progress)
-    return [folders[seed] for seed in seeds]
+    def after_rollout(episodes_done: list[int]) -> None:
+        nonlocal next_checkpoint
+        tmp = out / ".progress.json.tmp"  # for `safeplan reproduce`'s status
+        tmp.write_text(json.dumps({"seeds": group, "episodes": episodes_done}))
+        tmp.replace(out / "progress.json")
+        if next_checkpoint is not None and min(episodes_done) >= next_checkpoint:
+            save_checkpoint(trainer, out, wall_before + time.perf_counter() - started,
+                            PPO_CHECKPOINT)  # fmt: skip
+            while next_checkpoint <= min(episodes_done):
+                next_checkpoint += checkpoint_every
+
+    out.mkdir(parents=True, exist_ok=True)
+    trainer.train(on_seed_done=write_seed, on_rollout=after_rollout)
+    shutil.rmtree(out / "checkpoints", ignore_errors=True)  # the finals are what remains
+    return [out / f"seed_{seed}" for seed in seeds]
+
+
+def _checkpoint_group(folder: Path, seeds: list[int]) -> list[int]:
+    """The seeds a PPO group checkpoint holds, which must be among ``seeds``."""
+    try:
+        meta = read_checkpoint_meta(folder, PPO_CHECKPOINT)
+        group = [int(s) for s in meta["identity"]["seeds"]]
+    except (KeyError, TypeError, ValueError):
+        raise CheckpointError(f"checkpoint {folder}: trainer.json is damaged") from None
+    if not set(group) <= set(seeds):
+        raise CheckpointError(f"checkpoint {folder}: holds seeds {group}, not among {list(seeds)}")
+    return group
 
 
 def _write_progress(path: Path, rows: list[dict]) -> None:

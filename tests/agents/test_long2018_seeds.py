@@ -258,3 +258,27 @@ def test_a_group_killed_after_a_checkpoint_resumes_from_it_and_ends_as_uninterru
         a, b = (long2018.load_long2018(f / "final.pt") for f in (want, got))
         for name, tensor in a.policy.items():
             assert torch.equal(b.policy[name], tensor), name
+
+
+def test_a_foreign_or_damaged_group_checkpoint_is_refused_before_training(tmp_path):
+    from safeplan.agents.checkpoint import CheckpointError
+    from safeplan.experiments.train_ppo import run_long2018_training
+
+    step = tmp_path / "checkpoints" / "step_3"
+    step.mkdir(parents=True)
+    (tmp_path / "checkpoints" / "LATEST").write_text("step_3\n")
+
+    def resume():
+        run_long2018_training(tmp_path, "sudden-slowdown", "cooperative", 2, 12, SEEDS,
+                              ENVS_PER_SEED, ppo_config=SMALL, resume=True, n_cvs=1)  # fmt: skip
+
+    (step / "trainer.json").write_text('{"format": "safeplan-trainer", "version": 2}')
+    with pytest.raises(CheckpointError, match="not a safeplan PPO group checkpoint"):
+        resume()
+    (step / "trainer.json").write_text('{"format": "safeplan-ppo-group", "version": 1}')
+    with pytest.raises(CheckpointError, match=r"trainer\.json is damaged"):
+        resume()
+    (step / "trainer.json").write_text("{tor")
+    with pytest.raises(CheckpointError, match=r"cannot read trainer\.json"):
+        resume()
+    assert not list(tmp_path.glob("seed_*"))  # nothing trained, nothing written

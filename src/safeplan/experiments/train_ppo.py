@@ -74,7 +74,7 @@ def run_long2018_training(
     started = time.perf_counter()
 
     def write_seed(seed: int, state, records: list[dict]) -> None:
-        folder = Path(out) / f"seed_{seed}"
+        folder = out / f"seed_{seed}"
         folder.mkdir(parents=True, exist_ok=True)
         resolved = {
             "algo": POLICY_NAME, "scenario": scenario, "mode": mode, "n_avs": n_avs,
@@ -113,8 +113,8 @@ def run_long2018_training(
 
 def _checkpoint_group(folder: Path, seeds: list[int]) -> list[int]:
     """The seeds a PPO group checkpoint holds, which must be among ``seeds``."""
+    meta = read_checkpoint_meta(folder, PPO_CHECKPOINT)
     try:
-        meta = read_checkpoint_meta(folder, PPO_CHECKPOINT)
         group = [int(s) for s in meta["identity"]["seeds"]]
     except (KeyError, TypeError, ValueError):
         raise CheckpointError(f"checkpoint {folder}: trainer.json is damaged") from None

@@ -11,7 +11,8 @@ Rows: SB3 one seed at a time; SB3 seed 0 again with denormals flushed to zero (a
 safeplan's updates run, ``safeplan.agents.cpu``; SB3 does not do it, so this row shows
 how much of the gap is that one setting); safeplan one seed; safeplan 3 seeds at once
 (the returns compared); safeplan 10 seeds at once (throughput over a shorter window),
-on 1 thread and on 2 (both cores). Beside them, the ceiling the matmuls alone put on
+on 1 thread and on 2 (both cores), and as two processes of 5 seeds side by side, one
+thread each (both cores, the way ``reproduce``'s pool uses them). Beside them, the ceiling the matmuls alone put on
 10 seeds: the update's multiply-adds at the speed of this machine's batched matmul of
 that shape, 1 and 2 threads; no update can be faster than it.
 
@@ -27,6 +28,8 @@ import contextlib
 import json
 import platform
 import time
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
 from pathlib import Path
 
 import gymnasium as gym
@@ -96,6 +99,26 @@ def run_sb3(env_id: str, seed: int, batch: int, steps: int, flush_denormals: boo
             "denormals_flushed": flush_denormals}  # fmt: skip
 
 
+def _window_run(args: tuple) -> dict:
+    env_id, seeds, batch, steps = args
+    torch.set_num_threads(1)
+    return run_safeplan(env_id, seeds, batch, steps, evaluate=False, window=True)
+
+
+def run_split(env_id: str, seeds: list[int], batch: int, steps: int, processes: int) -> dict:
+    """The seeds as ``processes`` seed-batched groups trained side by side, one process
+    and one thread each; env steps/s of all of them over the longest group's window
+    (each group times its own window after its warm-up: the windows overlap but for
+    the few seconds the processes take to start)."""
+    groups = [[int(s) for s in g] for g in np.array_split(seeds, processes)]
+    with ProcessPoolExecutor(processes, mp_context=get_context("spawn")) as pool:
+        parts = list(pool.map(_window_run, [(env_id, g, batch, steps) for g in groups]))
+    wall = max(part["wall_s"] for part in parts)
+    return {"impl": "safeplan", "seeds_at_once": len(seeds), "processes": processes,
+            "batch": batch, "steps": steps, "env_steps_per_s": steps * len(seeds) / wall,
+            "wall_s": wall, "torch_threads": 1, "groups": parts}  # fmt: skip
+
+
 def update_macs_per_sample(obs_dim: int, act_dim: int) -> int:
     """Multiply-adds of one DDPG update per batch sample, 400/300 networks: target actor
     and critic forward; critic forward and backward (weights and inputs, ~2 passes);
@@ -140,6 +163,7 @@ def compare(env_id: str, steps: int, batches: list[int], throughput_steps: int) 
         ten_two = _shown(  # both cores on the 10 seeds
             run_safeplan(env_id, list(range(10)), batch, throughput_steps, False, True, threads=2)
         )
+        ten_split = _shown(run_split(env_id, list(range(10)), batch, throughput_steps, 2))
         sb3_rate = float(np.mean([r["env_steps_per_s"] for r in sb3]))
         ceilings = [_shown(matmul_ceiling(env_id, 10, batch, t, sb3_rate)) for t in (1, 2)]
         summary = {
@@ -150,13 +174,14 @@ def compare(env_id: str, steps: int, batches: list[int], throughput_steps: int) 
             "single_run_speedup_vs_sb3": one["env_steps_per_s"] / sb3_rate,
             "ten_seeds_speedup_vs_one_sb3_run": ten["env_steps_per_s"] / sb3_rate,
             "ten_seeds_two_threads_speedup_vs_one_sb3_run": ten_two["env_steps_per_s"] / sb3_rate,
+            "ten_seeds_two_processes_speedup_vs_one_sb3_run": ten_split["env_steps_per_s"] / sb3_rate,
             "ten_seeds_matmul_ceiling_speedup_1_2_threads": [
                 c["ceiling_speedup_vs_sb3"] for c in ceilings
             ],
             "sb3_flushed_env_steps_per_s": sb3_flushed["env_steps_per_s"],
             "single_run_speedup_vs_sb3_flushed": one["env_steps_per_s"]
             / sb3_flushed["env_steps_per_s"],
-            "runs": [*sb3, sb3_flushed, one, three, ten, ten_two, *ceilings],
+            "runs": [*sb3, sb3_flushed, one, three, ten, ten_two, ten_split, *ceilings],
         }  # fmt: skip
         print(json.dumps({k: v for k, v in summary.items() if k != "runs"}), flush=True)
         rows.append(summary)

@@ -660,17 +660,9 @@ class SeedBatchedLong2018:
         arrays: dict[str, np.ndarray] = {}
         stages = []
         for i, env in enumerate(self.stage_envs):
-            if env is None:
-                stages.append(None)
-                continue
-            env_arrays, env_meta = env.batched.snapshot()
-            own = {"member": env.member, "env_steps": env.env_steps, "step_offset": env.step_offset,
-                   "episode_return": env.episode_return, "long_return": env.long_return,
-                   "live": env.live}  # fmt: skip
-            own |= {f"term.{name}": total for name, total in env.term_sums.items()}
-            arrays |= {f"stage{i}.env.{k}": v for k, v in env_arrays.items()}
-            arrays |= {f"stage{i}.{k}": v for k, v in own.items()}
-            stages.append({"env": env_meta, "records": env.records})
+            stage_arrays, stage_meta = _stage_snapshot(i, env) if env is not None else ({}, None)
+            arrays |= stage_arrays
+            stages.append(stage_meta)
         obs_shape = (len(self.runs), self.n_envs, self.obs_dim)
         arrays["last_obs"] = np.zeros(obs_shape, np.float32)
         arrays["last_episode_starts"] = np.zeros(obs_shape[:2], bool)
@@ -772,6 +764,18 @@ class SeedBatchedLong2018:
         actor = actor_from_sb3(self.obs_dim, self.config.hidden, policy)
         optimizer = self.optimizer.sb3_state_dict(s, self.layout)
         return Long2018State(meta, actor.state_dict(), policy, optimizer), run.records
+
+
+def _stage_snapshot(i: int, env: StageEnv) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """Stage env ``i``'s arrays (keys ``stage{i}.``) and JSON, for a group snapshot."""
+    env_arrays, env_meta = env.batched.snapshot()
+    own = {"member": env.member, "env_steps": env.env_steps, "step_offset": env.step_offset,
+           "episode_return": env.episode_return, "long_return": env.long_return,
+           "live": env.live}  # fmt: skip
+    own |= {f"term.{name}": total for name, total in env.term_sums.items()}
+    arrays = {f"stage{i}.env.{k}": v for k, v in env_arrays.items()}
+    arrays |= {f"stage{i}.{k}": v for k, v in own.items()}
+    return arrays, {"env": env_meta, "records": env.records}
 
 
 def _shaped(tensors: dict[str, torch.Tensor], name: str, like: torch.Tensor) -> torch.Tensor:

@@ -221,14 +221,14 @@ def _run_task_body(task: Task, root: Path) -> None:
             raise ConfigError(f"{folder}: holds a run of another protocol; use another --out")
         run_training(folder, spec, resume=resume)
     elif task.kind == "long2018-ppo":
-        from safeplan.experiments.train import TrainSpec
+        from safeplan.experiments.train import CHECKPOINT_EVERY
         from safeplan.experiments.train_ppo import run_long2018_training
 
         args = task.args  # resume: from the group's checkpoint, else the unfinished seeds
         run_long2018_training(root / "runs" / task.name, args["scenario"], args["mode"],
                               args["n_avs"], args["episodes"], args["seeds"],
                               args["envs_per_seed"], resume=True,
-                              checkpoint_every=TrainSpec().checkpoint_every, **args["fields"])  # fmt: skip
+                              checkpoint_every=CHECKPOINT_EVERY, **args["fields"])  # fmt: skip
     elif task.kind == "evaluate":
         from safeplan.experiments import jsonio
         from safeplan.experiments.evaluate import evaluate

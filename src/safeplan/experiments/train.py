@@ -53,6 +53,7 @@ class CheckpointFormat:
 
 # version 2: which seeds still train (a version-1 run kept every seed to the end)
 DDPG_CHECKPOINT = CheckpointFormat("safeplan-trainer", 2, (1, 2), "safeplan trainer")
+CHECKPOINT_EVERY = 50  # episodes of a group's slowest seed between its checkpoints
 ROLLING_EPISODES = 100  # rollout/ep_rew_mean is a mean over this many episodes, as in SB3
 HELD_OUT_SEED = EVAL_SEED  # first held-out episode seed (evaluate's and reproduce's default)
 MAX_SEED = HELD_OUT_SEED // ENV_SEED_STRIDE - 1  # training episodes stay below held-out ones
@@ -105,7 +106,7 @@ class TrainSpec:
     envs_per_seed: int = 4
     sharing: str = "shared"
     share_every_steps: int = 10
-    checkpoint_every: int = 50  # episodes of the slowest seed between checkpoints
+    checkpoint_every: int = CHECKPOINT_EVERY  # episodes of the slowest seed between checkpoints
     fields: dict[str, Any] = field(default_factory=dict)  # scenario fields
     ddpg: dict[str, Any] = field(default_factory=dict)  # overrides of the preset
 
@@ -185,9 +186,7 @@ def run_training(
         write_config(folder, spec, seed, env_config, config, wall_s=None)
     logger = RunLogger(folders, spec, trainer, progress)
     started = time.perf_counter()
-    next_checkpoint = (
-        min(map(len, trainer.records)) // spec.checkpoint_every + 1
-    ) * spec.checkpoint_every
+    next_checkpoint = next_checkpoint_at(min(map(len, trainer.records)), spec.checkpoint_every)
 
     def on_seed_done(slot: int, learner, layout: str) -> None:
         save_learner(learner, folders[slot] / "final.pt", layout=layout)
@@ -209,6 +208,12 @@ def run_training(
     )
     shutil.rmtree(out / "checkpoints", ignore_errors=True)  # the finals are what remains
     return folders
+
+
+def next_checkpoint_at(slowest_episodes: int, every: int) -> int:
+    """The slowest seed's episode count at which the next checkpoint is due: the first
+    multiple of ``every`` above ``slowest_episodes`` (a resumed run goes on counting)."""
+    return (slowest_episodes // every + 1) * every
 
 
 def seed_folders(out: Path, spec: TrainSpec) -> list[Path]:

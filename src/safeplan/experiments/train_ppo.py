@@ -36,6 +36,7 @@ from safeplan.experiments.train import (
     CheckpointFormat,
     latest_checkpoint,
     load_checkpoint,
+    next_checkpoint_at,
     read_checkpoint_meta,
     save_checkpoint,
 )
@@ -92,7 +93,7 @@ def run_long2018_training(
 
     next_checkpoint = None
     if checkpoint_every is not None:
-        next_checkpoint = (min(trainer.episodes_done()) // checkpoint_every + 1) * checkpoint_every
+        next_checkpoint = next_checkpoint_at(min(trainer.episodes_done()), checkpoint_every)
 
     def after_rollout(episodes_done: list[int]) -> None:
         nonlocal next_checkpoint

@@ -63,7 +63,7 @@ def test_bad_training_specs_are_refused(spec, message):
         ["train", "--seed", "1", "--seeds", "0-1"],  # which one?
         ["train", "--seeds", "5-2"],
         ["train", "--algo", "long2018-ppo", "--share-every", "5"],  # DDPG only
-        ["train", "--algo", "long2018-ppo", "--resume", "RUN"],  # PPO runs do not resume
+        ["train", "--algo", "long2018-ppo", "--resume", "RUN"],  # train.json says the algo
         ["train", "--algo", "long2018-ppo", "--seed", "100"],  # would train on held-out seeds
         ["train", "--algo", "long2018-ppo", "--set", "n_avs=2"],  # shadows --n-avs
         ["train", "--ddpg", "batch_size=16", "--ddpg", "batch_size=32"],  # given twice
@@ -84,6 +84,23 @@ def test_cli_refuses_in_one_line_and_writes_nothing(argv, tmp_path, monkeypatch,
 def test_a_damaged_train_json_is_refused_on_resume(tmp_path, damage):
     (tmp_path / "train.json").write_text(json.dumps({**TrainSpec().to_json(), **damage}))
     with pytest.raises(ConfigError, match=r"train\.json is damaged"):
+        load_spec(tmp_path)
+
+
+def test_a_wrong_ppo_train_json_is_refused_on_resume(tmp_path):
+    from safeplan.experiments.train_ppo import PPOTrainSpec, load_ppo_spec
+
+    with pytest.raises(ConfigError, match="long2018: unknown setting 'reward'"):
+        PPOTrainSpec(ppo={"reward": 1.0})
+    good = PPOTrainSpec(ppo={"rollout_steps": 64, "hidden": [32, 16]}).to_json()
+    for damage, message in (({"seeds": "ab"}, "seeds a list"), ({"episodes": 0}, "--episodes"),
+                            ({"ppo": {"n_epochs": 0}}, "n_epochs"), ({"x": 1}, "unknown keys")):  # fmt: skip
+        (tmp_path / "train.json").write_text(json.dumps({**good, **damage}))
+        with pytest.raises(ConfigError, match=rf"train\.json is damaged \(.*{message}"):
+            load_ppo_spec(tmp_path)
+    (tmp_path / "train.json").write_text(json.dumps(good))
+    assert load_ppo_spec(tmp_path) == PPOTrainSpec(ppo={"rollout_steps": 64, "hidden": [32, 16]})
+    with pytest.raises(ConfigError, match="holds a 'long2018-ppo' run, not a DDPG one"):
         load_spec(tmp_path)
 
 

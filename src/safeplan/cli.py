@@ -10,6 +10,7 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from safeplan.errors import ConfigError
 
@@ -90,8 +91,7 @@ TRAIN_DEFAULTS = {
     "episodes": 500, "seed": 0, "seeds": None, "preset": "default", "envs_per_seed": 4,
     "sharing": "shared", "share_every": 10, "out": "runs/ddpg", "checkpoint_every": 50,
 }  # fmt: skip
-DDPG_ONLY = ("resume", "td3", "ddpg", "sharing", "preset", "share_every", "checkpoint_every",
-             "progress")  # fmt: skip
+DDPG_ONLY = ("td3", "ddpg", "sharing", "preset", "share_every", "progress")
 
 
 def _option(name: str) -> str:
@@ -137,49 +137,70 @@ def cmd_train(args: argparse.Namespace) -> int:
     }})  # fmt: skip
     if {"seed", "seeds"} <= given:
         raise ConfigError("--seed and --seeds: give one of them")
+    if args.resume is not None:
+        return _resume(Path(args.resume), given, args.progress)
     if opts.algo == "long2018-ppo":
         return _train_long2018(opts, given)
     if opts.algo != "ddpg":
         raise ConfigError(f"--algo: must be ddpg or long2018-ppo, got {opts.algo!r}")
     progress = sys.stderr.isatty() if args.progress is None else args.progress
-    if args.resume is not None:
-        ignored = sorted(given - {"resume", "progress"})
-        if ignored:
-            raise ConfigError(
-                f"--resume continues the run as its train.json says; drop {', '.join(map(_option, ignored))}"
-            )
-        folders = run_training(Path(args.resume), TrainSpec(), progress=progress, resume=True)
-    else:
-        spec = TrainSpec(
-            scenario=opts.scenario, mode=opts.mode, n_avs=opts.n_avs, episodes=opts.episodes,
-            seeds=tuple(parse_seeds(opts.seeds if opts.seeds is not None else str(opts.seed))),
-            preset=opts.preset, td3=opts.td3, envs_per_seed=opts.envs_per_seed,
-            sharing=opts.sharing, share_every_steps=opts.share_every,
-            checkpoint_every=opts.checkpoint_every, fields=parse_fields(opts.set),
-            ddpg=parse_fields(opts.ddpg, "--ddpg"),
-        )  # fmt: skip
-        folders = run_training(Path(opts.out), spec, progress=progress)
+    spec = TrainSpec(
+        scenario=opts.scenario, mode=opts.mode, n_avs=opts.n_avs, episodes=opts.episodes,
+        seeds=tuple(parse_seeds(opts.seeds if opts.seeds is not None else str(opts.seed))),
+        preset=opts.preset, td3=opts.td3, envs_per_seed=opts.envs_per_seed,
+        sharing=opts.sharing, share_every_steps=opts.share_every,
+        checkpoint_every=opts.checkpoint_every, fields=parse_fields(opts.set),
+        ddpg=parse_fields(opts.ddpg, "--ddpg"),
+    )  # fmt: skip
+    folders = run_training(Path(opts.out), spec, progress=progress)
     for folder in folders:
         print(f"wrote {folder}/ (config.json, progress.csv, tb/, final.pt)")
     return 0
 
 
+def _resume(out: Path, given: set[str], progress: bool | None) -> int:
+    """``--resume OUT``: continue the DDPG or PPO run there, as its train.json says."""
+    from safeplan.experiments.train import TrainSpec, read_train_json, run_training
+
+    ignored = sorted(given - {"resume", "progress"})
+    if ignored:
+        raise ConfigError(
+            f"--resume continues the run as its train.json says; drop {', '.join(map(_option, ignored))}"
+        )
+    if read_train_json(out).get("algo", "ddpg") == "long2018-ppo":
+        from safeplan.experiments.train_ppo import run_ppo_training
+
+        if progress is not None:
+            raise ConfigError("--progress: a long2018-ppo run shows no progress bar")
+        folders = run_ppo_training(out, resume=True)
+        what = "config.json, progress.csv, final.pt"
+    else:
+        bar = sys.stderr.isatty() if progress is None else progress
+        folders = run_training(out, TrainSpec(), progress=bar, resume=True)
+        what = "config.json, progress.csv, tb/, final.pt"
+    for folder in folders:
+        print(f"wrote {folder}/ ({what})")
+    return 0
+
+
 def _train_long2018(opts: argparse.Namespace, given: set[str]) -> int:
-    """The PPO baseline: the seeds trained together (seed-batched); no checkpoints,
-    but each seed's folder is written as soon as it finishes."""
+    """The PPO baseline: the seeds trained together (seed-batched), checkpointed for
+    ``--resume``; each seed's folder is written as soon as it finishes."""
     from pathlib import Path
 
-    from safeplan.experiments.train import OWN_OPTIONS, check_training_seeds, parse_seeds
-    from safeplan.experiments.train_ppo import run_long2018_training
+    from safeplan.experiments.train import OWN_OPTIONS, parse_seeds
+    from safeplan.experiments.train_ppo import PPOTrainSpec, run_ppo_training
 
     refused = [_option(name) for name in DDPG_ONLY if name in given]
     if refused:
         raise ConfigError(f"--algo long2018-ppo: {', '.join(refused)} apply to ddpg only")
-    seeds = parse_seeds(opts.seeds if opts.seeds is not None else str(opts.seed))
-    check_training_seeds(seeds)
-    fields = scenario_fields(opts.set, tuple(OWN_OPTIONS))
-    folders = run_long2018_training(Path(opts.out), opts.scenario, opts.mode, opts.n_avs,
-                                    opts.episodes, seeds, opts.envs_per_seed, **fields)  # fmt: skip
+    spec = PPOTrainSpec(
+        scenario=opts.scenario, mode=opts.mode, n_avs=opts.n_avs, episodes=opts.episodes,
+        seeds=tuple(parse_seeds(opts.seeds if opts.seeds is not None else str(opts.seed))),
+        envs_per_seed=opts.envs_per_seed, checkpoint_every=opts.checkpoint_every,
+        fields=scenario_fields(opts.set, tuple(OWN_OPTIONS)),
+    )  # fmt: skip
+    folders = run_ppo_training(Path(opts.out), spec)
     for folder in folders:
         print(f"wrote {folder}/ (config.json, progress.csv, final.pt)")
     return 0

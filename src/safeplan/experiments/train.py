@@ -73,6 +73,22 @@ def check_training_seeds(seeds) -> None:
         )
 
 
+def check_whole_option(option: str, value, high: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= high:
+        raise ConfigError(f"{option}: must be a whole number in [1, {high}], got {value!r}")
+
+
+def check_group_counts(spec) -> None:
+    """The counts every training group has (DDPG's ``TrainSpec``, PPO's ``PPOTrainSpec``):
+    episodes, env copies per seed, checkpoint spacing, the seeds."""
+    check_whole_option("--episodes", spec.episodes, 10**9)
+    check_whole_option("--envs-per-seed", spec.envs_per_seed, ENV_SEED_STRIDE - 1)
+    check_whole_option("--checkpoint-every", spec.checkpoint_every, 10**9)
+    if not isinstance(spec.seeds, tuple):
+        raise ConfigError(f"--seeds: need a tuple of seeds, got {spec.seeds!r}")
+    check_training_seeds(spec.seeds)
+
+
 def parse_seeds(text: str) -> list[int]:
     """``"3"``, ``"0-9"`` or ``"1,4,7"`` -> a list of distinct seeds."""
     try:
@@ -115,16 +131,8 @@ class TrainSpec:
 
     def __post_init__(self) -> None:
         """Every check that can fail, before anything is written or trained."""
-        for name, option, high in (("episodes", "--episodes", 10**9),
-                                   ("envs_per_seed", "--envs-per-seed", ENV_SEED_STRIDE - 1),
-                                   ("checkpoint_every", "--checkpoint-every", 10**9),
-                                   ("share_every_steps", "--share-every", 10**9)):  # fmt: skip
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= high:
-                raise ConfigError(f"{option}: must be a whole number in [1, {high}], got {value!r}")
-        if not isinstance(self.seeds, tuple):
-            raise ConfigError(f"--seeds: need a tuple of seeds, got {self.seeds!r}")
-        check_training_seeds(self.seeds)
+        check_group_counts(self)
+        check_whole_option("--share-every", self.share_every_steps, 10**9)
         if self.sharing not in SHARING_MODES:
             raise ConfigError(
                 f"--sharing: must be one of {', '.join(SHARING_MODES)}, got {self.sharing!r}"
@@ -223,16 +231,28 @@ def seed_folders(out: Path, spec: TrainSpec) -> list[Path]:
     return folders
 
 
-def load_spec(out: Path) -> TrainSpec:
+def read_train_json(out: Path) -> dict[str, Any]:
+    """``OUT/train.json`` as an object; its ``"algo"`` says which trainer wrote it
+    (absent: DDPG, whose files never had one)."""
     path = Path(out) / "train.json"
     if not path.is_file():
         raise ConfigError(f"--resume {out}: no train.json there (not a safeplan run folder)")
     try:
         data = json.loads(path.read_text())
-        if not isinstance(data, dict):
-            raise TypeError("not an object")
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ConfigError(f"--resume {out}: train.json is damaged ({type(err).__name__})") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"--resume {out}: train.json is damaged (not an object)")
+    return data
+
+
+def load_spec(out: Path) -> TrainSpec:
+    data = read_train_json(out)
+    if data.get("algo", "ddpg") != "ddpg":
+        raise ConfigError(f"--resume {out}: holds a {data['algo']!r} run, not a DDPG one")
+    try:
         return TrainSpec.from_json(data)
-    except (json.JSONDecodeError, KeyError, TypeError, AttributeError) as err:
+    except (KeyError, TypeError, AttributeError) as err:
         raise ConfigError(f"--resume {out}: train.json is damaged ({type(err).__name__})") from None
     except ConfigError as err:
         raise ConfigError(f"--resume {out}: train.json is damaged ({err})") from None

@@ -16,6 +16,11 @@ each time its slowest seed has finished that many more episodes
 nothing pickled); ``resume=True`` continues from the last one and, the training
 being deterministic and the group the same, ends with the same weights and records
 as if it had never stopped. The checkpoints are removed when the group ends.
+
+``safeplan train --algo long2018-ppo`` goes through :func:`run_ppo_training`: it
+writes ``OUT/train.json`` (a :class:`PPOTrainSpec`, ``"algo": "long2018-ppo"``) and
+checkpoints every ``--checkpoint-every`` episodes, so ``safeplan train --resume OUT``
+continues it as it does a DDPG run.
 """
 
 from __future__ import annotations
@@ -25,7 +30,9 @@ import dataclasses
 import json
 import shutil
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from safeplan.agents.checkpoint import CheckpointError
 from safeplan.agents.long2018 import POLICY_NAME, Long2018Config, save_long2018
@@ -33,15 +40,106 @@ from safeplan.agents.long2018_seeds import SeedBatchedLong2018
 from safeplan.envs import EnvConfig
 from safeplan.errors import ConfigError
 from safeplan.experiments.train import (
+    CHECKPOINT_EVERY,
     CheckpointFormat,
+    check_group_counts,
     latest_checkpoint,
     load_checkpoint,
     next_checkpoint_at,
     read_checkpoint_meta,
+    read_train_json,
     save_checkpoint,
 )
 
 PPO_CHECKPOINT = CheckpointFormat("safeplan-ppo-group", 1, (1,), "safeplan PPO group")
+
+
+@dataclass(frozen=True)
+class PPOTrainSpec:
+    """Everything a PPO baseline group is made from (``train.json``)."""
+
+    scenario: str = "sudden-slowdown"
+    mode: str = "cooperative"
+    n_avs: int = 1
+    episodes: int = 500
+    seeds: tuple[int, ...] = (0,)
+    envs_per_seed: int = 4
+    checkpoint_every: int = CHECKPOINT_EVERY  # episodes of the slowest seed between checkpoints
+    fields: dict[str, Any] = field(default_factory=dict)  # scenario fields (of stage 2)
+    ppo: dict[str, Any] = field(default_factory=dict)  # Long2018Config settings, but reward
+
+    def __post_init__(self) -> None:
+        """Every check that can fail, before anything is written or trained."""
+        check_group_counts(self)
+        for option, given in (("--set", self.fields), ("long2018", self.ppo)):
+            if not isinstance(given, dict):
+                raise ConfigError(f"{option}: must be FIELD=VALUE settings, got {given!r}")
+        self.env_config()  # a bad scenario, mode or field fails here
+        self.ppo_config()
+
+    def env_config(self) -> EnvConfig:
+        return EnvConfig.make(self.scenario, mode=self.mode, n_avs=self.n_avs, **self.fields)
+
+    def ppo_config(self) -> Long2018Config:
+        known = sorted(f.name for f in dataclasses.fields(Long2018Config) if f.name != "reward")
+        for key in sorted(set(self.ppo) - set(known)):
+            raise ConfigError(f"long2018: unknown setting {key!r}; valid: {', '.join(known)}")
+        return Long2018Config(**{k: tuple(v) if isinstance(v, list) else v
+                                 for k, v in self.ppo.items()})  # fmt: skip
+
+    def to_json(self) -> dict[str, Any]:
+        return {"algo": POLICY_NAME, **dataclasses.asdict(self), "seeds": list(self.seeds)}
+
+    @staticmethod
+    def from_json(data: dict[str, Any]) -> PPOTrainSpec:
+        known = {f.name for f in dataclasses.fields(PPOTrainSpec)}
+        unknown = sorted(set(data) - known - {"algo"})
+        if unknown:
+            raise ConfigError(f"unknown keys {unknown}")
+        if not isinstance(data.get("fields"), dict) or not isinstance(data.get("seeds"), list):
+            raise ConfigError("fields must be an object and seeds a list")
+        fields = {k: tuple(v) if isinstance(v, list) else v for k, v in data["fields"].items()}
+        spec = {k: v for k, v in data.items() if k != "algo"}
+        return PPOTrainSpec(**{**spec, "seeds": tuple(data["seeds"]), "fields": fields})
+
+
+def load_ppo_spec(out: Path) -> PPOTrainSpec:
+    data = read_train_json(out)
+    if data.get("algo") != POLICY_NAME:
+        raise ConfigError(
+            f"--resume {out}: holds a {data.get('algo', 'ddpg')!r} run, not a PPO one"
+        )
+    try:
+        return PPOTrainSpec.from_json(data)
+    except (KeyError, TypeError, AttributeError) as err:
+        raise ConfigError(f"--resume {out}: train.json is damaged ({type(err).__name__})") from None
+    except ConfigError as err:
+        raise ConfigError(f"--resume {out}: train.json is damaged ({err})") from None
+
+
+def run_ppo_training(
+    out: Path, spec: PPOTrainSpec | None = None, resume: bool = False
+) -> list[Path]:
+    """Train the group ``spec`` into ``OUT`` (writing ``train.json`` first) or, with
+    ``resume``, continue the one ``OUT/train.json`` describes from its last checkpoint
+    (a finished group is left as it is); returns the seed folders."""
+    out = Path(out)
+    if resume:
+        spec = load_ppo_spec(out)
+    elif spec is None:
+        raise ValueError("run_ppo_training: give a spec, or resume=True")
+    elif (out / "train.json").exists():
+        raise ConfigError(f"--out {out}: already holds a run; resume it with --resume {out}")
+    elif any(out.glob("seed_*/final.pt")):  # a run of before train.json; never overwritten
+        raise ConfigError(f"--out {out}: holds finished runs; use another --out")
+    else:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "train.json").write_text(json.dumps(spec.to_json(), indent=2) + "\n")
+    return run_long2018_training(
+        out, spec.scenario, spec.mode, spec.n_avs, spec.episodes, list(spec.seeds),
+        spec.envs_per_seed, ppo_config=spec.ppo_config(),
+        checkpoint_every=spec.checkpoint_every, resume=resume, **spec.fields,
+    )  # fmt: skip
 
 
 def run_long2018_training(

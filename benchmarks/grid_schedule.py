@@ -1,31 +1,30 @@
-"""How long the full reproduction grid takes on W workers under a schedule, from the
+"""How long the full reproduction grid takes on W workers under a task order, from the
 task times a full run recorded (``OUT/timings``), without rerunning it.
 
-Simulates the local backend: a process pool hands the next task in list order to
-the first free worker; evaluation starts when training is done. Two schedules:
+Runs ``reproduce``'s own scheduler (``run_when_ready``: ready tasks start in list
+order on the first free worker; an evaluation needs its AV count's training) on a
+simulated clock, each task taking the time the run recorded for it. Two orders of the
+training tasks:
 
-- ``as run``: the grid as the recorded run scheduled it (grid order, each
-  configuration one task, the 1-AV group trained once per mode);
-- ``now``: ``safeplan.experiments.reproduce.work_units`` (the 1-AV group trained once,
-  each PPO seed its own unit, longest first); a PPO seed's time is its own record when
-  there is one, else its group's time over its seeds.
+- ``DDPG first``: the DDPG groups, then the PPO groups, more AVs first within each
+  (the order up to session 11);
+- ``now``: ``safeplan.experiments.reproduce.work_units``.
 
-The ``as run`` figure against the run's measured wall time checks the model. The
-times are a run's own measurements, so the projection holds for a machine as fast as
-the one that recorded them.
+The ``as run`` figure (the order the recorded run used) against its measured wall
+time checks the model. The times are a run's own measurements, so a projection holds
+for a machine as fast as the one that recorded them.
 
-    python benchmarks/grid_schedule.py [--out results/paper] [--workers 2]
+    python benchmarks/grid_schedule.py --out results/paper [--out OTHER_RUN ...]
 """
 
 from __future__ import annotations
 
 import argparse
-import heapq
 import json
 import re
 from pathlib import Path
 
-from safeplan.experiments.reproduce import Protocol, grid, work_units
+from safeplan.experiments.reproduce import Protocol, grid, run_when_ready, work_units
 
 RESULTS = Path(__file__).parent / "results" / "grid_schedule.json"
 
@@ -46,48 +45,53 @@ def measured_wall_s(out: Path) -> float | None:
     return float(found.group(1)) if found else None
 
 
-def list_schedule(costs: list[float], workers: int) -> float:
-    """Makespan of tasks taken in order by the first free of ``workers``."""
-    free_at = [0.0] * workers
-    for cost in costs:
-        start = heapq.heappop(free_at)
-        heapq.heappush(free_at, start + cost)
-    return max(free_at)
+def ddpg_first(units: list) -> list:
+    return sorted(units, key=lambda t: (t.kind != "ddpg", -t.args["n_avs"]))
 
 
-def unit_cost(unit, times: dict[str, float], seeds_per_group: int) -> float:
-    if unit.key in times:
-        return times[unit.key]
-    if unit.part:  # a PPO seed recorded only as its whole group
-        return times[unit.name] / seeds_per_group
-    return times[unit.name]
+def simulated_wall_s(order: list, evaluate: list, times: dict[str, float], workers: int) -> float:
+    """The makespan of ``reproduce``'s scheduler with each task taking its recorded time."""
+    needs = {e.key: {u.key for u in order if u.args["n_avs"] == e.args["fields"]["n_avs"]}
+             for e in evaluate}  # fmt: skip
+    clock = {"now": 0.0}
+    finish_at: dict[int, float] = {}
+
+    def start(task) -> int:
+        handle = len(finish_at)
+        finish_at[handle] = clock["now"] + times[task.key]
+        return handle
+
+    def wait_some(handles: list[int]) -> list[int]:
+        clock["now"] = min(finish_at[h] for h in handles)
+        return [h for h in handles if finish_at[h] <= clock["now"]]
+
+    run_when_ready(order + evaluate, needs, workers, start, wait_some,
+                   lambda handle: None, lambda pending, tasks: None)  # fmt: skip
+    return clock["now"]
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", default="results/paper", help="a full run's output folder")
+    parser.add_argument("--out", action="append", help="a full run's output folder (repeatable)")
     parser.add_argument("--workers", type=int, default=2)
     args = parser.parse_args()
-    out = Path(args.out)
-    times = recorded_times(out)
     train, evaluate = grid(Protocol())
-    eval_costs = [times[t.name] for t in evaluate]
-    as_run = [times[t.name] for t in train if t.name in times]
-    now = [unit_cost(u, times, Protocol().seeds) for u in work_units(train)]
-    rows = {}
-    for name, costs in (("as run", as_run), ("now", now)):
-        training = list_schedule(costs, args.workers)
-        total = training + list_schedule(eval_costs, args.workers)
-        rows[name] = {"tasks": len(costs), "task_s": sum(costs) + sum(eval_costs),
-                      "training_wall_s": training, "wall_s": total}  # fmt: skip
-        print(f"{name}: {len(costs)} training tasks, {sum(costs):.0f} s of task time; "
-              f"projected wall {total:.0f} s ({total / 60:.1f} min) on {args.workers} workers")  # fmt: skip
-    measured = measured_wall_s(out)
-    if measured is not None:
-        print(f"measured wall of the recorded run: {measured:.0f} s ({measured / 60:.1f} min)")
+    units = work_units(train)
+    runs = []
+    for out in map(Path, args.out or ["results/paper"]):
+        times = recorded_times(out)
+        measured = measured_wall_s(out)
+        row = {"source": str(out), "task_s": sum(times.values()), "measured_wall_s": measured,
+               "projected_wall_s": {}}  # fmt: skip
+        print(f"{out}: {row['task_s']:.0f} s of task time; measured wall "
+              + (f"{measured:.0f} s ({measured / 60:.1f} min)" if measured else "unknown"))  # fmt: skip
+        for name, order in (("DDPG first", ddpg_first(units)), ("now", units)):
+            wall = simulated_wall_s(order, evaluate, times, args.workers)
+            row["projected_wall_s"][name] = wall
+            print(f"  {name:10s} {[u.key for u in order]}: {wall:.0f} s ({wall / 60:.1f} min)")
+        runs.append(row)
     RESULTS.parent.mkdir(exist_ok=True)
-    RESULTS.write_text(json.dumps({"source": str(out), "workers": args.workers,
-                                   "measured_wall_s": measured, "schedules": rows}, indent=2) + "\n")  # fmt: skip
+    RESULTS.write_text(json.dumps({"workers": args.workers, "runs": runs}, indent=2) + "\n")
     print(f"wrote {RESULTS}")
 
 

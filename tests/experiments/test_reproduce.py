@@ -139,11 +139,11 @@ def test_grid_is_modes_by_avs_plus_ppo_and_evaluates_on_held_out_seeds():
     assert len(evaluate[1].args["policies"]) == 3 * 10 + 5
 
 
-def test_work_units_run_the_longest_first_one_per_group():
+def test_work_units_run_more_avs_first_ddpg_first_one_per_group():
     units = work_units(grid(Protocol(seeds=3))[0])
     assert [u.key for u in units] == [
-        "ddpg_cooperative_2av", "ddpg_competitive_2av", "ddpg_cooperative_1av",
-        "long2018-ppo_2av", "long2018-ppo_1av",
+        "ddpg_cooperative_2av", "ddpg_competitive_2av", "long2018-ppo_2av",
+        "ddpg_cooperative_1av", "long2018-ppo_1av",
     ]  # fmt: skip
     assert all(u.args["seeds"] == [0, 1, 2] for u in units)
     assert all(isinstance(u, Task) and u.runs == u.name for u in units)

@@ -16,7 +16,8 @@ Two things keep the grid short without changing a number:
   weights bit for bit (tested).
 - The PPO baseline trains its seeds at once too (``agents.long2018_seeds``: per seed,
   SB3's PPO algorithm, with the seeds' weights stacked), one task per AV count; the
-  tasks run longest first, so the pool's two workers finish close together.
+  2-AV tasks run first (``work_units``), so the pool's two workers finish close
+  together.
 
 Outputs in ``OUT`` (see ``write_report``): ``runs/`` (every run folder),
 ``evaluation/*.json``, ``fig5_rewards.png``, ``fig6_collisions.png``,
@@ -166,11 +167,14 @@ def grid(protocol: Protocol) -> tuple[list[Task], list[Task]]:
 
 
 def work_units(configurations: list[Task]) -> list[Task]:
-    """What runs for the training configurations, longest first (the DDPG groups,
-    then the PPO groups; more AVs first within each): a configuration reading
-    another's runs runs nothing."""
+    """What runs for the training configurations (a configuration reading another's
+    runs runs nothing), in the order the pool starts them: more AVs first, and within
+    an AV count the DDPG groups before the PPO one (longest first). So the 2-AV
+    training, the longest, is done first and its evaluation runs beside the 1-AV
+    training's end; with DDPG first across AV counts, the 2-AV PPO group ran last but
+    one and a core sat idle at the end (``benchmarks/grid_schedule.py``)."""
     units = [task for task in configurations if task.runs == task.name]
-    return sorted(units, key=lambda t: (t.kind != "ddpg", -t.args["n_avs"]))
+    return sorted(units, key=lambda t: (-t.args["n_avs"], t.kind != "ddpg"))
 
 
 # -- running one task -------------------------------------------------------------

@@ -15,6 +15,9 @@ time checks the model. The times are a run's own measurements, so a projection h
 for a machine as fast as the one that recorded them.
 
     python benchmarks/grid_schedule.py --out results/paper [--out OTHER_RUN ...]
+
+The committed figures: session 11's run (results/paper) and session 9's
+(results/paper at b38e6cf, its timings and report extracted with git show).
 """
 
 from __future__ import annotations

@@ -171,8 +171,9 @@ def work_units(configurations: list[Task]) -> list[Task]:
     runs runs nothing), in the order the pool starts them: more AVs first, and within
     an AV count the DDPG groups before the PPO one (longest first). So the 2-AV
     training, the longest, is done first and its evaluation runs beside the 1-AV
-    training's end; with DDPG first across AV counts, the 2-AV PPO group ran last but
-    one and a core sat idle at the end (``benchmarks/grid_schedule.py``)."""
+    training's end. With DDPG first across AV counts, both PPO groups ran last, one
+    after the other on one worker, and the other worker sat idle at the end
+    (``benchmarks/grid_schedule.py``)."""
     units = [task for task in configurations if task.runs == task.name]
     return sorted(units, key=lambda t: (-t.args["n_avs"], t.kind != "ddpg"))
 

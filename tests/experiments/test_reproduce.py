@@ -363,3 +363,33 @@ def test_a_task_starts_as_soon_as_what_it_needs_is_done():
     ]  # fmt: skip
     # an evaluation listed first still waits for its training
     assert schedule([eval_2av, train_2av], 2)[:3] == ["start t2", "end t2", "start 2av"]
+
+
+def test_an_evaluation_runs_on_one_thread_whichever_worker_it_lands_in(tmp_path, monkeypatch):
+    """A fresh pool worker has torch's default of a thread per core; an evaluation
+    task sets one, as the training tasks do, so two side by side do not oversubscribe
+    the cores."""
+    import torch
+
+    from safeplan.experiments import evaluate as evaluate_module
+    from safeplan.experiments.reproduce import _run_task_body
+
+    class Stop(Exception):
+        pass
+
+    seen = []
+
+    def record_threads(*args, **kwargs):
+        seen.append(torch.get_num_threads())
+        raise Stop
+
+    monkeypatch.setattr(evaluate_module, "evaluate", record_threads)
+    task = grid(Protocol(seeds=1))[1][0]
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        with pytest.raises(Stop):
+            _run_task_body(task, tmp_path)
+    finally:
+        torch.set_num_threads(before)
+    assert seen == [1]

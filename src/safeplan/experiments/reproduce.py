@@ -235,11 +235,16 @@ def _run_task_body(task: Task, root: Path) -> None:
                               args["envs_per_seed"], resume=True,
                               checkpoint_every=CHECKPOINT_EVERY, **args["fields"])  # fmt: skip
     elif task.kind == "evaluate":
+        from safeplan.agents.cpu import configure_cpu
         from safeplan.experiments import jsonio
         from safeplan.experiments.evaluate import evaluate
 
         target = root / "evaluation" / f"{task.name}.json"
         if not task_done(task, root):
+            # one thread, as the training tasks set: a pool task has one core. With a
+            # fresh worker's default (a thread per core), the grid's two evaluations
+            # side by side took 155 and 176 s; on one thread each, 27 and 57 s
+            configure_cpu()
             args = task.args
             policies = [str(root / p) if p.startswith("runs/") else p for p in args["policies"]]
             result = evaluate(policies, args["scenario"], args["episodes"], args["seed"],

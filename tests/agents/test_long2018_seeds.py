@@ -13,6 +13,7 @@ from safeplan.agents.cpu import configure_cpu
 from safeplan.agents.long2018 import Long2018Config, Long2018Policy, save_long2018, train_long2018
 from safeplan.agents.long2018_seeds import SeedBatchedLong2018, _flatten, train_long2018_seeds
 from safeplan.envs import EnvConfig
+from tests.agents.helpers import assert_same_ppo_runs, killed_after_first_checkpoint
 
 SMALL = Long2018Config(rollout_steps=64, batch_size=16, n_epochs=2, hidden=(32, 16))
 ENV = EnvConfig.make("sudden-slowdown", n_avs=2, n_cvs=1)
@@ -235,29 +236,14 @@ def test_a_group_killed_after_a_checkpoint_resumes_from_it_and_ends_as_uninterru
             ppo_config=SMALL, checkpoint_every=2, n_cvs=1, **kwargs,
         )  # fmt: skip
 
-    class Killed(Exception):
-        pass
-
-    real_save = train_ppo.save_checkpoint
-
-    def save_then_die(*args, **kwargs):
-        real_save(*args, **kwargs)
-        raise Killed
-
     whole = train(tmp_path / "whole")
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(train_ppo, "save_checkpoint", save_then_die)
-        with pytest.raises(Killed):
-            train(tmp_path / "killed")
+    with killed_after_first_checkpoint():
+        train(tmp_path / "killed")
     assert (tmp_path / "killed" / "checkpoints" / "LATEST").is_file()
     assert not list((tmp_path / "killed").glob("seed_*/final.pt"))
     resumed = train(tmp_path / "killed", resume=True)
     assert not (tmp_path / "killed" / "checkpoints").exists()
-    for want, got in zip(whole, resumed, strict=True):
-        assert (got / "progress.csv").read_text() == (want / "progress.csv").read_text()
-        a, b = (long2018.load_long2018(f / "final.pt") for f in (want, got))
-        for name, tensor in a.policy.items():
-            assert torch.equal(b.policy[name], tensor), name
+    assert_same_ppo_runs(whole, resumed)
 
 
 def test_a_foreign_or_damaged_group_checkpoint_is_refused_before_training(tmp_path):

@@ -5,9 +5,6 @@ import json
 import subprocess
 import sys
 
-import pytest
-import torch
-
 
 def run(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run(
@@ -148,45 +145,29 @@ SMALL_PPO = {"rollout_steps": 64, "batch_size": 16, "n_epochs": 2, "hidden": [32
 
 
 def test_a_ppo_group_killed_after_a_checkpoint_resumes_from_the_cli_as_uninterrupted(
-    tmp_path, monkeypatch, capsys
+    tmp_path, capsys
 ):
     """`safeplan train --algo long2018-ppo` writes train.json and checkpoints; killed right
     after its first checkpoint, `safeplan train --resume` (reading the PPO settings from
     train.json) ends with the uninterrupted run's progress files and policies."""
-    from safeplan.agents.long2018 import load_long2018
     from safeplan.cli import main
     from safeplan.experiments import train_ppo
+    from tests.agents.helpers import assert_same_ppo_runs, killed_after_first_checkpoint
 
     spec = train_ppo.PPOTrainSpec(n_avs=2, episodes=12, seeds=(0, 3), envs_per_seed=2,
                                   checkpoint_every=2, fields={"n_cvs": 1}, ppo=SMALL_PPO)  # fmt: skip
     whole = train_ppo.run_ppo_training(tmp_path / "whole", spec)
 
-    class Killed(Exception):
-        pass
-
-    real_save = train_ppo.save_checkpoint
-
-    def save_then_die(*args, **kwargs):
-        real_save(*args, **kwargs)
-        raise Killed
-
     out = tmp_path / "killed"
-    with monkeypatch.context() as mp:
-        mp.setattr(train_ppo, "save_checkpoint", save_then_die)
-        with pytest.raises(Killed):
-            train_ppo.run_ppo_training(out, spec)
+    with killed_after_first_checkpoint():
+        train_ppo.run_ppo_training(out, spec)
     assert json.loads((out / "train.json").read_text())["algo"] == "long2018-ppo"
     assert (out / "checkpoints" / "LATEST").is_file() and not list(out.glob("seed_*/final.pt"))
     assert main(["train", "--resume", str(out), "--no-progress"]) == 2
     assert "a long2018-ppo run shows no progress bar" in capsys.readouterr().err
     assert main(["train", "--resume", str(out)]) == 0
     assert not (out / "checkpoints").exists()
-    for seed, want in zip((0, 3), whole, strict=True):
-        got = out / f"seed_{seed}"
-        assert (got / "progress.csv").read_text() == (want / "progress.csv").read_text()
-        a, b = (load_long2018(f / "final.pt") for f in (want, got))
-        for name, tensor in a.policy.items():
-            assert torch.equal(b.policy[name], tensor), name
+    assert_same_ppo_runs(whole, [out / f"seed_{seed}" for seed in (0, 3)])
     finals = {f: f.stat().st_mtime_ns for f in out.glob("seed_*/final.pt")}
     assert main(["train", "--resume", str(out)]) == 0  # a finished run is left as it is
     assert {f: f.stat().st_mtime_ns for f in out.glob("seed_*/final.pt")} == finals

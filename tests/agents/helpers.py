@@ -1,0 +1,43 @@
+"""Shared pieces of the PPO group checkpoint tests."""
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import pytest
+import torch
+
+
+class Killed(Exception):
+    """Stands for the process being killed right after a checkpoint was written."""
+
+
+@contextmanager
+def killed_after_first_checkpoint() -> Iterator[None]:
+    """Inside, the PPO run writer dies (raises ``Killed``) right after writing its first
+    checkpoint; the block must get there."""
+    from safeplan.experiments import train_ppo
+
+    real_save = train_ppo.save_checkpoint
+
+    def save_then_die(*args, **kwargs):
+        real_save(*args, **kwargs)
+        raise Killed
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(train_ppo, "save_checkpoint", save_then_die)
+        with pytest.raises(Killed):
+            yield
+
+
+def assert_same_ppo_runs(want: list[Path], got: list[Path]) -> None:
+    """Seed folders with the same progress files and final policies, bit for bit."""
+    from safeplan.agents.long2018 import load_long2018
+
+    for want_folder, got_folder in zip(want, got, strict=True):
+        assert (got_folder / "progress.csv").read_text() == (
+            want_folder / "progress.csv"
+        ).read_text()
+        a, b = (load_long2018(f / "final.pt") for f in (want_folder, got_folder))
+        for name, tensor in a.policy.items():
+            assert torch.equal(b.policy[name], tensor), name

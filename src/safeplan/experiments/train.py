@@ -156,14 +156,22 @@ class TrainSpec:
 
     @staticmethod
     def from_json(data: dict[str, Any]) -> TrainSpec:
-        known = {f.name for f in dataclasses.fields(TrainSpec)}
-        unknown = set(data) - known
-        if unknown:
-            raise ConfigError(f"train.json: unknown keys {sorted(unknown)}")
-        if not isinstance(data.get("fields"), dict) or not isinstance(data.get("seeds"), list):
-            raise ConfigError("train.json: fields must be an object and seeds a list")
-        fields = {k: tuple(v) if isinstance(v, list) else v for k, v in data["fields"].items()}
-        return TrainSpec(**{**data, "seeds": tuple(data["seeds"]), "fields": fields})
+        return spec_from_json(TrainSpec, data)
+
+
+def spec_from_json(cls, data: dict[str, Any], tag_keys: frozenset[str] = frozenset()):
+    """A group spec dataclass (``TrainSpec``, ``PPOTrainSpec``) from its ``train.json``
+    object: keys it does not have are refused (``tag_keys`` are dropped: they say what
+    the file is), JSON lists back to tuples."""
+    known = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(data) - known - tag_keys
+    if unknown:
+        raise ConfigError(f"train.json: unknown keys {sorted(unknown)}")
+    if not isinstance(data.get("fields"), dict) or not isinstance(data.get("seeds"), list):
+        raise ConfigError("train.json: fields must be an object and seeds a list")
+    fields = {k: tuple(v) if isinstance(v, list) else v for k, v in data["fields"].items()}
+    given = {k: v for k, v in data.items() if k not in tag_keys}
+    return cls(**{**given, "seeds": tuple(data["seeds"]), "fields": fields})
 
 
 def run_training(
@@ -247,11 +255,18 @@ def read_train_json(out: Path) -> dict[str, Any]:
 
 
 def load_spec(out: Path) -> TrainSpec:
+    return load_group_spec(out, TrainSpec.from_json, "ddpg", "DDPG")
+
+
+def load_group_spec(out: Path, from_json, algo: str, label: str):
+    """The spec in ``OUT/train.json`` through ``from_json``, if the file is ``algo``'s
+    (no ``algo`` key: DDPG's); a damaged or other trainer's file is refused in one line."""
     data = read_train_json(out)
-    if data.get("algo", "ddpg") != "ddpg":
-        raise ConfigError(f"--resume {out}: holds a {data['algo']!r} run, not a DDPG one")
+    found = data.get("algo", "ddpg")
+    if found != algo:
+        raise ConfigError(f"--resume {out}: holds a {found!r} run, not a {label} one")
     try:
-        return TrainSpec.from_json(data)
+        return from_json(data)
     except (KeyError, TypeError, AttributeError) as err:
         raise ConfigError(f"--resume {out}: train.json is damaged ({type(err).__name__})") from None
     except ConfigError as err:

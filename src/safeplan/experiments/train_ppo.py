@@ -45,10 +45,11 @@ from safeplan.experiments.train import (
     check_group_counts,
     latest_checkpoint,
     load_checkpoint,
+    load_group_spec,
     next_checkpoint_at,
     read_checkpoint_meta,
-    read_train_json,
     save_checkpoint,
+    spec_from_json,
 )
 
 PPO_CHECKPOINT = CheckpointFormat("safeplan-ppo-group", 1, (1,), "safeplan PPO group")
@@ -92,29 +93,11 @@ class PPOTrainSpec:
 
     @staticmethod
     def from_json(data: dict[str, Any]) -> PPOTrainSpec:
-        known = {f.name for f in dataclasses.fields(PPOTrainSpec)}
-        unknown = sorted(set(data) - known - {"algo"})
-        if unknown:
-            raise ConfigError(f"unknown keys {unknown}")
-        if not isinstance(data.get("fields"), dict) or not isinstance(data.get("seeds"), list):
-            raise ConfigError("fields must be an object and seeds a list")
-        fields = {k: tuple(v) if isinstance(v, list) else v for k, v in data["fields"].items()}
-        spec = {k: v for k, v in data.items() if k != "algo"}
-        return PPOTrainSpec(**{**spec, "seeds": tuple(data["seeds"]), "fields": fields})
+        return spec_from_json(PPOTrainSpec, data, tag_keys=frozenset({"algo"}))
 
 
 def load_ppo_spec(out: Path) -> PPOTrainSpec:
-    data = read_train_json(out)
-    if data.get("algo") != POLICY_NAME:
-        raise ConfigError(
-            f"--resume {out}: holds a {data.get('algo', 'ddpg')!r} run, not a PPO one"
-        )
-    try:
-        return PPOTrainSpec.from_json(data)
-    except (KeyError, TypeError, AttributeError) as err:
-        raise ConfigError(f"--resume {out}: train.json is damaged ({type(err).__name__})") from None
-    except ConfigError as err:
-        raise ConfigError(f"--resume {out}: train.json is damaged ({err})") from None
+    return load_group_spec(out, PPOTrainSpec.from_json, POLICY_NAME, "PPO")
 
 
 def run_ppo_training(

@@ -366,13 +366,12 @@ def test_a_task_starts_as_soon_as_what_it_needs_is_done():
 
 
 def test_an_evaluation_runs_on_one_thread_whichever_worker_it_lands_in(tmp_path, monkeypatch):
-    """A fresh pool worker has torch's default of a thread per core; an evaluation
-    task sets one, as the training tasks do, so two side by side do not oversubscribe
-    the cores."""
+    """A fresh pool worker has torch's default of a thread per core; every task, an
+    evaluation too, runs on one, so two side by side do not oversubscribe the cores."""
     import torch
 
     from safeplan.experiments import evaluate as evaluate_module
-    from safeplan.experiments.reproduce import _run_task_body
+    from safeplan.experiments.reproduce import run_task
 
     class Stop(Exception):
         pass
@@ -389,7 +388,7 @@ def test_an_evaluation_runs_on_one_thread_whichever_worker_it_lands_in(tmp_path,
     torch.set_num_threads(2)
     try:
         with pytest.raises(Stop):
-            _run_task_body(task, tmp_path)
+            run_task(task, str(tmp_path))
     finally:
         torch.set_num_threads(before)
     assert seen == [1]

@@ -185,6 +185,8 @@ def run_task(task: Task, out: str) -> str:
     DDPG group resumes from its checkpoint or a PPO group keeps finished seeds, in
     place of it when the task starts from scratch (a record left by other runs, e.g.
     one committed with the results, is not this run's time)."""
+    from safeplan.agents.cpu import configure_cpu
+
     root = Path(out)
     if task_done(task, root):
         return task.key
@@ -199,6 +201,10 @@ def run_task(task: Task, out: str) -> str:
     )  # then the time of the earlier invocation counts too
     if not resumes:
         (root / "timings" / f"{task.key}.json").unlink(missing_ok=True)
+    # one thread: a task has one core. The trainers set it themselves; an evaluation
+    # did not, and with a fresh worker's default (a thread per core) the grid's two
+    # evaluations side by side took 155 and 176 s, against 27 and 57 s on one thread
+    configure_cpu()
     _run_task_body(task, root)
     add_task_time(root, task.key, time.perf_counter() - start)
     return task.key
@@ -235,16 +241,11 @@ def _run_task_body(task: Task, root: Path) -> None:
                               args["envs_per_seed"], resume=True,
                               checkpoint_every=CHECKPOINT_EVERY, **args["fields"])  # fmt: skip
     elif task.kind == "evaluate":
-        from safeplan.agents.cpu import configure_cpu
         from safeplan.experiments import jsonio
         from safeplan.experiments.evaluate import evaluate
 
         target = root / "evaluation" / f"{task.name}.json"
         if not task_done(task, root):
-            # one thread, as the training tasks set: a pool task has one core. With a
-            # fresh worker's default (a thread per core), the grid's two evaluations
-            # side by side took 155 and 176 s; on one thread each, 27 and 57 s
-            configure_cpu()
             args = task.args
             policies = [str(root / p) if p.startswith("runs/") else p for p in args["policies"]]
             result = evaluate(policies, args["scenario"], args["episodes"], args["seed"],

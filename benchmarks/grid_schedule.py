@@ -27,7 +27,13 @@ import json
 import re
 from pathlib import Path
 
-from safeplan.experiments.reproduce import Protocol, grid, run_when_ready, work_units
+from safeplan.experiments.reproduce import (
+    Protocol,
+    evaluation_needs,
+    grid,
+    run_when_ready,
+    work_units,
+)
 
 RESULTS = Path(__file__).parent / "results" / "grid_schedule.json"
 
@@ -54,8 +60,7 @@ def ddpg_first(units: list) -> list:
 
 def simulated_wall_s(order: list, evaluate: list, times: dict[str, float], workers: int) -> float:
     """The makespan of ``reproduce``'s scheduler with each task taking its recorded time."""
-    needs = {e.key: {u.key for u in order if u.args["n_avs"] == e.args["fields"]["n_avs"]}
-             for e in evaluate}  # fmt: skip
+    needs = evaluation_needs(order, evaluate)
     clock = {"now": 0.0}
     finish_at: dict[int, float] = {}
 

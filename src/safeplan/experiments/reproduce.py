@@ -178,6 +178,13 @@ def work_units(configurations: list[Task]) -> list[Task]:
     return sorted(units, key=lambda t: (-t.args["n_avs"], t.kind != "ddpg"))
 
 
+def evaluation_needs(units: list[Task], evaluations: list[Task]) -> dict[str, set[str]]:
+    """What each evaluation waits for: its AV count's training units. So it starts as
+    soon as those are done, beside the other AV count's last training task."""
+    return {e.key: {u.key for u in units if u.args["n_avs"] == e.args["fields"]["n_avs"]}
+            for e in evaluations}  # fmt: skip
+
+
 # -- running one task -------------------------------------------------------------
 def run_task(task: Task, out: str) -> str:
     """Run (or resume, or skip when finished) one task; returns its key. The time it
@@ -416,10 +423,7 @@ def reproduce(
     train_tasks, eval_tasks = grid(protocol)
     started = time.perf_counter()
     units = work_units(train_tasks)
-    # an evaluation needs its AV count's training, and starts as soon as that is done
-    # (beside the other AV count's last training task, instead of after it)
-    needs = {e.key: {u.key for u in units if u.args["n_avs"] == e.args["fields"]["n_avs"]}
-             for e in eval_tasks}  # fmt: skip
+    needs = evaluation_needs(units, eval_tasks)
     todo_units = [t for t in units if not task_done(t, out)]
     todo_evals = [t for t in eval_tasks
                   if not task_done(t, out) or needs[t.key] & {u.key for u in todo_units}]  # fmt: skip

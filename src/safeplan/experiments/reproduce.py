@@ -39,13 +39,13 @@ import json
 import os
 import time
 from collections.abc import Callable
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, wait
 from dataclasses import asdict, dataclass, field, replace
-from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
 from safeplan.errors import ConfigError
+from safeplan.experiments.pool import process_pool
 from safeplan.sim.params import check_range
 
 EVAL_SEED = 100_000  # held-out episodes; training env seeds are 1000 * seed + copy
@@ -342,14 +342,14 @@ def _ppo_progress(task: Task, folder: Path, started: bool) -> str | None:
 # -- backends ---------------------------------------------------------------------
 def run_local(tasks: list[Task], out: Path, workers: int, status: Callable,
               needs: dict[str, set[str]] | None = None) -> None:  # fmt: skip
-    """A process pool (spawned workers: no torch state is forked). A task starts once
+    """A process pool (``pool.process_pool``: spawned, dying with the runner). A task starts once
     the tasks it ``needs`` (keys) have finished; ready tasks start in list order."""
     if workers == 1:  # in list order, which puts what a task needs before it
         for k, task in enumerate(tasks):
             run_task(task, str(out))
             status(tasks[k + 1 :], tasks)  # the tasks still to run
         return
-    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+    with process_pool(workers) as pool:
         run_when_ready(
             tasks, needs or {}, workers, lambda task: pool.submit(run_task, task, str(out)),
             lambda futures: wait(futures, timeout=STATUS_EVERY_S, return_when=FIRST_COMPLETED)[0],

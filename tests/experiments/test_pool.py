@@ -1,0 +1,52 @@
+"""The task pool's workers die with the runner that made them."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+RUNNER = """
+import os, sys, time
+from safeplan.experiments.pool import process_pool
+
+def work(path):
+    with open(path + ".tmp", "w") as f:
+        f.write(str(os.getpid()))
+    os.replace(path + ".tmp", path)
+    time.sleep(120)
+
+if __name__ == "__main__":
+    with process_pool(1) as pool:
+        pool.submit(work, sys.argv[1]).result()
+"""
+
+
+def is_alive(pid: int) -> bool:
+    """Running, not gone and not a zombie (a reparented zombie may never be reaped here)."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="prctl is Linux's")
+def test_a_killed_runner_leaves_no_worker_behind(tmp_path):
+    script, pid_file = tmp_path / "runner.py", tmp_path / "worker.pid"
+    script.write_text(RUNNER)
+    runner = subprocess.Popen([sys.executable, str(script), str(pid_file)])
+    deadline = time.time() + 60
+    while not pid_file.exists() and time.time() < deadline:
+        time.sleep(0.05)
+    worker = int(pid_file.read_text())
+    assert is_alive(worker)
+    os.kill(runner.pid, signal.SIGKILL)  # the runner alone, as `kill -9 PID` does
+    runner.wait()
+    deadline = time.time() + 10
+    while is_alive(worker) and time.time() < deadline:
+        time.sleep(0.05)
+    assert not is_alive(worker), "the worker went on after its runner was killed"

@@ -172,3 +172,54 @@ def test_a_ppo_group_killed_after_a_checkpoint_resumes_from_the_cli_as_uninterru
     assert main(["train", "--resume", str(out)]) == 0  # a finished run is left as it is
     assert {f: f.stat().st_mtime_ns for f in out.glob("seed_*/final.pt")} == finals
     assert main(["train", "--algo", "long2018-ppo", "--out", str(out)]) == 2  # not overwritten
+
+
+def test_seeds_split_over_processes_train_as_one_group_and_resume_when_killed(tmp_path):
+    """``--workers 2``: the seeds in two processes, a part folder each; every seed's run
+    equals the one-group run to batched-matmul rounding; the whole job killed after a
+    checkpoint resumes to the uninterrupted split run's bits. (The runs whose start-up
+    is not under test run in this process: each process imports torch, seconds here.)"""
+    import dataclasses
+    import os
+    import signal
+    import time
+
+    import pytest
+
+    from safeplan.experiments.train import TrainSpec, run_training
+
+    args = ["train", "--episodes", "3", "--seeds", "0-2", "--envs-per-seed", "1",
+            "--checkpoint-every", "1", "--set", "n_cvs=1", *TINY_DDPG]  # fmt: skip
+    spec = TrainSpec(episodes=3, seeds=(0, 1, 2), envs_per_seed=1, checkpoint_every=1,
+                     fields={"n_cvs": 1}, ddpg={"hidden": (32, 32), "batch_size": 16,
+                                                "warmup_steps": 50})  # fmt: skip
+    run_training(tmp_path / "split", dataclasses.replace(spec, workers=2))
+    run_training(tmp_path / "one", spec)
+    parts = [json.loads((tmp_path / "split" / "parts" / f"part_{k}" / "train.json").read_text())
+             for k in (0, 1)]  # fmt: skip
+    assert [p["seeds"] for p in parts] == [[0, 1], [2]]
+    assert (tmp_path / "split" / "done.json").is_file()
+    for seed in (0, 1, 2):
+        a, b = (list(csv.DictReader(open(tmp_path / run_ / f"seed_{seed}" / "progress.csv")))
+                for run_ in ("split", "one"))  # fmt: skip
+        assert len(a) == len(b) == 3
+        for row_a, row_b in zip(a, b, strict=True):
+            assert float(row_a["return"]) == pytest.approx(float(row_b["return"]), rel=1e-4)
+    out = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, "-m", "safeplan.cli", *args, "--workers", "2",
+                             "--out", str(out)], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)  # fmt: skip
+    latest = out / "parts" / "part_0" / "checkpoints" / "LATEST"
+    deadline = time.time() + 120
+    while not latest.exists() and time.time() < deadline:
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)  # the runner and its workers, as a job is killed
+    proc.wait()
+    assert not (out / "done.json").exists(), "the run finished before it could be killed"
+    run_training(out, TrainSpec(), resume=True)
+    for seed in (0, 1, 2):
+        for a, b in zip(actor_weights(tmp_path / "split" / f"seed_{seed}" / "final.pt"),
+                        actor_weights(out / f"seed_{seed}" / "final.pt"), strict=True):  # fmt: skip
+            assert (a == b).all()
+        ours = (out / f"seed_{seed}" / "progress.csv").read_text()
+        assert ours == (tmp_path / "split" / f"seed_{seed}" / "progress.csv").read_text()

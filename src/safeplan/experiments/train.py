@@ -10,6 +10,7 @@ Layout of ``OUT``::
     seed_K/progress.csv      one row per training episode
     seed_K/tb/               TensorBoard scalars (SB3's names + safety/*)
     seed_K/final.pt          the seed's learner when its episode budget was reached
+    parts/part_J/            with --workers N: share J's own train.json, checkpoints/, done.json
 
 A checkpoint folder is written under a temporary name and renamed when complete, and
 ``LATEST`` is replaced atomically after it, so a run killed at any moment resumes from
@@ -125,6 +126,7 @@ class TrainSpec:
     checkpoint_every: int = CHECKPOINT_EVERY  # episodes of the slowest seed between checkpoints
     fields: dict[str, Any] = field(default_factory=dict)  # scenario fields
     ddpg: dict[str, Any] = field(default_factory=dict)  # overrides of the preset
+    workers: int = 1  # processes the seeds are split over (run_split); absent in older files
 
     def ddpg_config(self):
         return preset(self.preset, td3=self.td3, **self.ddpg)
@@ -133,6 +135,7 @@ class TrainSpec:
         """Every check that can fail, before anything is written or trained."""
         check_group_counts(self)
         check_whole_option("--share-every", self.share_every_steps, 10**9)
+        check_whole_option("--workers", self.workers, len(self.seeds))
         if self.sharing not in SHARING_MODES:
             raise ConfigError(
                 f"--sharing: must be one of {', '.join(SHARING_MODES)}, got {self.sharing!r}"
@@ -178,7 +181,8 @@ def run_training(
     out: Path, spec: TrainSpec, progress: bool = False, resume: bool = False
 ) -> list[Path]:
     """Train (or, with ``resume``, continue) the run group ``spec`` into ``out``;
-    returns the seed folders."""
+    returns the seed folders. With ``spec.workers > 1`` the seeds are split over that
+    many processes (:func:`run_split`)."""
     out = Path(out)
     if resume:
         spec = load_spec(out)
@@ -186,6 +190,18 @@ def run_training(
             return seed_folders(out, spec)
     elif (out / "train.json").exists():
         raise ConfigError(f"--out {out}: already holds a run; resume it with --resume {out}")
+    if spec.workers > 1:
+        return run_split(out, spec, progress)
+    return train_group(out, spec, progress, resume)
+
+
+def train_group(
+    out: Path, spec: TrainSpec, progress: bool, resume: bool, runs: Path | None = None,
+    bar_position: int = 0,
+) -> list[Path]:  # fmt: skip
+    """One seed-batched group, in this process: ``train.json``, ``checkpoints/`` and
+    ``done.json`` in ``out``, the seed folders in ``runs`` (default ``out``)."""
+    runs = out if runs is None else runs
     env_config = spec.env_config()  # a bad scenario field fails before anything is written
     config = spec.ddpg_config()
     trainer = Trainer(
@@ -197,10 +213,10 @@ def run_training(
     wall_before = 0.0
     if resume and (checkpoint := latest_checkpoint(out)) is not None:
         wall_before = load_checkpoint(trainer, checkpoint)
-    folders = seed_folders(out, spec)
+    folders = seed_folders(runs, spec)
     for folder, seed in zip(folders, spec.seeds, strict=True):
         write_config(folder, spec, seed, env_config, config, wall_s=None)
-    logger = RunLogger(folders, spec, trainer, progress)
+    logger = RunLogger(folders, spec, trainer, progress, bar_position)
     started = time.perf_counter()
     next_checkpoint = next_checkpoint_at(min(map(len, trainer.records)), spec.checkpoint_every)
 
@@ -219,11 +235,64 @@ def run_training(
     wall = wall_before + time.perf_counter() - started
     for folder, seed in zip(folders, spec.seeds, strict=True):
         write_config(folder, spec, seed, env_config, config, wall_s=wall)
-    (out / "done.json").write_text(
-        json.dumps({"wall_s": wall, "env_steps": trainer.step_count}) + "\n"
-    )
+    write_done(out, wall, trainer.step_count)
     shutil.rmtree(out / "checkpoints", ignore_errors=True)  # the finals are what remains
     return folders
+
+
+def write_done(out: Path, wall_s: float, env_steps: int) -> None:
+    (out / "done.json").write_text(json.dumps({"wall_s": wall_s, "env_steps": env_steps}) + "\n")
+
+
+# -- several processes -----------------------------------------------------------
+def split_seeds(seeds: tuple[int, ...], parts: int) -> list[tuple[int, ...]]:
+    """``seeds`` in ``parts`` contiguous shares whose sizes differ by at most one."""
+    return [tuple(int(s) for s in share) for share in np.array_split(seeds, parts)]
+
+
+def part_folder(out: Path, k: int) -> Path:
+    return Path(out) / "parts" / f"part_{k}"
+
+
+def run_split(out: Path, spec: TrainSpec, progress: bool) -> list[Path]:
+    """The seeds split over ``spec.workers`` processes, each training its share as one
+    seed-batched group on one thread, as ``reproduce``'s pool uses the cores. A share
+    lasts as long as its seeds' episodes, which differ by seed, so the run is as fast
+    as its slowest share (benchmarks/train_workers.py). ``done.json``'s wall time is
+    the slowest share's.
+
+    Layout: ``OUT/train.json`` (the whole spec), ``OUT/seed_K/`` as for one group, and
+    per process ``OUT/parts/part_J/`` (its own ``train.json``, checkpoints and
+    ``done.json``). A rerun with ``--resume`` resumes each part (a finished one is
+    skipped). A seed's numbers depend on the seeds it shares a group with only by
+    batched-matmul rounding, so a split run equals one group to float rounding, and
+    the same split gives the same bits."""
+    from safeplan.experiments.pool import process_pool
+
+    spec.env_config()  # a bad scenario field fails before anything is written
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "train.json").write_text(json.dumps(spec.to_json(), indent=2) + "\n")
+    parts = split_seeds(spec.seeds, spec.workers)
+    with process_pool(len(parts)) as pool:
+        shares = [dataclasses.replace(spec, seeds=seeds, workers=1) for seeds in parts]
+        jobs = [pool.submit(train_part, out, k, share, progress) for k, share in enumerate(shares)]
+        for job in jobs:
+            job.result()  # a part's error (e.g. a damaged checkpoint) is raised here
+    done = [json.loads((part_folder(out, k) / "done.json").read_text()) for k in range(len(parts))]
+    write_done(out, max(d["wall_s"] for d in done), sum(d["env_steps"] for d in done))
+    return seed_folders(out, spec)
+
+
+def train_part(out: Path, k: int, spec: TrainSpec, progress: bool) -> None:
+    """Part ``k`` of a split run, in a worker process: trained, resumed or (finished)
+    left as it is."""
+    folder = part_folder(out, k)
+    if (folder / "done.json").is_file():
+        return
+    resume = (folder / "train.json").is_file()
+    if resume and load_spec(folder) != spec:
+        raise ConfigError(f"--resume {out}: {folder}/train.json is not this run's part {k}")
+    train_group(folder, spec, progress, resume, runs=out, bar_position=k)
 
 
 def next_checkpoint_at(slowest_episodes: int, every: int) -> int:
@@ -367,7 +436,10 @@ def read_checkpoint_meta(folder: Path, kind: CheckpointFormat) -> dict[str, Any]
 class RunLogger:
     """progress.csv rows, TensorBoard scalars and the progress bar, per finished episode."""
 
-    def __init__(self, folders: list[Path], spec: TrainSpec, trainer: Trainer, progress: bool):
+    def __init__(
+        self, folders: list[Path], spec: TrainSpec, trainer: Trainer, progress: bool,
+        bar_position: int = 0,
+    ):  # fmt: skip
         from torch.utils.tensorboard import SummaryWriter
         from tqdm import tqdm
 
@@ -388,7 +460,8 @@ class RunLogger:
         total = spec.episodes * len(folders)
         initial = sum(min(len(r), spec.episodes) for r in trainer.records)
         self.bar = tqdm(total=total, initial=initial, unit="ep", disable=not progress,
-                        desc=f"train {spec.mode} {spec.n_avs} AV", dynamic_ncols=True)  # fmt: skip
+                        desc=f"train {spec.mode} {spec.n_avs} AV", dynamic_ncols=True,
+                        position=bar_position)  # fmt: skip
         self.window = deque(maxlen=50)  # recent episodes of every seed, for the bar
 
     def _csv_row(self, slot: int, row: dict) -> None:

@@ -258,8 +258,7 @@ def run_split(out: Path, spec: TrainSpec, progress: bool) -> list[Path]:
     """The seeds split over ``spec.workers`` processes, each training its share as one
     seed-batched group on one thread, as ``reproduce``'s pool uses the cores. A share
     lasts as long as its seeds' episodes, which differ by seed, so the run is as fast
-    as its slowest share (benchmarks/train_workers.py). ``done.json``'s wall time is
-    the slowest share's.
+    as its slowest share (benchmarks/train_workers.py).
 
     Layout: ``OUT/train.json`` (the whole spec), ``OUT/seed_K/`` as for one group, and
     per process ``OUT/parts/part_J/`` (its own ``train.json``, checkpoints and
@@ -279,7 +278,8 @@ def run_split(out: Path, spec: TrainSpec, progress: bool) -> list[Path]:
         for job in jobs:
             job.result()  # a part's error (e.g. a damaged checkpoint) is raised here
     done = [json.loads((part_folder(out, k) / "done.json").read_text()) for k in range(len(parts))]
-    write_done(out, max(d["wall_s"] for d in done), sum(d["env_steps"] for d in done))
+    # as one group's: the wall time and batched env steps of the share that ran longest
+    write_done(out, max(d["wall_s"] for d in done), max(d["env_steps"] for d in done))
     return seed_folders(out, spec)
 
 

@@ -1,10 +1,10 @@
 """``safeplan train --seeds 0-9`` as one process against ``--workers 2`` (the seeds
-split over two processes), side by side in one run: wall time and env steps/s.
+split over two processes), side by side in one run: wall time.
 
 One process trains its seeds seed-batched on one torch thread, so on a 2-core machine
 it leaves a core idle; ``--workers 2`` gives each core a share of the seeds. Both
-train the same runs (each seed equal to float rounding), so the wall times compare
-the same work. The two are timed in turns (``--repeats`` pairs), on the mixed
+train the same runs (a seed's differ only by batched-matmul rounding), so the wall
+times compare the same work. The two are timed in turns (``--repeats`` pairs), on the mixed
 scenario with 2 AVs and 2 CVs as in ``reproduce``, for ``--episodes`` episodes per seed.
 Each split run also reports its processes' own training times: a share lasts as long
 as its seeds' episodes, which differ by seed, so the split is only as fast as its

@@ -209,7 +209,7 @@ def train_group(
         spec.share_every_steps, episodes=spec.episodes,
     )  # fmt: skip
     out.mkdir(parents=True, exist_ok=True)
-    (out / "train.json").write_text(json.dumps(spec.to_json(), indent=2) + "\n")
+    write_train_json(out, spec)
     wall_before = 0.0
     if resume and (checkpoint := latest_checkpoint(out)) is not None:
         wall_before = load_checkpoint(trainer, checkpoint)
@@ -270,7 +270,7 @@ def run_split(out: Path, spec: TrainSpec, progress: bool) -> list[Path]:
 
     spec.env_config()  # a bad scenario field fails before anything is written
     out.mkdir(parents=True, exist_ok=True)
-    (out / "train.json").write_text(json.dumps(spec.to_json(), indent=2) + "\n")
+    write_train_json(out, spec)
     parts = split_seeds(spec.seeds, spec.workers)
     with process_pool(len(parts)) as pool:
         shares = [dataclasses.replace(spec, seeds=seeds, workers=1) for seeds in parts]
@@ -306,6 +306,11 @@ def seed_folders(out: Path, spec: TrainSpec) -> list[Path]:
     for folder in folders:
         folder.mkdir(parents=True, exist_ok=True)
     return folders
+
+
+def write_train_json(out: Path, spec) -> None:
+    """``OUT/train.json``: what a group (``TrainSpec``, ``PPOTrainSpec``) is made from."""
+    (Path(out) / "train.json").write_text(json.dumps(spec.to_json(), indent=2) + "\n")
 
 
 def read_train_json(out: Path) -> dict[str, Any]:

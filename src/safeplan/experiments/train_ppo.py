@@ -50,6 +50,7 @@ from safeplan.experiments.train import (
     read_checkpoint_meta,
     save_checkpoint,
     spec_from_json,
+    write_train_json,
 )
 
 PPO_CHECKPOINT = CheckpointFormat("safeplan-ppo-group", 1, (1,), "safeplan PPO group")
@@ -117,7 +118,7 @@ def run_ppo_training(
         raise ConfigError(f"--out {out}: holds finished runs; use another --out")
     else:
         out.mkdir(parents=True, exist_ok=True)
-        (out / "train.json").write_text(json.dumps(spec.to_json(), indent=2) + "\n")
+        write_train_json(out, spec)
     return run_long2018_training(
         out, spec.scenario, spec.mode, spec.n_avs, spec.episodes, list(spec.seeds),
         spec.envs_per_seed, ppo_config=spec.ppo_config(),

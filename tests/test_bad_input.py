@@ -50,6 +50,8 @@ def test_whole_floats_are_taken_as_ints():
         ({"envs_per_seed": 1000}, "--envs-per-seed: must be a whole number in"),
         ({"ddpg": {"batch_size": 2.5}}, "ddpg.batch_size"),
         ({"seeds": (0, 1), "workers": 3}, r"--workers: must be a whole number in \[1, 2\]"),
+        ({"threads": 0}, r"--threads: must be a whole number in \[1, 256\]"),
+        ({"threads": 1.5}, r"--threads: must be a whole number"),
     ],
 )
 def test_bad_training_specs_are_refused(spec, message):
@@ -66,6 +68,8 @@ def test_bad_training_specs_are_refused(spec, message):
         ["train", "--algo", "long2018-ppo", "--share-every", "5"],  # DDPG only
         ["train", "--algo", "long2018-ppo", "--seeds", "0-1", "--workers", "2"],  # DDPG only
         ["train", "--seeds", "0-1", "--workers", "3"],  # more processes than seeds
+        ["train", "--algo", "long2018-ppo", "--threads", "2"],  # DDPG only
+        ["train", "--threads", "0"],
         ["train", "--algo", "long2018-ppo", "--resume", "RUN"],  # train.json says the algo
         ["train", "--algo", "long2018-ppo", "--seed", "100"],  # would train on held-out seeds
         ["train", "--algo", "long2018-ppo", "--set", "n_avs=2"],  # shadows --n-avs

@@ -90,9 +90,9 @@ TRAIN_DEFAULTS = {
     "algo": "ddpg", "scenario": "sudden-slowdown", "mode": "cooperative", "n_avs": 1,
     "episodes": 500, "seed": 0, "seeds": None, "preset": "default", "envs_per_seed": 4,
     "sharing": "shared", "share_every": 10, "out": "runs/ddpg", "checkpoint_every": 50,
-    "workers": 1,
+    "workers": 1, "threads": 1,
 }  # fmt: skip
-DDPG_ONLY = ("td3", "ddpg", "sharing", "preset", "share_every", "progress", "workers")
+DDPG_ONLY = ("td3", "ddpg", "sharing", "preset", "share_every", "progress", "workers", "threads")
 
 
 def _option(name: str) -> str:
@@ -151,7 +151,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         preset=opts.preset, td3=opts.td3, envs_per_seed=opts.envs_per_seed,
         sharing=opts.sharing, share_every_steps=opts.share_every,
         checkpoint_every=opts.checkpoint_every, fields=parse_fields(opts.set),
-        ddpg=parse_fields(opts.ddpg, "--ddpg"), workers=opts.workers,
+        ddpg=parse_fields(opts.ddpg, "--ddpg"), workers=opts.workers, threads=opts.threads,
     )  # fmt: skip
     folders = run_training(Path(opts.out), spec, progress=progress)
     for folder in folders:
@@ -342,8 +342,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     tr.add_argument(
         "--workers", type=int,
-        help="processes to split --seeds over, each training its share seed-batched on one "
-        "thread (default: 1); the run takes as long as its slowest share",
+        help="processes to split --seeds over, each training its share seed-batched "
+        "(default: 1); the run takes as long as its slowest share",
+    )  # fmt: skip
+    tr.add_argument(
+        "--threads", type=int,
+        help="torch threads of each training process (default: 1); on an idle machine, "
+        "up to its cores divided by --workers train faster",
     )  # fmt: skip
     tr.add_argument("--out", help="output folder (default: runs/ddpg)")
     tr.add_argument(

@@ -223,3 +223,25 @@ def test_seeds_split_over_processes_train_as_one_group_and_resume_when_killed(tm
             assert (a == b).all()
         ours = (out / f"seed_{seed}" / "progress.csv").read_text()
         assert ours == (tmp_path / "split" / f"seed_{seed}" / "progress.csv").read_text()
+
+
+def test_two_threads_train_the_same_weights_twice_and_train_json_keeps_the_count(tmp_path):
+    import torch
+
+    from safeplan.experiments.train import TrainSpec, load_spec, run_training
+
+    # 20 and 31 env steps, updates from step 5 on: the threaded matmuls are exercised
+    spec = TrainSpec(episodes=2, seeds=(0, 1), envs_per_seed=1, threads=2,
+                     ddpg={"batch_size": 16, "warmup_steps": 5})  # fmt: skip
+    before = torch.get_num_threads()
+    try:
+        for name in ("a", "b"):
+            run_training(tmp_path / name, spec)
+            assert torch.get_num_threads() == 2  # the trainer set it
+    finally:
+        torch.set_num_threads(before)
+    assert load_spec(tmp_path / "a").threads == 2  # what --resume goes on with
+    for seed in (0, 1):
+        for a, b in zip(actor_weights(tmp_path / "a" / f"seed_{seed}" / "final.pt"),
+                        actor_weights(tmp_path / "b" / f"seed_{seed}" / "final.pt"), strict=True):  # fmt: skip
+            assert torch.equal(a, b)

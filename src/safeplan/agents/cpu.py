@@ -15,11 +15,17 @@ MMAP_THRESHOLD_BYTES = 32 * 2**20  # glibc's largest; blocks below it come from 
 KEPT_FREE_BYTES = 256 * 2**20  # freed heap kept for reuse before it goes back to the OS
 
 
-def configure_cpu() -> None:
-    """One torch thread: the batched matmuls of these small networks do not split
-    well, and on 2 cores a second thread only contends (benchmarks/update_step.py).
-    And freed memory kept for reuse (:func:`keep_freed_memory`)."""
-    torch.set_num_threads(1)
+MAX_THREADS = 256
+
+
+def configure_cpu(threads: int = 1) -> None:
+    """``threads`` torch threads (default one) and freed memory kept for reuse
+    (:func:`keep_freed_memory`).
+
+    Why one by default: ``reproduce`` runs one task per core, and there a second
+    thread per task only contends. A process alone on an idle machine can use more:
+    ``safeplan train --threads 2`` (benchmarks/train_workers.py)."""
+    torch.set_num_threads(threads)
     keep_freed_memory()
 
 

@@ -47,14 +47,14 @@ from typing import Any
 import numpy as np
 import torch
 
-from safeplan.agents.cpu import configure_cpu
+from safeplan.agents.cpu import MAX_THREADS, configure_cpu
 from safeplan.agents.ddpg import DDPGConfig, SeedBatchedDDPG
 from safeplan.agents.networks import Actor
 from safeplan.agents.noise import GaussianNoise, OUNoise
 from safeplan.agents.replay import SeedReplay
 from safeplan.envs import BatchedEmergencyEnv, EnvConfig
 from safeplan.errors import ConfigError
-from safeplan.sim.params import check_range
+from safeplan.sim.params import check_range, whole
 
 ENV_SEED_STRIDE = 1000  # env copy k of seed s is seeded 1000 * s + k
 AGENT_SEED_STRIDE = 1000  # independent learner of AV a of seed s is seeded 1000 * s + a
@@ -212,6 +212,7 @@ class Trainer:
         share_every_steps: int = 10,
         episodes: int | None = None,
         env_steps: int | None = None,
+        threads: int = 1,
     ):
         if sharing not in SHARING_MODES:
             raise ConfigError(
@@ -221,7 +222,9 @@ class Trainer:
         check_range("train", "envs_per_seed", envs_per_seed, 1, ENV_SEED_STRIDE - 1)
         if (episodes is None) == (env_steps is None):
             raise ConfigError("train: give exactly one budget, episodes or env_steps")
-        configure_cpu()
+        threads = whole("train", "threads", threads)
+        check_range("train", "threads", threads, 1, MAX_THREADS)
+        configure_cpu(threads)
         self.config, self.seeds, self.episodes, self.env_steps = (
             config,
             list(seeds),

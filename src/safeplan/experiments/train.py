@@ -34,6 +34,7 @@ import numpy as np
 import torch
 
 from safeplan.agents.checkpoint import CheckpointError, save_learner
+from safeplan.agents.cpu import MAX_THREADS
 from safeplan.agents.ddpg import preset
 from safeplan.agents.trainer import ENV_SEED_STRIDE, SHARING_MODES, Trainer
 from safeplan.envs import EnvConfig
@@ -127,6 +128,7 @@ class TrainSpec:
     fields: dict[str, Any] = field(default_factory=dict)  # scenario fields
     ddpg: dict[str, Any] = field(default_factory=dict)  # overrides of the preset
     workers: int = 1  # processes the seeds are split over (run_split); absent in older files
+    threads: int = 1  # torch threads of each training process; absent in older files
 
     def ddpg_config(self):
         return preset(self.preset, td3=self.td3, **self.ddpg)
@@ -136,6 +138,7 @@ class TrainSpec:
         check_group_counts(self)
         check_whole_option("--share-every", self.share_every_steps, 10**9)
         check_whole_option("--workers", self.workers, len(self.seeds))
+        check_whole_option("--threads", self.threads, MAX_THREADS)
         if self.sharing not in SHARING_MODES:
             raise ConfigError(
                 f"--sharing: must be one of {', '.join(SHARING_MODES)}, got {self.sharing!r}"
@@ -206,7 +209,7 @@ def train_group(
     config = spec.ddpg_config()
     trainer = Trainer(
         env_config, list(spec.seeds), config, spec.envs_per_seed, spec.sharing,
-        spec.share_every_steps, episodes=spec.episodes,
+        spec.share_every_steps, episodes=spec.episodes, threads=spec.threads,
     )  # fmt: skip
     out.mkdir(parents=True, exist_ok=True)
     write_train_json(out, spec)
@@ -256,9 +259,9 @@ def part_folder(out: Path, k: int) -> Path:
 
 def run_split(out: Path, spec: TrainSpec, progress: bool) -> list[Path]:
     """The seeds split over ``spec.workers`` processes, each training its share as one
-    seed-batched group on one thread, as ``reproduce``'s pool uses the cores. A share
-    lasts as long as its seeds' episodes, which differ by seed, so the run is as fast
-    as its slowest share (benchmarks/train_workers.py).
+    seed-batched group on ``spec.threads`` threads (by default one, as ``reproduce``'s
+    pool uses the cores). A share lasts as long as its seeds' episodes, which differ by
+    seed, so the run is as fast as its slowest share (benchmarks/train_workers.py).
 
     Layout: ``OUT/train.json`` (the whole spec), ``OUT/seed_K/`` as for one group, and
     per process ``OUT/parts/part_J/`` (its own ``train.json``, checkpoints and

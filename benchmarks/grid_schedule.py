@@ -16,10 +16,13 @@ for a machine as fast as the one that recorded them.
 
     python benchmarks/grid_schedule.py --out results/paper [--out OTHER_RUN ...]
 
-The committed figures: session 11's run (results/paper), session 9's (results/paper
-at b38e6cf, its timings and report extracted with git show) and session 12's, the
-first with the new order (results/paper_v5, not committed: the same outputs byte for
-byte as results/paper, on a machine 1.11x slower by task time).
+The committed figures, one row per run:
+- session 11's (results/paper);
+- session 9's (results/paper at b38e6cf, its timings and report extracted with git show);
+- session 12's, the first with the new order (results/paper_v5, not committed: the same
+  outputs byte for byte as results/paper, on a machine 1.11x slower by task time);
+- session 13's (results/paper_v6, not committed either: the same outputs again, 1.08x
+  slower).
 """
 
 from __future__ import annotations

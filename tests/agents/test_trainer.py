@@ -173,7 +173,12 @@ def test_a_version_1_checkpoint_retires_its_finished_seeds_on_resume(tmp_path, m
     load_checkpoint(resumed, folder)
     assert resumed.learner.num_seeds == 1
     resumed.run()
-    assert resumed.records == whole.records
+    # the step that finished a seed updated the other on a group of 2 here, of 1 in the
+    # whole run: batched-matmul rounding (MKL takes another path for one seed on AVX2)
+    for ours, theirs in zip(resumed.records, whole.records, strict=True):
+        assert len(ours) == len(theirs)
+        for a, b in zip(ours, theirs, strict=True):
+            assert a == pytest.approx(b, rel=1e-6)
     for a, b in zip(weights(whole), weights(resumed), strict=True):
         assert torch.allclose(a, b, atol=1e-5, rtol=1e-4)
 

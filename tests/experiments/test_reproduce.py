@@ -70,6 +70,12 @@ def test_every_output_is_written(micro_run):
                  "evaluation, 1 AV: ", "the modes coincide"):  # fmt: skip
         assert line in report
     assert "not recorded" not in report
+    import torch
+
+    from safeplan.agents.cpu import cpu_model
+
+    # the machine line names what decides the rounding: the CPU and torch's kernels
+    assert f"{cpu_model()} (torch kernels: {torch.backends.cpu.get_cpu_capability()})" in report
 
 
 def test_rerun_skips_finished_work_and_other_workers_give_the_same_numbers(

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import ctypes
+import os
+import platform
 import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
+from pathlib import Path
 
 import torch
 
@@ -78,3 +81,26 @@ def flushed_denormals() -> Iterator[None]:
         yield
     finally:
         torch.set_flush_denormal(before)
+
+
+def machine_description() -> str:
+    """The OS, the CPU model, the vector instructions torch's kernels use and the core
+    count: what decides a run's float rounding. Another CPU can round the batched
+    matmuls otherwise (MKL picks its kernels by CPU), and a training run, chaotic over
+    500 episodes, then diverges into other episodes (docs/decisions.md)."""
+    capability = torch.backends.cpu.get_cpu_capability()
+    return (
+        f"{platform.platform()}, {cpu_model()} (torch kernels: {capability}), "
+        f"{os.cpu_count()} CPU cores"
+    )
+
+
+def cpu_model() -> str:
+    """The CPU's model name as the OS reports it (Linux: /proc/cpuinfo)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"

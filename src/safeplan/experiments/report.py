@@ -22,7 +22,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
 import platform
 from pathlib import Path
 from typing import Any
@@ -410,6 +409,8 @@ def task_times(out: Path, protocol, train_tasks) -> tuple[list[str], float]:
 def _report_text(out, protocol, train_tasks, claims, wall_s, gif_paths) -> str:
     import torch
 
+    from safeplan.agents.cpu import machine_description
+
     task_lines, total_s = task_times(out, protocol, train_tasks)
     held = sum(c["holds"] for c in claims)
     gif_lines = [f"- `{p.name}`: one held-out episode, seed 0's policy" for p in gif_paths]
@@ -453,8 +454,10 @@ def _report_text(out, protocol, train_tasks, claims, wall_s, gif_paths) -> str:
             f"- time spent on each task, summed over the invocations that ran it (tasks run "
             f"side by side, so they add up to more than the wall time): {total_s:.0f} s in all",
             *task_lines,
-            f"- machine: {platform.platform()}, {os.cpu_count()} CPU cores, Python {platform.python_version()}, "
-            f"torch {torch.__version__}",
+            f"- machine: {machine_description()}, Python {platform.python_version()}, "
+            f"torch {torch.__version__}. The numbers are the same bit for bit on a machine "
+            "with the same CPU kernels; another CPU rounds some matmuls otherwise, and its "
+            "runs diverge into other episodes (the same protocol, other samples of it).",
             "",
         ]
     )

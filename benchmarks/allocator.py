@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import resource
 import subprocess
 import sys
@@ -81,8 +80,10 @@ def main() -> None:
     ratios = [
         d["ms_per_step"] / k["ms_per_step"] for d, k in zip(by["default"], by["kept"], strict=True)
     ]
+    from safeplan.agents.cpu import machine_description  # torch only after the children ran
+
     summary = {
-        "machine": platform.platform(),
+        "machine": machine_description(),
         "case": f"Pendulum-v1, {SEEDS} seeds at once, batch {BATCH}, 1 thread, CPU time",
         "speedup_kept_vs_default_per_pair": ratios,
         "speedup_median": float(np.median(ratios)),

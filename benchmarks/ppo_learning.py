@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing
-import platform
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -29,6 +28,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from safeplan.agents.cpu import machine_description
 from safeplan.agents.long2018 import Long2018Policy, train_long2018
 from safeplan.agents.long2018_seeds import train_long2018_seeds
 from safeplan.envs import EnvConfig
@@ -130,7 +130,7 @@ def main() -> None:
     rng = np.random.default_rng(STATS_SEED)
     batched_m, sb3_m = metrics(batched), metrics(sb3)
     result = {
-        "machine": platform.platform(), "torch": torch.__version__, "n_avs": args.n_avs,
+        "machine": machine_description(), "torch": torch.__version__, "n_avs": args.n_avs,
         "episodes_per_seed": args.episodes, "seeds": seeds, "envs_per_seed": ENVS_PER_SEED,
         "eval_episodes": args.eval_episodes, "wall_s": time.perf_counter() - start,
         "comparison": {name: compare(batched_m[name], sb3_m[name], rng) for name in batched_m},

@@ -23,7 +23,6 @@ import argparse
 import dataclasses
 import json
 import os
-import platform
 import tempfile
 import time
 from pathlib import Path
@@ -31,6 +30,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from safeplan.agents.cpu import machine_description
 from safeplan.experiments.train import TrainSpec, run_training
 
 RESULTS = Path(__file__).parent / "results" / "train_workers.json"
@@ -82,7 +82,7 @@ def main() -> None:
     wall = {name: float(np.median([r["wall_s"] for r in rows])) for name, rows in runs.items()}
     speedup = {name: wall["one process"] / wall[name] for name in SETUPS}
     result = {
-        "machine": platform.platform(), "cpus": os.cpu_count(), "episodes": args.episodes,
+        "machine": machine_description(), "cpus": os.cpu_count(), "episodes": args.episodes,
         "seeds": 10, "scenario": "mixed, 2 AVs, 2 CVs", "runs": runs,
         "median_wall_s": wall, "speedup_over_one_process": speedup,
         "threads_2_same_actors_as_1_thread": same_bits(weights["one process"],

@@ -210,6 +210,20 @@ def test_ray_backend_gives_the_same_weights_and_progress(micro_run, tmp_path):
         assert (tmp_path / csv_path).read_text() == (micro_run / csv_path).read_text()
 
 
+def live_processes_in_group(pgid: int) -> list[int]:
+    """Pids of the running (not zombie) processes of process group ``pgid`` (Linux)."""
+    pids = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()  # state, ppid, pgrp, ...
+        except OSError:
+            continue
+        if fields[0] != "Z" and int(fields[2]) == pgid:
+            pids.append(int(stat.parent.name))
+    return pids
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="workers die with it on Linux")
 def test_killing_the_runner_mid_grid_loses_and_recomputes_nothing_finished(tmp_path):
     import os
     import signal
@@ -220,12 +234,21 @@ def test_killing_the_runner_mid_grid_loses_and_recomputes_nothing_finished(tmp_p
             "--seeds", "2", "--episodes", "4", "--eval-episodes", "4", "--envs-per-seed", "1",
             "--workers", "1", "--ddpg", "hidden=32,32", "--ddpg", "warmup_steps=50",
             "--ddpg", "batch_size=16", "--out", str(out)]  # fmt: skip
-    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+    )  # its own group: the runner and its worker
     deadline = time.time() + 240
     while not list(out.glob("runs/*/done.json")) and time.time() < deadline:
         time.sleep(0.05)
-    os.kill(proc.pid, signal.SIGKILL)
+    os.kill(proc.pid, signal.SIGKILL)  # the runner alone
     proc.wait()
+    # its pool worker dies with it a moment later (pool.py), and until then it can still
+    # finish a run: look at the folder only once the worker is gone (the test failed once
+    # on a loaded machine, and this race is the one we found)
+    deadline = time.time() + 30
+    while live_processes_in_group(proc.pid) and time.time() < deadline:
+        time.sleep(0.05)
+    assert not live_processes_in_group(proc.pid), "the pool worker outlived its runner"
     finished = {p: p.stat().st_mtime_ns for p in out.glob("runs/*/**/final.pt")}
     finished_runs = [p.parent for p in out.glob("runs/*/done.json")]
     assert finished_runs and not (out / "claims.json").exists()

@@ -20,7 +20,8 @@ demo: setup ## the main job on its embedded default: the paper's experiments, re
 test: setup ## lint, then the default test suite (slow tests excluded)
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/ruff format --check src tests benchmarks
-	$(BIN)/python -m pytest
+	# two processes, one per core; a file's tests stay together (module fixtures once)
+	$(BIN)/python -m pytest -n 2 --dist loadfile
 
 bench: setup ## speed benchmarks; results go to benchmarks/results/
 	$(BIN)/pip install --quiet -e ".[bench]"

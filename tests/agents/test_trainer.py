@@ -174,7 +174,8 @@ def test_a_version_1_checkpoint_retires_its_finished_seeds_on_resume(tmp_path, m
     assert resumed.learner.num_seeds == 1
     resumed.run()
     # the step that finished a seed updated the other on a group of 2 here, of 1 in the
-    # whole run: batched-matmul rounding (MKL takes another path for one seed on AVX2)
+    # whole run: batched-matmul rounding (on an AVX2 machine MKL rounds a one-seed
+    # group's one-wide output otherwise)
     for ours, theirs in zip(resumed.records, whole.records, strict=True):
         assert len(ours) == len(theirs)
         for a, b in zip(ours, theirs, strict=True):

@@ -5,9 +5,10 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
+
+from tests.experiments.processes import is_alive
 
 RUNNER = """
 import os, sys, time
@@ -23,15 +24,6 @@ if __name__ == "__main__":
     with process_pool(1) as pool:
         pool.submit(work, sys.argv[1]).result()
 """
-
-
-def is_alive(pid: int) -> bool:
-    """Running, not gone and not a zombie (a reparented zombie may never be reaped here)."""
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except OSError:
-        return False
-    return state != "Z"
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="prctl is Linux's")

@@ -210,24 +210,13 @@ def test_ray_backend_gives_the_same_weights_and_progress(micro_run, tmp_path):
         assert (tmp_path / csv_path).read_text() == (micro_run / csv_path).read_text()
 
 
-def live_processes_in_group(pgid: int) -> list[int]:
-    """Pids of the running (not zombie) processes of process group ``pgid`` (Linux)."""
-    pids = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()  # state, ppid, pgrp, ...
-        except OSError:
-            continue
-        if fields[0] != "Z" and int(fields[2]) == pgid:
-            pids.append(int(stat.parent.name))
-    return pids
-
-
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="workers die with it on Linux")
 def test_killing_the_runner_mid_grid_loses_and_recomputes_nothing_finished(tmp_path):
     import os
     import signal
     import time
+
+    from tests.experiments.processes import live_processes_in_group
 
     out = tmp_path / "grid"
     args = [sys.executable, "-m", "safeplan.cli", "reproduce", "--quick", "--no-ppo", "--no-gifs",

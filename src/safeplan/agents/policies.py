@@ -5,13 +5,22 @@ brake].
 
 - ``no-op``: no throttle, no brake, wheel straight (the car coasts: there is no drag).
 - ``constant``: holds the speed it had at reset and the centre of its lane.
+- ``full-stop``: brakes fully from the start and keeps its lane (a parked car).
 - ``staged-braking``, ``staged-braking-ttc``, ``idm-mobil``: see
   :mod:`safeplan.agents.rule_based`.
 - ``rss-shield`` (over ``constant``) or ``rss-shield:NAME``: the RSS shield over any
   named policy.
+- ``rss-idm-mobil-120``: the strong rule reference, RSS-shielded IDM + MOBIL with a
+  desired speed of 120 km/h (``rss-shield:idm-mobil@desired_speed_kmh=120``).
+
+A rule's parameters are set in its name: ``NAME@FIELD=VALUE,FIELD=VALUE``, e.g.
+``idm-mobil@desired_speed_kmh=110,politeness=0.5`` (``RULE_PARAMETERS`` lists the
+fields and their bounds).
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -89,6 +98,25 @@ class ConstantPolicy(Policy):
         return action
 
 
+class FullStopPolicy(Policy):
+    """Brake fully from the first step and keep the lane: the parked car that a
+    safety table must not mistake for safe driving."""
+
+    name = "full-stop"
+
+    def __init__(self, vehicle: VehicleParams | None = None, lane_width_m: float = 3.75):
+        self.vehicle = vehicle or VehicleParams()
+        self.lane_half_m = 0.5 * lane_width_m
+
+    def act(self, obs: np.ndarray, view=None) -> np.ndarray:
+        action = np.zeros((*obs.shape[:-1], 3))
+        action[..., 2] = 1.0
+        offset_m = obs[..., _EGO["lat_offset"]] * self.lane_half_m
+        heading_rad = obs[..., _EGO["heading"]] * np.pi
+        action[..., 0] = lane_keeping_steer(offset_m, heading_rad, self.vehicle)
+        return action
+
+
 class LearnedPolicy(Policy):
     """A trained actor acting deterministically: one seed's actor from a
     :class:`~safeplan.agents.ddpg.SeedBatchedDDPG` for every AV (``layout="shared"``),
@@ -127,30 +155,91 @@ def _registry() -> dict:
     return {
         "no-op": NoOpPolicy,
         "constant": ConstantPolicy,
+        "full-stop": FullStopPolicy,
         "staged-braking": lambda: StagedBraking("stopping-time"),
         "staged-braking-ttc": lambda: StagedBraking("fixed-ttc"),
         "idm-mobil": IDMMobil,
     }
 
 
+STRONG_RULE = "rss-idm-mobil-120"  # the strong rule reference every learner is read against
+ALIASES = {STRONG_RULE: "rss-shield:idm-mobil@desired_speed_kmh=120"}
 POLICY_NAMES = (
     "no-op",
     "constant",
+    "full-stop",
     "staged-braking",
     "staged-braking-ttc",
     "idm-mobil",
     "rss-shield",
+    STRONG_RULE,
 )
+# the fields a rule takes in its name (NAME@FIELD=VALUE,...) and their bounds
+RULE_PARAMETERS = {
+    "idm-mobil": {
+        "desired_speed_kmh": (1.0, 250.0),
+        "politeness": (0.0, 1.0),
+        "b_safe_mps2": (0.1, 15.0),
+        "a_threshold_mps2": (0.0, 5.0),
+    },
+}
+MAX_NAME_CHARS = 1000  # a longer name is refused before it is parsed
+
+
+def parse_rule_parameters(name: str) -> tuple[str, dict[str, float]]:
+    """``NAME@F=V,...`` -> (NAME, {F: V}); a plain name has no parameters."""
+    base, sep, text = name.partition("@")
+    if not sep:
+        return name, {}
+    allowed = RULE_PARAMETERS.get(base)
+    if allowed is None:
+        takes = ", ".join(RULE_PARAMETERS)
+        raise ConfigError(f"policy {name!r}: {base!r} takes no parameters (only {takes} do)")
+    values: dict[str, float] = {}
+    for item in text.split(","):
+        field, eq, raw = item.partition("=")
+        if field not in allowed:
+            raise ConfigError(
+                f"policy {name!r}: {base} has no parameter {field!r}; valid: {', '.join(allowed)}"
+            )
+        low, high = allowed[field]
+        try:
+            value = float(raw) if eq else math.nan
+        except ValueError:
+            value = math.nan
+        if not (math.isfinite(value) and low <= value <= high):
+            raise ConfigError(
+                f"policy {name!r}: {field} must be a number in [{low}, {high}], got {raw!r}"
+            )
+        values[field] = value
+    return base, values
 
 
 def make_policy(name: str) -> Policy:
     """A policy by name; ``rss-shield`` or ``rss-shield:NAME`` wraps ``NAME`` (default
-    ``constant``) in the RSS safety shield; a run folder (``OUT/seed_K``) or a
-    checkpoint file loads a trained DDPG actor or long2018-ppo policy."""
+    ``constant``) in the RSS safety shield; ``NAME@F=V,...`` sets a rule's parameters;
+    a run folder (``OUT/seed_K``) or a checkpoint file loads a trained DDPG actor or
+    long2018-ppo policy."""
     from pathlib import Path
 
     from safeplan.agents.rule_based import RSSShield
 
+    if len(name) > MAX_NAME_CHARS:
+        raise ConfigError(f"policy name of {len(name)} characters: at most {MAX_NAME_CHARS}")
+    if name in ALIASES:
+        policy = make_policy(ALIASES[name])
+        policy.name = name
+        return policy
+    registry = _registry()
+    if name == "rss-shield" or name.startswith("rss-shield:"):
+        base = name.partition(":")[2] or "constant"
+        return RSSShield(make_policy(base))
+    base, parameters = parse_rule_parameters(name)
+    if base in registry:
+        policy = registry[base](**parameters)
+        if parameters:
+            policy.name = name
+        return policy
     path = Path(name)
     if path.is_dir() or path.suffix == ".pt":
         from safeplan.agents.checkpoint import load_learner_with_layout
@@ -161,12 +250,7 @@ def make_policy(name: str) -> Policy:
             return Long2018Policy.from_file(file)
         learner, layout = load_learner_with_layout(file)
         return LearnedPolicy(learner, 0, layout)
-    registry = _registry()
-    if name == "rss-shield" or name.startswith("rss-shield:"):
-        base = name.partition(":")[2] or "constant"
-        return RSSShield(make_policy(base))
-    if name not in registry:
-        raise ConfigError(
-            f"unknown policy {name!r}; valid: {', '.join(POLICY_NAMES)} (or rss-shield:NAME)"
-        )
-    return registry[name]()
+    raise ConfigError(
+        f"unknown policy {name!r}; valid: {', '.join(POLICY_NAMES)} (or rss-shield:NAME, "
+        "NAME@FIELD=VALUE, a run folder or a .pt checkpoint)"
+    )

@@ -120,11 +120,13 @@ class StagedBraking(Policy):
 
 
 class IDMMobil(Policy):
-    """A careful human driver: IDM speed control toward the speed it had at reset and
-    MOBIL lane changes (Kesting, Treiber and Helbing, TRR 1999, 2007): change when
+    """A careful human driver: IDM speed control toward a desired speed and MOBIL lane
+    changes (Kesting, Treiber and Helbing, TRR 1999, 2007): change when
     ``a~_c - a_c + p (a~_n - a_n + a~_o - a_o) > a_thr`` and the new follower need
     not brake harder than ``b_safe``. Politeness p = 0.2, b_safe 4 m/s^2, a_thr 0.2 m/s^2.
-    A lane change, once begun, is followed through to the new lane's centre."""
+    The desired speed is ``desired_speed_kmh``, or, when that is None, the speed the
+    AV had at reset. A lane change, once begun, is followed through to the new lane's
+    centre."""
 
     name = "idm-mobil"
     needs_view = True
@@ -134,12 +136,14 @@ class IDMMobil(Policy):
         politeness: float = 0.2,
         b_safe_mps2: float = 4.0,
         a_threshold_mps2: float = 0.2,
+        desired_speed_kmh: float | None = None,
         idm: IDMParams | None = None,
         vehicle: VehicleParams | None = None,
     ):
         self.politeness = politeness
         self.b_safe = b_safe_mps2
         self.a_threshold = a_threshold_mps2
+        self.desired_mps = None if desired_speed_kmh is None else desired_speed_kmh / 3.6
         self.idm = idm or IDMParams()
         self.vehicle = vehicle or VehicleParams()
         self.target_lane: np.ndarray | None = None
@@ -148,6 +152,8 @@ class IDMMobil(Policy):
     def reset(self, obs, env_mask=None, view: SensorView | None = None) -> None:
         speed = view.vx_mps if view is not None else np.full(obs.shape[:-1], 30.0)
         lane = view.lane if view is not None else np.zeros(obs.shape[:-1], dtype=np.int64)
+        if self.desired_mps is not None:
+            speed = np.full(np.shape(speed), self.desired_mps)
         if self.target_lane is None or env_mask is None:
             self.v0, self.target_lane = speed.astype(np.float64).copy(), lane.copy()
         else:

@@ -90,8 +90,20 @@ def episode_record(e: int, episode_return, term_sums, info, step: int) -> dict:
         "mean_delta_v": float(info["delta_v"][e].mean()),
         "min_ttc": float(info["min_ttc"][e].min()),
         "arrived": float(arrived.mean()),
+        **outcome_rates(info["collision"][e], info["off_road"][e], arrived),
     }
     return row
+
+
+def outcome_rates(collided: np.ndarray, off_road: np.ndarray, arrived: np.ndarray) -> dict:
+    """Shares of one episode's AVs (A,) that arrived, succeeded (arrived with no impact
+    and never off the road) and failed (an impact or off the road)."""
+    failed = collided | off_road
+    return {
+        "arrival_rate": float(arrived.mean()),
+        "success_rate": float((arrived & ~failed).mean()),
+        "failure_rate": float(failed.mean()),
+    }
 
 
 class SlotLayout:

@@ -28,11 +28,15 @@ With one AV the three modes coincide.
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numba import njit
 
+from safeplan.errors import ConfigError
 from safeplan.sim.params import GRAVITY_MPS2, check_range
 from safeplan.sim.scenarios import KMH
 
@@ -42,15 +46,22 @@ MODES = ("cooperative", "competitive", "selfish")
 
 @dataclass(frozen=True)
 class RewardConfig:
-    """Weights (per step) and thresholds of the reward terms. A 30 s episode driven
-    at 120 km/h collects +30 of progress; a crash costs at least 10."""
+    """Weights (per step) and thresholds of the reward terms.
+
+    The weights obey the ordering rule of :func:`ordering_margin` (derived in
+    docs/decisions.md, "The reward's order matches safety"): an AV episode with a
+    collision or off the road earns less than any collision-free, on-road episode of
+    the same scenario, and a collision costs at least as much as leaving the road.
+    Driving the whole 886 m road collects at most about +27 of progress and +10 on
+    arrival; the shaping penalties cost at most about 22 over a 45 s episode; leaving
+    the road costs 70 and a collision 80 or more (scaled by its delta-v)."""
 
     w_progress: float = 0.1
-    w_collision: float = 10.0
-    w_too_close: float = 0.5
-    w_comfort: float = 0.02
-    w_lane: float = 0.05
-    w_off_road: float = 10.0
+    w_collision: float = 80.0
+    w_too_close: float = 0.02
+    w_comfort: float = 0.002
+    w_lane: float = 0.005
+    w_off_road: float = 70.0
     w_arrival: float = 10.0
     w_rank: float = 5.0  # competitive mode's zero-sum arrival term
     v_max_mps: float = 120 * KMH
@@ -68,6 +79,69 @@ class RewardConfig:
         for name in ("delta_v_ref_mps", "ttc_threshold_s", "headway_threshold_s",
                      "jerk_ref_mps3", "lat_accel_ref_mps2"):  # fmt: skip
             check_range("reward", name, getattr(self, name), 1e-3, 1e6)
+
+
+def reward_config(overrides: dict[str, Any], option: str = "--reward") -> RewardConfig:
+    """The default RewardConfig with ``overrides`` (FIELD: number); an unknown field or
+    a value that is not a number is a one-line error naming ``option``."""
+    if not isinstance(overrides, dict):
+        raise ConfigError(f"{option}: must be FIELD=VALUE settings, got {overrides!r}")
+    known = [f.name for f in dataclasses.fields(RewardConfig)]
+    for name, value in overrides.items():
+        if name not in known:
+            raise ConfigError(f"{option} {name}: unknown reward field; valid: {', '.join(known)}")
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{option} {name}: must be a number, got {value!r}")
+    return RewardConfig(**{k: float(v) for k, v in overrides.items()})
+
+
+@dataclass(frozen=True)
+class EpisodeBounds:
+    """Bounds of one AV's own episode return (the sum of its weighted terms)."""
+
+    best_failed: float  # most an episode with a collision or off the road can earn
+    worst_clean: float  # least a collision-free, on-road episode can earn
+    collision_minus_off_road: float  # least a collision costs beyond leaving the road
+
+    @property
+    def margin(self) -> float:
+        """> 0: every clean episode out-earns every failed one."""
+        return self.worst_clean - self.best_failed
+
+
+def episode_bounds(
+    cfg: RewardConfig, road_length_m: float, duration_s: float, dt_s: float, vehicle,
+    competitive: bool = False,
+) -> EpisodeBounds:  # fmt: skip
+    """Bounds of one AV's episode return from the terms' own bounds:
+
+    - progress is paid at most ``vx / v_max`` a step, so over an episode at most
+      ``w_progress`` times the distance driven (at most the road plus one step at
+      ``v_max``) over ``v_max dt``, and never below 0 (speeds stay under 2 v_max);
+    - the arrival bonus comes once; a failed episode is granted it too (an impact on
+      the arrival step);
+    - each shaping term costs at most its weight a step: closeness <= 1, the lane
+      offset <= half a lane on the road, |jerk| <= (full throttle + full braking) / dt
+      and the lateral acceleration <= mu g;
+    - collision and off-road cost at least their weights, once;
+    - competitive mode: the zero-sum term lies in [-w_rank, +w_rank] over an episode.
+    """
+    steps = math.ceil(duration_s / dt_s)
+    progress_max = cfg.w_progress * (road_length_m + cfg.v_max_mps * dt_s) / (cfg.v_max_mps * dt_s)
+    jerk_max = (vehicle.max_accel_mps2 + vehicle.max_brake_mps2) / dt_s
+    per_step = (
+        cfg.w_too_close
+        + cfg.w_comfort
+        * (jerk_max / cfg.jerk_ref_mps3 + vehicle.max_brake_mps2 / cfg.lat_accel_ref_mps2)
+        + cfg.w_lane
+    )
+    rank = cfg.w_rank if competitive else 0.0
+    cheapest_failure = min(cfg.w_collision, cfg.w_off_road)
+    return EpisodeBounds(
+        best_failed=progress_max + cfg.w_arrival + rank - cheapest_failure,
+        worst_clean=-steps * per_step - rank,
+        collision_minus_off_road=cfg.w_collision - cfg.w_off_road,
+    )
 
 
 # the order of RewardConfig's values in ``config_array`` (what the kernel reads)

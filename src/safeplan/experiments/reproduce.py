@@ -49,7 +49,10 @@ from safeplan.experiments.pool import process_pool
 from safeplan.sim.params import check_range
 
 EVAL_SEED = 100_000  # held-out episodes; training env seeds are 1000 * seed + copy
-BASELINES = ("no-op", "constant", "staged-braking", "idm-mobil", "rss-shield:staged-braking")
+BASELINES = (
+    "no-op", "constant", "full-stop", "staged-braking", "rss-shield:staged-braking",
+    "idm-mobil", "idm-mobil@desired_speed_kmh=120", "rss-idm-mobil-120",
+)  # fmt: skip
 RAY_OBJECT_STORE_BYTES = 256 * 1024**2  # a local Ray on a small machine: the tasks pass paths
 STATUS_EVERY_S = 10.0
 
@@ -66,15 +69,18 @@ class Protocol:
     episodes: int = 500
     preset: str = "default"
     envs_per_seed: int = 4
-    eval_episodes: int = 200
+    eval_episodes: int = 2000  # 200 cannot tell a collision rate of 0.000 from 0.005
+    sharing: str = "leader-follower"  # the paper's parameter distribution
     ppo: bool = True
     ddpg: dict[str, Any] = field(default_factory=dict)  # overrides of the preset
+    reward: dict[str, Any] = field(default_factory=dict)  # overrides of RewardConfig
 
     def __post_init__(self) -> None:
         """Every check that can fail, before anything is written (a protocol that
         fails later would pin its folder: ``protocol.json``)."""
         from safeplan.agents.ddpg import preset  # here: a bad preset or override fails now
-        from safeplan.agents.trainer import ENV_SEED_STRIDE
+        from safeplan.agents.trainer import ENV_SEED_STRIDE, SHARING_MODES
+        from safeplan.envs.reward import reward_config
 
         # seeds 0..S-1 train on env seeds 1000 s + k, all below the held-out EVAL_SEED
         check_range("reproduce", "seeds", self.seeds, 1, EVAL_SEED // ENV_SEED_STRIDE)
@@ -84,6 +90,11 @@ class Protocol:
         if "td3" in self.ddpg:
             raise ConfigError("--ddpg td3: the grid is the paper's DDPG; td3 is not a setting here")
         preset(self.preset, **self.ddpg)
+        reward_config(self.reward)
+        if self.sharing not in SHARING_MODES:
+            raise ConfigError(
+                f"sharing: must be one of {', '.join(SHARING_MODES)}, got {self.sharing!r}"
+            )
 
     @staticmethod
     def quick(**overrides) -> Protocol:
@@ -129,8 +140,9 @@ def grid(protocol: Protocol) -> tuple[list[Task], list[Task]]:
             spec = {
                 "scenario": protocol.scenario, "mode": mode, "n_avs": n,
                 "episodes": protocol.episodes, "seeds": seeds, "preset": protocol.preset,
-                "envs_per_seed": protocol.envs_per_seed, "sharing": "shared",
+                "envs_per_seed": protocol.envs_per_seed, "sharing": protocol.sharing,
                 "fields": {"n_cvs": protocol.n_cvs}, "ddpg": dict(protocol.ddpg),
+                "reward": dict(protocol.reward),
             }  # fmt: skip
             if n == 1 and mode != protocol.modes[0]:  # one AV: the modes coincide
                 spec["runs_of"] = f"ddpg_{protocol.modes[0]}_1av"

@@ -38,6 +38,7 @@ from safeplan.agents.cpu import MAX_THREADS
 from safeplan.agents.ddpg import preset
 from safeplan.agents.trainer import ENV_SEED_STRIDE, SHARING_MODES, Trainer
 from safeplan.envs import EnvConfig
+from safeplan.envs.reward import reward_config
 from safeplan.errors import ConfigError
 from safeplan.experiments.reproduce import EVAL_SEED
 
@@ -127,6 +128,7 @@ class TrainSpec:
     checkpoint_every: int = CHECKPOINT_EVERY  # episodes of the slowest seed between checkpoints
     fields: dict[str, Any] = field(default_factory=dict)  # scenario fields
     ddpg: dict[str, Any] = field(default_factory=dict)  # overrides of the preset
+    reward: dict[str, Any] = field(default_factory=dict)  # overrides of RewardConfig
     workers: int = 1  # processes the seeds are split over (run_split); absent in older files
     threads: int = 1  # torch threads of each training process; absent in older files
 
@@ -145,7 +147,11 @@ class TrainSpec:
             )
         if not isinstance(self.td3, bool):
             raise ConfigError(f"td3: must be true or false, got {self.td3!r}")
-        for option, given in (("--set", self.fields), ("--ddpg", self.ddpg)):
+        for option, given in (
+            ("--set", self.fields),
+            ("--ddpg", self.ddpg),
+            ("--reward", self.reward),
+        ):
             if not isinstance(given, dict):
                 raise ConfigError(f"{option}: must be FIELD=VALUE settings, got {given!r}")
         for key in self.fields.keys() & OWN_OPTIONS.keys():
@@ -153,9 +159,13 @@ class TrainSpec:
         if "td3" in self.ddpg:
             raise ConfigError("--ddpg td3: give it as --td3")
         self.ddpg_config()  # a bad --ddpg setting fails here
+        reward_config(self.reward)  # ... and a bad --reward setting
 
     def env_config(self) -> EnvConfig:
-        return EnvConfig.make(self.scenario, mode=self.mode, n_avs=self.n_avs, **self.fields)
+        return EnvConfig.make(
+            self.scenario, mode=self.mode, n_avs=self.n_avs, reward=reward_config(self.reward),
+            **self.fields,
+        )  # fmt: skip
 
     def to_json(self) -> dict[str, Any]:
         return {**dataclasses.asdict(self), "seeds": list(self.seeds)}

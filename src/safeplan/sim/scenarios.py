@@ -41,7 +41,11 @@ from safeplan.sim.state import NEVER_S, NO_VEHICLE, SimState, empty_state
 
 KMH = 1.0 / 3.6  # 1 km/h in m/s
 REAR_START_X_M = 10.0  # rear bumper of the rearmost vehicle starts at least here [m]
-MAX_DESIRED_SPEED_FACTOR = 2.0  # a derived desired speed is at most this x initial speed
+MAX_DESIRED_SPEED_FACTOR = 2.0
+# The episode time limit: the 886 m road at the paper's lowest speed, 80 km/h, takes
+# 39.9 s; 5 s more lets a driver that slows for the emergency still arrive
+# (docs/decisions.md, "Episodes long enough to arrive"; benchmarks/feasibility.py).
+DEFAULT_DURATION_S = 45.0  # a derived desired speed is at most this x initial speed
 
 FieldValue = float | int | tuple[float, float]
 
@@ -101,7 +105,9 @@ class Scenario:
         (30.0, 50.0), "m", 0.5, 500.0, "initial bumper-to-bumper gaps in a file"
     )
     lane: FieldValue = scenario_field((0, 3), "lane", 0, 15, "lane of the AVs' file", True)
-    duration: FieldValue = scenario_field(30.0, "s", 0.5, 3600.0, "episode time limit")
+    duration: FieldValue = scenario_field(
+        DEFAULT_DURATION_S, "s", 0.5, 3600.0, "episode time limit"
+    )
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):

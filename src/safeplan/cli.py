@@ -92,7 +92,17 @@ TRAIN_DEFAULTS = {
     "sharing": "shared", "share_every": 10, "out": "runs/ddpg", "checkpoint_every": 50,
     "workers": 1, "threads": 1,
 }  # fmt: skip
-DDPG_ONLY = ("td3", "ddpg", "sharing", "preset", "share_every", "progress", "workers", "threads")
+DDPG_ONLY = (
+    "td3",
+    "ddpg",
+    "reward",
+    "sharing",
+    "preset",
+    "share_every",
+    "progress",
+    "workers",
+    "threads",
+)
 
 
 def _option(name: str) -> str:
@@ -121,7 +131,7 @@ def scenario_fields(items: list[str], own: tuple[str, ...]) -> dict[str, object]
 
 def _given_train_options(args: argparse.Namespace) -> set[str]:
     given = {k for k in TRAIN_DEFAULTS if getattr(args, k) is not None}
-    given |= {k for k in ("td3", "ddpg", "set") if getattr(args, k)}
+    given |= {k for k in ("td3", "ddpg", "reward", "set") if getattr(args, k)}
     given |= {"resume"} if args.resume is not None else set()
     return given | ({"progress"} if args.progress is not None else set())
 
@@ -151,7 +161,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         preset=opts.preset, td3=opts.td3, envs_per_seed=opts.envs_per_seed,
         sharing=opts.sharing, share_every_steps=opts.share_every,
         checkpoint_every=opts.checkpoint_every, fields=parse_fields(opts.set),
-        ddpg=parse_fields(opts.ddpg, "--ddpg"), workers=opts.workers, threads=opts.threads,
+        ddpg=parse_fields(opts.ddpg, "--ddpg"), reward=parse_fields(opts.reward, "--reward"),
+        workers=opts.workers, threads=opts.threads,
     )  # fmt: skip
     folders = run_training(Path(opts.out), spec, progress=progress)
     for folder in folders:
@@ -211,7 +222,13 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     import sys
     from pathlib import Path
 
-    from safeplan.experiments.reproduce import Protocol, reproduce
+    from safeplan.experiments.reproduce import Protocol, report_only, reproduce
+
+    if args.report_only:
+        log = lambda text: print(text, file=sys.stderr, flush=True)  # noqa: E731
+        report_only(Path(args.out), log=log)
+        print(f"report: {Path(args.out) / 'report.md'}")
+        return 0
 
     overrides = {
         key: value
@@ -224,6 +241,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     overrides["preset"] = args.preset
     overrides["ppo"] = not args.no_ppo
     overrides["ddpg"] = parse_fields(args.ddpg, "--ddpg")
+    overrides["reward"] = parse_fields(args.reward, "--reward")
     protocol = Protocol.quick(**overrides) if args.quick else Protocol(**overrides)
     log = lambda text: print(text, file=sys.stderr, flush=True)  # noqa: E731
     result = reproduce(Path(args.out), protocol, args.workers, args.backend, args.address,
@@ -241,8 +259,12 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from safeplan.sim import SCENARIO_NAMES
 
     fields = scenario_fields(args.set, ("scenario", "episodes", "seed", "policies", "policy"))
+    reward = parse_fields(args.reward, "--reward")
     scenarios = SCENARIO_NAMES if args.scenario == ["all"] else args.scenario
-    results = [evaluate(args.policy, s, args.episodes, args.seed, **fields) for s in scenarios]
+    results = [
+        evaluate(args.policy, s, args.episodes, args.seed, reward=reward, **fields)
+        for s in scenarios
+    ]
     if args.json:
         from safeplan.experiments import jsonio
 
@@ -275,6 +297,15 @@ def add_field_overrides(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--set", action="append", default=[], metavar="FIELD=VALUE",
         help="override a scenario field: a number or low,high (repeatable)",
+    )  # fmt: skip
+
+
+def add_reward_overrides(parser: argparse.ArgumentParser) -> None:
+    """The ``--reward FIELD=VALUE`` option: weights and thresholds of the reward."""
+    parser.add_argument(
+        "--reward", action="append", default=[], metavar="FIELD=VALUE",
+        help="override a reward weight or threshold, e.g. w_collision=100 (repeatable; "
+        "fields: see safeplan.envs.reward.RewardConfig)",
     )  # fmt: skip
 
 
@@ -330,6 +361,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--td3", action="store_true", help="TD3: twin critics, delayed actor, smoothing"
     )
     add_ddpg_overrides(tr)
+    add_reward_overrides(tr)
     tr.add_argument("--envs-per-seed", type=int, help="env copies per seed (default: 4)")
     tr.add_argument(
         "--sharing",
@@ -375,6 +407,11 @@ def build_parser() -> argparse.ArgumentParser:
         "resumes: finished runs are skipped.",
     )  # fmt: skip
     rp.add_argument("--quick", action="store_true", help="reduced grid: 2 seeds x 50 episodes")
+    rp.add_argument(
+        "--report-only", action="store_true",
+        help="recompute claims, evaluation.md, the figures and report.md from the files in "
+        "--out (protocol.json, runs/*/seed_*/progress.csv, evaluation/*.json): no training",
+    )  # fmt: skip
     rp.add_argument("--out", default="results/paper", help="output folder")
     rp.add_argument("--workers", type=int, default=None, help="parallel tasks (default: cores)")
     rp.add_argument("--backend", default="local", help="local (process pool) or ray")
@@ -385,6 +422,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--eval-episodes", type=int, default=None, help="held-out episodes")
     rp.add_argument("--envs-per-seed", type=int, default=None, help="env copies per seed")
     add_ddpg_overrides(rp)
+    add_reward_overrides(rp)
     rp.add_argument("--no-ppo", action="store_true", help="skip the long2018-ppo baseline")
     rp.add_argument("--no-gifs", action="store_true", help="skip the episode GIFs")
     rp.set_defaults(func=cmd_reproduce)
@@ -396,9 +434,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ev.add_argument(
         "--policy", action="append", required=True, metavar="NAME",
-        help="policy (repeatable): no-op, constant, staged-braking, staged-braking-ttc, "
-        "idm-mobil, rss-shield, rss-shield:NAME, or a trained run: a run folder (OUT/seed_K) "
-        "or a checkpoint file (.pt)",
+        help="policy (repeatable): no-op, constant, full-stop, staged-braking, "
+        "staged-braking-ttc, idm-mobil, rss-shield, rss-shield:NAME, rss-idm-mobil-120 (the "
+        "strong rule reference); a rule's parameters as NAME@FIELD=VALUE,... (e.g. "
+        "idm-mobil@desired_speed_kmh=110); or a trained run: a seed folder (OUT/seed_K), a "
+        "run folder of several seeds (OUT: every seed, pooled and across seeds) or a .pt file",
     )  # fmt: skip
     ev.add_argument(
         "--scenario", nargs="+", default=["sudden-slowdown"], help="scenario names or all"
@@ -410,6 +450,7 @@ def build_parser() -> argparse.ArgumentParser:
         "training episode's seed)",
     )  # fmt: skip
     add_field_overrides(ev)
+    add_reward_overrides(ev)
     fmt = ev.add_mutually_exclusive_group()
     fmt.add_argument("--json", action="store_true", help="print JSON")
     fmt.add_argument("--markdown", action="store_true", help="print Markdown tables")

@@ -12,7 +12,9 @@ import pytest
 
 from safeplan.errors import ConfigError
 from safeplan.experiments.report import blocks, bootstrap_ci, episodes_to_zero, reward_curves
+from safeplan.agents.policies import STRONG_RULE
 from safeplan.experiments.reproduce import (
+    BASELINES,
     Protocol,
     Task,
     grid,
@@ -55,19 +57,31 @@ def test_every_output_is_written(micro_run):
             assert any((folder / f"seed_{seed}" / "tb").iterdir())
     claims = json.loads((out / "claims.json").read_text())
     keys = {c["claim"] for c in claims}
-    assert {"competitive-collisions", "cooperative-reward", "zero-collisions-sooner",
+    # mode comparisons on the 2-AV groups only; reward in return units, held out too
+    assert {"competitive-collisions:2av", "cooperative-reward:2av",
+            "cooperative-reward-held-out:2av", "zero-collisions-sooner:2av",
             "scales:cooperative", "scales:competitive"} <= keys  # fmt: skip
-    assert sum(k.startswith("collisions-fall:") for k in keys) == 3
+    assert not any(k.endswith(":1av") for k in keys)
+    assert sum(k.startswith("failures-fall:") for k in keys) == 3
+    # the paper's scheme trains the grid
+    for name in trained:
+        assert (
+            json.loads((out / "runs" / name / "train.json").read_text())["sharing"]
+            == "leader-follower"
+        )
     table = (out / "evaluation.md").read_text()
-    for name in ("DDPG cooperative, 2 AV (2 seeds)", "DDPG cooperative = competitive, 1 AV",
-                 "staged-braking", "idm-mobil", "no-op"):  # fmt: skip
+    for name in ("DDPG cooperative, 2 AV (leader-follower, the paper's scheme), pooled over 2 seeds",
+                 "DDPG cooperative, 2 AV (leader-follower, the paper's scheme), mean over 2 seeds",
+                 "DDPG cooperative = competitive, 1 AV", "| success | failure | arrival |",
+                 "| rss-idm-mobil-120 |", "| full-stop |", "staged-braking", "no-op"):  # fmt: skip
         assert name in table
-    # every task's time is recorded and listed in the report
+    # every task's time is recorded and listed in the report, with the invocation's wall
     timed = {p.stem for p in (out / "timings").glob("*.json")}
-    assert timed == set(trained) | {"1av", "2av"}
+    assert timed == set(trained) | {"1av", "2av", "invocations"}
     report = (out / "report.md").read_text()
-    for line in ("DDPG competitive, 2 AV: ", "DDPG cooperative = competitive, 1 AV: ",
-                 "evaluation, 1 AV: ", "the modes coincide"):  # fmt: skip
+    for line in ("DDPG competitive, 2 AV (leader-follower, the paper's scheme): ",
+                 "DDPG cooperative = competitive, 1 AV (leader-follower, the paper's scheme): ",
+                 "evaluation, 1 AV: ", "the modes coincide", "(one invocation)"):  # fmt: skip
         assert line in report
     assert "not recorded" not in report
     import torch
@@ -93,6 +107,37 @@ def test_rerun_skips_finished_work_and_other_workers_give_the_same_numbers(
         ours = json.loads((out / "evaluation" / f"{n}av.json").read_text())
         theirs = json.loads((micro_run / "evaluation" / f"{n}av.json").read_text())
         assert ours == theirs
+
+
+def test_report_only_recomputes_the_claims_from_the_kept_files_alone(micro_run, tmp_path):
+    """What results/paper commits (protocol, timings, evaluation, each run's train.json,
+    config.json and progress.csv: no weights) is enough for the claims, byte for byte."""
+    kept = tmp_path / "kept"
+    for pattern in ("protocol.json", "timings/*.json", "evaluation/*.json", "runs/*/train.json",
+                    "runs/*/done.json", "runs/*/seed_*/config.json", "runs/*/seed_*/progress.csv",
+                    "episode_*.gif"):  # fmt: skip
+        for file in micro_run.glob(pattern):
+            target = kept / file.relative_to(micro_run)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy(file, target)
+    assert not list(kept.rglob("*.pt"))
+    out = subprocess.run(
+        [sys.executable, "-m", "safeplan.cli", "reproduce", "--report-only", "--out", str(kept)],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    for name in ("claims.json", "claims.md", "evaluation.md", "report.md"):
+        assert (kept / name).read_text() == (micro_run / name).read_text(), name
+    assert (kept / "fig5_rewards.png").stat().st_size > 0
+
+
+def test_report_only_on_a_folder_without_a_protocol_is_one_line(tmp_path):
+    out = subprocess.run(
+        [sys.executable, "-m", "safeplan.cli", "reproduce", "--report-only", "--out", str(tmp_path)],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1, out.stderr
+    assert "protocol.json" in out.stderr
 
 
 def test_two_workers_train_the_same_weights_as_one(micro_run, tmp_path):
@@ -141,8 +186,19 @@ def test_grid_is_modes_by_avs_plus_ppo_and_evaluates_on_held_out_seeds():
     assert [t.runs for t in train] == [names[0], names[0], *names[2:]]
     # training env copies are seeded 1000 * seed + copy: all below the held-out seeds
     assert all(e.args["seed"] > 1000 * 9 + 4 for e in evaluate)
-    assert len(evaluate[0].args["policies"]) == 2 * 10 + 5  # 1 AV: one DDPG group, PPO
-    assert len(evaluate[1].args["policies"]) == 3 * 10 + 5
+    # each runs folder once (evaluate expands it to its seeds), then every baseline
+    baselines = list(BASELINES)
+    assert evaluate[0].args["policies"] == [
+        "runs/ddpg_cooperative_1av",
+        "runs/long2018-ppo_1av",
+        *baselines,
+    ]
+    assert evaluate[1].args["policies"] == [
+        "runs/ddpg_cooperative_2av", "runs/ddpg_competitive_2av", "runs/long2018-ppo_2av", *baselines,
+    ]  # fmt: skip
+    assert STRONG_RULE in baselines and "full-stop" in baselines
+    assert all(e.args["episodes"] >= 2000 for e in evaluate)  # 200 cannot tell 0 from 0.005
+    assert all(t.args["sharing"] == "leader-follower" for t in train if t.kind == "ddpg")
 
 
 def test_work_units_run_more_avs_first_ddpg_first_one_per_group():
@@ -326,7 +382,7 @@ def test_records_of_other_runs_do_not_count_as_this_runs_time(micro_run, tmp_pat
     times = [float(t) for t in re.findall(r"^  - [^\n]*: (\d+) s", report, flags=re.MULTILINE)]
     assert len(times) == 5 and max(times) < 9999  # 3 DDPG groups (no PPO here), 2 evaluations
     assert "ddpg_competitive_1" not in report
-    assert "DDPG cooperative = competitive, 1 AV: " in report
+    assert "DDPG cooperative = competitive, 1 AV (leader-follower, the paper's scheme): " in report
 
 
 def test_an_interrupted_ppo_group_keeps_its_finished_seeds_and_trains_the_rest(tmp_path):

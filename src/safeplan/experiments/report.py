@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from safeplan.experiments import jsonio
-from safeplan.experiments.evaluate import COLUMNS, format_cell, mean_ci
+from safeplan.experiments.evaluate import markdown_table, mean_ci
 
 BOOTSTRAP = 2000
 CLAIM_SEED = 0
@@ -46,9 +46,15 @@ def group_runs(out: Path, task) -> list[list[dict[str, float]]]:
     return [read_progress(folder / f"seed_{s}") for s in task.args["seeds"]]
 
 
+def sharing_label(task) -> str:
+    """How the AVs of a DDPG group share parameters, named in every row and line."""
+    sharing = task.args.get("sharing", "shared")
+    return f"{sharing}, the paper's scheme" if sharing == "leader-follower" else sharing
+
+
 def label(task) -> str:
     if task.kind == "ddpg":
-        return f"DDPG {task.args['mode']}, {task.args['n_avs']} AV"
+        return f"DDPG {task.args['mode']}, {task.args['n_avs']} AV ({sharing_label(task)})"
     return f"long2018-ppo, {task.args['n_avs']} AV"
 
 
@@ -65,7 +71,9 @@ def run_groups(train_tasks) -> list[tuple[Any, str]]:
             groups.append((owner, label(owner)))
         else:
             modes = " = ".join(t.args["mode"] for t in tasks)
-            groups.append((owner, f"DDPG {modes}, {owner.args['n_avs']} AV"))
+            groups.append(
+                (owner, f"DDPG {modes}, {owner.args['n_avs']} AV ({sharing_label(owner)})")
+            )
     return groups
 
 
@@ -93,8 +101,10 @@ def bootstrap_ci(stat, *samples: np.ndarray, seed: int = CLAIM_SEED) -> tuple[fl
     return value, float(np.quantile(draws, 0.025)), float(np.quantile(draws, 0.975))
 
 
-def blocks(rows: list[dict[str, float]], block: int, key: str = "av_collisions") -> np.ndarray:
-    values = np.array([r[key] for r in rows])
+def blocks(rows: list[dict[str, float]], block: int, key: str | None = "av_collisions",
+           value=None) -> np.ndarray:  # fmt: skip
+    """Sums of ``row[key]`` (or ``value(row)``) over consecutive blocks of episodes."""
+    values = np.array([value(r) if value is not None else r[key] for r in rows])
     n = len(values) // block
     return values[: n * block].reshape(n, block).sum(axis=1)
 
@@ -119,70 +129,130 @@ def _ratio_pct(a: np.ndarray, b: np.ndarray) -> float:
 
 
 # -- claims -----------------------------------------------------------------------
+SCALING_MARGIN = 0.02  # "scales": 2 AVs' held-out collision rate within +-0.02 of 1 AV's
+
+
+def kaplan_meier_median(times: np.ndarray, reached: np.ndarray) -> float:
+    """Median episodes-to-zero-collisions with runs that never got there censored at
+    the budget (Kaplan-Meier); inf when the survival curve never falls to one half."""
+    order = np.lexsort((~reached, times))  # at a tie, events before censorings
+    times, reached = times[order], reached[order]
+    survival, at_risk = 1.0, len(times)
+    for t, event in zip(times, reached, strict=True):
+        if event:
+            survival *= 1.0 - 1.0 / at_risk
+            if survival <= 0.5:
+                return float(t)
+        at_risk -= 1
+    return math.inf
+
+
+def own_return(row: dict[str, float], n_avs: int) -> float:
+    """An episode's own reward per AV: its return less the mode's shared or zero-sum part."""
+    return (row["return"] - row.get("reward_shared", 0.0)) / n_avs
+
+
+def failures(row: dict[str, float], n_avs: int) -> float:
+    """AVs of an episode that collided or left the road."""
+    return row["failure_rate"] * n_avs
+
+
 def compute_claims(out: Path, protocol, train_tasks) -> list[dict[str, Any]]:
+    """The paper's claims. Mode comparisons use the groups with several AVs only:
+    with one AV the modes are one run, and pooling it would pad both sides."""
     ddpg = {(t.args["mode"], t.args["n_avs"]): group_runs(out, t) for t in train_tasks
             if t.kind == "ddpg"}  # fmt: skip
     block = protocol.block
-    both = [n for n in protocol.n_avs if ("cooperative", n) in ddpg and ("competitive", n) in ddpg]
-
-    def per_seed(mode: str, fn) -> np.ndarray:
-        """fn(rows) summed over the AV counts, one value per seed (paired by seed)."""
-        return np.sum([[fn(rows) for rows in ddpg[(mode, n)]] for n in both], axis=0)
-
+    both = [n for n in protocol.n_avs if n > 1
+            and ("cooperative", n) in ddpg and ("competitive", n) in ddpg]  # fmt: skip
     claims = []
-    if both:
-        coll = lambda rows: sum(r["av_collisions"] for r in rows)  # noqa: E731
-        coop, comp = per_seed("cooperative", coll), per_seed("competitive", coll)
-        value = bootstrap_ci(_ratio_pct, comp, coop)
-        claims.append(_claim(
-            "competitive-collisions", "Competitive DDPG suffers more AV collisions in training than cooperative",
-            "+211%", value, "%", holds=value[1] > 0,
-            detail=f"AV collisions over {protocol.episodes} training episodes, summed over {both} AVs: "
-                   f"competitive {comp.mean():.1f} vs cooperative {coop.mean():.1f} per seed",
-        ))  # fmt: skip
-        ret = lambda rows: float(np.mean([r["return"] for r in rows]))  # noqa: E731
-        coop_r, comp_r = per_seed("cooperative", ret), per_seed("competitive", ret)
-        value = bootstrap_ci(_ratio_pct, coop_r, comp_r)
-        claims.append(_claim(
-            "cooperative-reward", "Cooperative DDPG earns a higher average reward than competitive",
-            "+33%", value, "%", holds=value[1] > 0,
-            detail=f"mean training episode return: cooperative {coop_r.mean():.1f} vs competitive "
-                   f"{comp_r.mean():.1f} (the two modes' rewards differ by their shared/zero-sum term)",
-        ))  # fmt: skip
-        to_zero = lambda rows: episodes_to_zero(rows, block)  # noqa: E731
-        coop_z, comp_z = per_seed("cooperative", to_zero), per_seed("competitive", to_zero)
-        value = bootstrap_ci(lambda a, b: -_ratio_pct(a, b), coop_z, comp_z)
-
-        def censored(mode: str) -> int:  # runs whose last block still has a collision
-            return sum(blocks(rows, block)[-1] > 0 for n in both for rows in ddpg[(mode, n)])
-
-        claims.append(_claim(
-            "zero-collisions-sooner", "Cooperative DDPG reaches zero collisions sooner than competitive",
-            "13% faster", value, "% faster", holds=value[1] > 0,
-            detail=f"episodes until AV collisions stop for good (the end of the last {block}-episode block with one; "
-                   f"summed over {both} AVs; a run whose last block has one counts as the budget): "
-                   f"cooperative {coop_z.mean():.0f} vs competitive {comp_z.mean():.0f}; runs that never got there: "
-                   f"cooperative {censored('cooperative')}, competitive {censored('competitive')} of "
-                   f"{len(coop_z) * len(both)}",
-        ))  # fmt: skip
+    for n in both:
+        claims += _mode_claims(out, protocol, train_tasks, ddpg, n)
     for task, title in run_groups(train_tasks):
-        runs = group_runs(out, task)
-        first = np.array([blocks(r, block)[0] for r in runs], dtype=np.float64)
-        last = np.array([blocks(r, block)[-1] for r in runs], dtype=np.float64)
+        runs, n = group_runs(out, task), task.args["n_avs"]
+        fail = [blocks(r, block, key=None, value=lambda row, n=n: failures(row, n)) for r in runs]
+        coll = [blocks(r, block) for r in runs]
+        first = np.array([f[0] for f in fail], dtype=np.float64)
+        last = np.array([f[-1] for f in fail], dtype=np.float64)
         value = bootstrap_ci(lambda a, b: float(np.mean(a - b)), first, last)
         claims.append(_claim(
-            f"collisions-fall:{task.name}", f"Collisions fall as training goes on: {title}",
-            "falls (every configuration)", value, "fewer per block", holds=value[1] > 0,
-            detail=f"AV collisions in the first vs the last {block}-episode block: "
-                   f"{first.mean():.1f} -> {last.mean():.1f} (mean over seeds)",
+            f"failures-fall:{task.name}", f"Failures (collision or off-road) fall as training goes on: {title}",
+            "collisions fall (every configuration)", value, "fewer per block", holds=value[1] > 0,
+            detail=f"AV failures in the first vs the last {block}-episode block: {first.mean():.1f} -> "
+                   f"{last.mean():.1f}; of them collisions {np.mean([c[0] for c in coll]):.1f} -> "
+                   f"{np.mean([c[-1] for c in coll]):.1f} (mean over seeds)",
         ))  # fmt: skip
     claims.extend(_scaling_claims(out, protocol, train_tasks))
     return claims
 
 
+def _mode_claims(out: Path, protocol, train_tasks, ddpg, n: int) -> list[dict[str, Any]]:
+    """Competitive against cooperative with ``n`` AVs, paired by seed."""
+    block = protocol.block
+    coop, comp = ddpg[("cooperative", n)], ddpg[("competitive", n)]
+    per_seed = lambda runs, fn: np.array([fn(rows) for rows in runs], dtype=np.float64)  # noqa: E731
+    claims = []
+    coll = lambda rows: sum(r["av_collisions"] for r in rows)  # noqa: E731
+    a, b = per_seed(comp, coll), per_seed(coop, coll)
+    value = bootstrap_ci(_ratio_pct, a, b)
+    claims.append(_claim(
+        f"competitive-collisions:{n}av", f"Competitive DDPG suffers more AV collisions in training than cooperative ({n} AVs)",
+        "+211%", value, "%", holds=value[1] > 0,
+        detail=f"AV collisions over {protocol.episodes} training episodes: competitive {a.mean():.1f} vs "
+               f"cooperative {b.mean():.1f} per seed",
+    ))  # fmt: skip
+    train_own = lambda rows: float(np.mean([own_return(r, n) for r in rows]))  # noqa: E731
+    a, b = per_seed(coop, train_own), per_seed(comp, train_own)
+    value = bootstrap_ci(lambda x, y: float(np.mean(x - y)), a, b)
+    claims.append(_claim(
+        f"cooperative-reward:{n}av", f"Cooperative DDPG earns a higher average reward than competitive, in training ({n} AVs)",
+        "+33%", value, "return per AV-episode", holds=value[1] > 0,
+        detail=f"each AV's own reward (return less the shared or zero-sum term), mean over the {protocol.episodes} "
+               f"training episodes: cooperative {a.mean():.2f} vs competitive {b.mean():.2f} per seed",
+    ))  # fmt: skip
+    evaluation = json.loads((out / "evaluation" / f"{n}av.json").read_text())
+    held = {mode: np.array([
+        jsonio.number(evaluation["policies"][f"runs/{runs_folder(train_tasks, mode, n)}/seed_{s}"]["own_return"]["value"])
+        for s in range(protocol.seeds)]) for mode in ("cooperative", "competitive")}  # fmt: skip
+    value = bootstrap_ci(
+        lambda x, y: float(np.mean(x - y)), held["cooperative"], held["competitive"]
+    )
+    claims.append(_claim(
+        f"cooperative-reward-held-out:{n}av", f"Cooperative DDPG earns a higher average reward than competitive, final policies on held-out episodes ({n} AVs)",
+        "+33%", value, "return per AV-episode", holds=value[1] > 0,
+        detail=f"each AV's own return over {evaluation['episodes']} held-out episodes: cooperative "
+               f"{held['cooperative'].mean():.2f} vs competitive {held['competitive'].mean():.2f} per seed",
+    ))  # fmt: skip
+    times = {m: np.array([episodes_to_zero(rows, block) for rows in runs]) for m, runs in
+             (("cooperative", coop), ("competitive", comp))}  # fmt: skip
+    reached = {m: np.array([blocks(rows, block)[-1] == 0 for rows in runs]) for m, runs in
+               (("cooperative", coop), ("competitive", comp))}  # fmt: skip
+
+    def faster(coop_t, comp_t, coop_r, comp_r) -> float:
+        coop_m, comp_m = kaplan_meier_median(coop_t, coop_r), kaplan_meier_median(comp_t, comp_r)
+        if not (math.isfinite(coop_m) and math.isfinite(comp_m)) or comp_m == 0:
+            return math.nan
+        return 100.0 * (comp_m - coop_m) / comp_m
+
+    value = bootstrap_ci(faster, times["cooperative"], times["competitive"],
+                         reached["cooperative"], reached["competitive"])  # fmt: skip
+    medians = {m: kaplan_meier_median(times[m], reached[m]) for m in times}
+    shown = {m: "not reached" if math.isinf(v) else f"{v:.0f}" for m, v in medians.items()}
+    claims.append(_claim(
+        f"zero-collisions-sooner:{n}av", f"Cooperative DDPG reaches zero collisions sooner than competitive ({n} AVs)",
+        "13% faster", value, "% faster", holds=math.isfinite(value[0]) and value[1] > 0,
+        detail=f"Kaplan-Meier median of the episodes until AV collisions stop for good (the end of the last "
+               f"{block}-episode block with one), runs whose last block has one censored at the budget: "
+               f"cooperative {shown['cooperative']} ({(~reached['cooperative']).sum()} of {len(coop)} censored) vs "
+               f"competitive {shown['competitive']} ({(~reached['competitive']).sum()} of {len(comp)} censored)",
+    ))  # fmt: skip
+    return claims
+
+
 def _scaling_claims(out: Path, protocol, train_tasks) -> list[dict[str, Any]]:
     """Held-out AV collision rate with 2 AVs against 1 AV, per mode: the scheme scales
-    if adding an AV does not raise it (the interval of the increase reaches 0 or below)."""
+    when the interval of the change lies within +-SCALING_MARGIN (an equivalence test,
+    margin stated before the results)."""
     if not {1, 2} <= set(protocol.n_avs):
         return []
     evaluation = {n: json.loads((out / "evaluation" / f"{n}av.json").read_text()) for n in (1, 2)}
@@ -197,10 +267,12 @@ def _scaling_claims(out: Path, protocol, train_tasks) -> list[dict[str, Any]]:
                 for s in range(protocol.seeds)
             ])  # fmt: skip
         value = bootstrap_ci(lambda two, one: float(np.mean(two - one)), rates[2], rates[1])
+        inside = -SCALING_MARGIN <= value[1] and value[2] <= SCALING_MARGIN
         claims.append(_claim(
-            f"scales:{mode}", f"The scheme scales from 1 to 2 AVs ({mode}): held-out collision rate per AV does not rise significantly",
-            "scales", value, "change in rate", holds=value[1] <= 0,
-            detail=f"held-out AV collision rate: 1 AV {rates[1].mean():.3f}, 2 AVs {rates[2].mean():.3f}",
+            f"scales:{mode}", f"The scheme scales from 1 to 2 AVs ({mode}): held-out collision rate per AV stays within +-{SCALING_MARGIN}",
+            "scales", value, "change in rate", holds=inside,
+            detail=f"held-out AV collision rate: 1 AV {rates[1].mean():.3f}, 2 AVs {rates[2].mean():.3f}; "
+                   f"equivalence margin +-{SCALING_MARGIN}",
         ))  # fmt: skip
     return claims
 
@@ -215,10 +287,12 @@ def claims_markdown(claims: list[dict[str, Any]]) -> str:
     lines = [
         "# The paper's claims, checked",
         "",
-        "Ours: mean across seeds [95% bootstrap interval over seeds]. A claim of a "
-        "difference holds when the interval lies on the paper's side of no difference; "
-        "a claim of no change (scaling) holds when the interval reaches no change, which "
-        "is the absence of evidence against it, not evidence for it.",
+        "Ours: mean across seeds [95% bootstrap interval over seeds, paired by seed]. A "
+        "claim of a difference holds when the interval lies on the paper's side of no "
+        "difference; the scaling claim holds when the interval lies within its stated "
+        f"equivalence margin (+-{SCALING_MARGIN}). Mode comparisons use the 2-AV groups "
+        "(with one AV the modes are one run); rewards are each AV's own reward, in return "
+        "units; runs that never reach zero collisions are censored, not counted at the budget.",
         "",
         "| claim | paper | ours | holds | how measured |",
         "|---|---|---|---|---|",
@@ -321,35 +395,34 @@ def figure6(out: Path, protocol, train_tasks) -> Path:
 
 # -- evaluation table -------------------------------------------------------------
 def evaluation_markdown(out: Path, protocol, train_tasks) -> str:
-    lines = ["# Held-out evaluation of the final policies against the baselines", ""]
+    from safeplan.agents.policies import STRONG_RULE
+
+    lines = [
+        "# Held-out evaluation of the final policies against the baselines",
+        "",
+        "Read safety with progress: **success** (arrived with no impact and never off the "
+        "road) is the headline; a policy that never arrives is a parked car, not safe "
+        f"driving. `{STRONG_RULE}` is the strong rule reference (RSS-shielded IDM + MOBIL "
+        "at 120 km/h); `full-stop` brakes to a standstill in its lane.",
+        "",
+        "Each learned configuration has two rows: **pooled** over its seeds' episodes (an "
+        "interval comparable with the baselines': an episode is one cluster, across its "
+        "seeds and AVs) and **mean over seeds** (a 95% t interval across seeds: how much "
+        "one training run varies). Baselines: 95% intervals with an episode as one "
+        "cluster. min TTC: median and 5th percentile.",
+        "",
+    ]
     for n in protocol.n_avs:
         result = json.loads((out / "evaluation" / f"{n}av.json").read_text())
-        policies = result["policies"]
+        names = {f"runs/{task.runs}": title for task, title in run_groups(train_tasks)}
         last = result["seed"] + result["episodes"] - 1
         lines += [
             f"## {n} AV, {protocol.n_cvs} CVs: `{result['scenario']}`, {result['episodes']} episodes "
             f"(seeds {result['seed']}..{last})",
             "",
-            "Learned groups: mean over seeds [95% interval across seeds]. Baselines: "
-            "[95% interval across episodes]. min TTC: median.",
+            *markdown_table(result, names),
             "",
-            "| policy | " + " | ".join(title for _, title, _ in COLUMNS) + " |",
-            "|---|" + "---|" * len(COLUMNS),
         ]
-        for task, title in (g for g in run_groups(train_tasks) if g[0].args["n_avs"] == n):
-            seeds = [policies[f"runs/{task.runs}/seed_{s}"] for s in task.args["seeds"]]
-            cells = []
-            for key, _, fmt in COLUMNS:
-                values = np.array([m[key]["value"] for m in seeds], dtype=np.float64)
-                values = values[np.isfinite(values)]
-                mean, low, high = mean_ci(values) if values.size else (math.nan,) * 3
-                cells.append(format_cell({"value": mean, "low": low, "high": high}, fmt))
-            lines.append(f"| {title} ({len(seeds)} seeds) | " + " | ".join(cells) + " |")
-        for name, metrics in policies.items():
-            if not name.startswith("runs/"):
-                cells = [format_cell(metrics[k], fmt) for k, _, fmt in COLUMNS]
-                lines.append(f"| {name} | " + " | ".join(cells) + " |")
-        lines.append("")
     return "\n".join(lines)
 
 
@@ -368,16 +441,23 @@ def write_gifs(out: Path, protocol, train_tasks, log) -> list[Path]:
     return paths
 
 
-def write_report(out: Path, protocol, train_tasks, wall_s: float, gifs: bool, log=print) -> dict:
+def write_report(out: Path, protocol, train_tasks, gifs: bool, log=print) -> dict:
     claims = compute_claims(out, protocol, train_tasks)
     (out / "claims.json").write_text(jsonio.dumps(claims, indent=2) + "\n")
     (out / "claims.md").write_text(claims_markdown(claims))
     (out / "evaluation.md").write_text(evaluation_markdown(out, protocol, train_tasks))
     figures = [figure5(out, protocol, train_tasks), figure6(out, protocol, train_tasks)]
-    gif_paths = write_gifs(out, protocol, train_tasks, log) if gifs else []
-    (out / "report.md").write_text(
-        _report_text(out, protocol, train_tasks, claims, wall_s, gif_paths)
+    # without writing them, the report lists the GIFs the folder already has
+    gif_paths = (
+        write_gifs(out, protocol, train_tasks, log)
+        if gifs
+        else [
+            out / f"episode_{mode}.gif"
+            for mode in protocol.modes
+            if (out / f"episode_{mode}.gif").is_file()
+        ]  # fmt: skip
     )
+    (out / "report.md").write_text(_report_text(out, protocol, train_tasks, claims, gif_paths))
     for path in (*figures, out / "claims.md", out / "evaluation.md", out / "report.md"):
         log(f"wrote {path}")
     return {"claims": claims}
@@ -406,12 +486,23 @@ def task_times(out: Path, protocol, train_tasks) -> tuple[list[str], float]:
     return lines, total
 
 
-def _report_text(out, protocol, train_tasks, claims, wall_s, gif_paths) -> str:
+def invocation_walls(out: Path) -> list[float]:
+    """Wall times of the reproduce invocations that ran tasks in ``out`` [s]."""
+    path = out / "timings" / "invocations.json"
+    return [float(w) for w in json.loads(path.read_text())] if path.is_file() else []
+
+
+def _report_text(out, protocol, train_tasks, claims, gif_paths) -> str:
     import torch
 
     from safeplan.agents.cpu import machine_description
 
     task_lines, total_s = task_times(out, protocol, train_tasks)
+    walls = invocation_walls(out)
+    walls_text = (
+        "one invocation" if len(walls) == 1
+        else f"{len(walls)} invocations: " + " + ".join(f"{w:.0f}" for w in walls)
+    )  # fmt: skip
     held = sum(c["holds"] for c in claims)
     gif_lines = [f"- `{p.name}`: one held-out episode, seed 0's policy" for p in gif_paths]
     shared = [title for _, title in run_groups(train_tasks) if " = " in title]
@@ -428,7 +519,13 @@ def _report_text(out, protocol, train_tasks, claims, wall_s, gif_paths) -> str:
             f"Protocol: {protocol.seeds} seeds x {protocol.episodes} training episodes per run; modes "
             f"{', '.join(protocol.modes)}; {', '.join(map(str, protocol.n_avs))} AVs with {protocol.n_cvs} CVs on "
             f"`{protocol.scenario}`; DDPG preset `{protocol.preset}`"
-            + (f" with {protocol.ddpg}" if protocol.ddpg else "")
+            + (f" with {json.dumps(protocol.ddpg, sort_keys=True)}" if protocol.ddpg else "")
+            + (
+                f"; reward overrides {json.dumps(protocol.reward, sort_keys=True)}"
+                if protocol.reward
+                else ""
+            )
+            + f"; parameter sharing `{protocol.sharing}`"
             + f"; {protocol.eval_episodes} held-out evaluation episodes. The paper: 10 seeds x 500 episodes.",
             "",
             "## How to read the outputs",
@@ -450,7 +547,7 @@ def _report_text(out, protocol, train_tasks, claims, wall_s, gif_paths) -> str:
             *shared_lines,
             "",
             "## Time and machine",
-            f"- this invocation: {wall_s:.0f} s wall (tasks finished earlier were skipped)",
+            f"- wall time: {sum(walls):.0f} s ({walls_text})",
             f"- time spent on each task, summed over the invocations that ran it (tasks run "
             f"side by side, so they add up to more than the wall time): {total_s:.0f} s in all",
             *task_lines,

@@ -162,13 +162,10 @@ def grid(protocol: Protocol) -> tuple[list[Task], list[Task]]:
                 "episodes": protocol.eval_episodes,
                 "seed": EVAL_SEED,
                 "fields": protocol.fields(n),
-                "policies": list(
-                    dict.fromkeys(  # a shared runs folder once
-                        f"runs/{t.runs}/seed_{s}"
-                        for t in train
-                        if t.args["n_avs"] == n
-                        for s in seeds
-                    )
+                "reward": dict(protocol.reward),
+                "seeds": seeds,
+                "policies": list(  # each runs folder once: evaluate expands it to its seeds
+                    dict.fromkeys(f"runs/{t.runs}" for t in train if t.args["n_avs"] == n)
                 )
                 + list(BASELINES),
             },
@@ -268,9 +265,8 @@ def _run_task_body(task: Task, root: Path) -> None:
             args = task.args
             policies = [str(root / p) if p.startswith("runs/") else p for p in args["policies"]]
             result = evaluate(policies, args["scenario"], args["episodes"], args["seed"],
-                              **args["fields"])  # fmt: skip
-            named = dict(zip(policies, args["policies"], strict=True))  # back to runs/...
-            result["policies"] = {named[k]: metrics for k, metrics in result["policies"].items()}
+                              reward=args["reward"], **args["fields"])  # fmt: skip
+            result = relative_names(result, root)
             result["policy_files"] = policy_digests(task, root)
             target.parent.mkdir(parents=True, exist_ok=True)
             tmp = target.with_suffix(".tmp")
@@ -280,15 +276,29 @@ def _run_task_body(task: Task, root: Path) -> None:
         raise ConfigError(f"unknown task kind {task.kind!r}")
 
 
+def relative_names(result: dict[str, Any], root: Path) -> dict[str, Any]:
+    """An evaluation result with its run folders named relative to ``root`` (``runs/...``),
+    so that the file reads the same wherever the grid ran."""
+    prefix = str(root) + os.sep
+    short = lambda name: name.removeprefix(prefix)  # noqa: E731
+    result["policies"] = {short(k): v for k, v in result["policies"].items()}
+    result["groups"] = {
+        short(k): {**v, "seeds": [short(m) for m in v["seeds"]]}
+        for k, v in result["groups"].items()
+    }
+    return result
+
+
 def policy_digests(task: Task, out: Path) -> dict[str, str | None]:
     """sha256 of every trained policy an evaluation task reads (None: not there yet)."""
     digests = {}
     for name in task.args["policies"]:
         if name.startswith("runs/"):
-            file = out / name / "final.pt"
-            digests[name] = (
-                hashlib.sha256(file.read_bytes()).hexdigest() if file.is_file() else None
-            )
+            for seed in task.args["seeds"]:
+                file = out / name / f"seed_{seed}" / "final.pt"
+                digests[f"{name}/seed_{seed}"] = (
+                    hashlib.sha256(file.read_bytes()).hexdigest() if file.is_file() else None
+                )
     return digests
 
 
@@ -443,6 +453,8 @@ def reproduce(
                                ("evaluation", eval_tasks, todo_evals)):  # fmt: skip
         log(f"{stage}: {len(tasks) - len(todo)}/{len(tasks)} done already, {len(todo)} to run")
     todo = todo_units + todo_evals
+    if len(todo) == len(units) + len(eval_tasks):  # from scratch: earlier walls are not this run's
+        (out / "timings" / "invocations.json").unlink(missing_ok=True)
     if todo:
 
         def status(pending: list[Task], all_tasks: list[Task] = todo) -> None:
@@ -459,8 +471,50 @@ def reproduce(
             run_local(todo, out, workers, status, needs)
     from safeplan.experiments.report import write_report
 
-    wall = time.perf_counter() - started
-    return write_report(out, protocol, train_tasks, wall_s=wall, gifs=gifs, log=log)
+    if todo:
+        record_invocation(out, time.perf_counter() - started)
+    return write_report(out, protocol, train_tasks, gifs=gifs, log=log)
+
+
+def record_invocation(out: Path, wall_s: float) -> None:
+    """Add one invocation's wall time to ``OUT/timings/invocations.json`` (a list), which
+    the report sums: a grid resumed over several invocations took their sum."""
+    path = out / "timings" / "invocations.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        walls = json.loads(path.read_text()) if path.is_file() else []
+    except ValueError:
+        walls = None
+    if not (isinstance(walls, list) and all(isinstance(w, (int, float)) for w in walls)):
+        raise ConfigError(f"{path}: damaged (not a list of seconds); delete it to start anew")
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps([*walls, round(wall_s, 1)]) + "\n")
+    tmp.replace(path)
+
+
+def load_protocol(out: Path) -> Protocol:
+    """The protocol a results folder was made with (``OUT/protocol.json``)."""
+    path = out / "protocol.json"
+    try:
+        data = json.loads(path.read_text())
+        data = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+        return Protocol(**data)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: not there; is {out} a reproduce results folder?") from None
+    except (ValueError, TypeError) as error:
+        raise ConfigError(f"{path}: damaged or foreign ({error})") from None
+
+
+def report_only(out: Path, log=print) -> dict[str, Any]:
+    """Recompute the claims, the evaluation table, the figures and report.md from the
+    files a results folder keeps (``protocol.json``, each run's ``progress.csv``,
+    ``evaluation/*.json``, ``timings/``): no training, no evaluation, no GIFs."""
+    from safeplan.experiments.report import write_report
+
+    out = Path(out)
+    protocol = load_protocol(out)
+    train_tasks, _ = grid(protocol)
+    return write_report(out, protocol, train_tasks, gifs=False, log=log)
 
 
 def _check_protocol_file(out: Path, protocol: Protocol) -> None:

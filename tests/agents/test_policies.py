@@ -35,6 +35,7 @@ def test_constant_holds_speed_and_lane_on_a_free_road():
 
 def test_unknown_policy_lists_the_known_ones():
     with pytest.raises(
-        ConfigError, match=r"unknown policy .teleport.; valid: no-op, constant, staged-braking"
+        ConfigError,
+        match=r"unknown policy .teleport.; valid: no-op, constant, full-stop, staged-braking",
     ):
         make_policy("teleport")

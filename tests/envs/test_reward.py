@@ -4,7 +4,10 @@ cooperative and competitive modes combine the AVs' rewards as documented."""
 import numpy as np
 import pytest
 
+from safeplan.envs.reward import RewardConfig
 from tests.envs.helpers import act, core_with
+
+W = RewardConfig()  # the default weights
 
 
 def terms_of(info, agent: int = 0) -> dict[str, float]:
@@ -36,7 +39,7 @@ def test_crash_fires_collision_scaled_by_delta_v_and_terminates():
     assert term[0, 0] and info["collision"][0, 0]
     delta_v = info["delta_v"][0, 0]
     assert delta_v == pytest.approx(10.0)  # equal masses: half of 20 m/s
-    assert terms["collision"] == pytest.approx(-10.0 * (1.0 + delta_v / 10.0))
+    assert terms["collision"] == pytest.approx(-W.w_collision * (1.0 + delta_v / W.delta_v_ref_mps))
     assert info["collisions"][0, 0] == 1 and info["chain_collisions"][0, 0] == 0
 
 
@@ -54,7 +57,7 @@ def test_jerk_fires_comfort():
     smooth = terms_of(act(core, (0.0, 0.0, 0.0))[4])["comfort"]
     _, _, _, _, info = act(core, (0.0, 0.0, 1.0))  # slam the brake
     assert smooth == 0.0
-    assert terms_of(info)["comfort"] < -0.02 * 5.0  # |jerk| of about 78 m/s^3
+    assert terms_of(info)["comfort"] < -W.w_comfort * 5.0  # |jerk| of about 78 m/s^3
     assert info["jerk"][0, 0] == pytest.approx(7.848 / 0.1, rel=1e-3)
 
 
@@ -64,7 +67,7 @@ def test_leaving_the_road_fires_off_road_and_terminates():
     for _ in range(40):
         _, _, term, _, info = act(core, (-1.0, 0.0, 0.0))
         if term[0, 0]:
-            fired = terms_of(info)["off_road"] == -10.0 and info["off_road"][0, 0]
+            fired = terms_of(info)["off_road"] == -W.w_off_road and info["off_road"][0, 0]
             break
     assert fired
 
@@ -75,7 +78,7 @@ def test_arrival_pays_the_bonus_and_terminates():
     )  # front bumper 1.6 m before the end
     _, _, term, _, info = act(core)
     assert term[0, 0] and info["arrived"][0, 0]
-    assert terms_of(info)["arrival"] == 10.0
+    assert terms_of(info)["arrival"] == W.w_arrival
     assert info["time_of_arrival"][0, 0] == pytest.approx(0.1)
 
 

@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from safeplan.agents.policies import STRONG_RULE
 from safeplan.errors import ConfigError
 from safeplan.experiments.report import blocks, bootstrap_ci, episodes_to_zero, reward_curves
-from safeplan.agents.policies import STRONG_RULE
 from safeplan.experiments.reproduce import (
     BASELINES,
     Protocol,

@@ -6,7 +6,16 @@ import pytest
 
 import safeplan  # noqa: F401
 from safeplan.envs import EGO_FIELDS, NEIGHBOUR_FIELDS, obs_dim
-from safeplan.envs.render import FRAME_W, frame_height
+from safeplan.envs.render import (
+    AV_COLOUR,
+    BEHIND_M,
+    FRAME_W,
+    HEADER_H,
+    IMPACT,
+    INSET_H,
+    PX_PER_M,
+    frame_height,
+)
 from safeplan.sim import SimParams
 from tests.envs.helpers import act, core_with
 
@@ -22,17 +31,38 @@ def test_rgb_frames_have_the_documented_shape_and_change_as_cars_move():
     assert (first != later).any(axis=-1).sum() > 100  # cars moved on screen
 
 
-def test_crashed_cars_are_drawn_red():
+def _impact_pixels(frame: np.ndarray) -> np.ndarray:
+    """Impact-coloured pixels below the header (whose legend shows the colour too)."""
+    return np.abs(frame[HEADER_H:].astype(int) - IMPACT).sum(axis=-1) < 30
+
+
+def test_the_frame_marks_an_impact_where_it_happens():
     env = gym.make("safeplan/SuddenSlowdown-v0", render_mode="rgb_array", brake_decel=7.5, n_cvs=3)
     env.reset(seed=0)
+    before = env.render()
     for _ in range(300):
-        *_, term, trunc, _ = env.step(np.array([0.0, 0.0, 0.0], dtype=np.float32))
+        *_, term, trunc, info = env.step(np.array([0.0, 0.0, 0.0], dtype=np.float32))
         if term or trunc:
             break
-    assert term
+    assert term and info["collision"]
+    after = env.render()
+    assert not _impact_pixels(before).any()
+    marked = _impact_pixels(after)
+    assert marked.sum() > 50
+    # the mark sits on the crashed AV: the camera follows it, 30 m from the left edge
+    cols = np.flatnonzero(marked.any(axis=0))
+    av_col = BEHIND_M * PX_PER_M
+    assert cols.min() - 60 <= av_col <= cols.max() + 60
+
+
+def test_av_labels_show_id_and_speed_and_the_inset_shows_the_whole_road():
+    env = gym.make("safeplan/SuddenLaneChange-v0", render_mode="rgb_array")
+    env.reset(seed=0)
     frame = env.render()
-    red = (frame[..., 0] > 200) & (frame[..., 1] < 80) & (frame[..., 2] < 80)
-    assert red.sum() > 50
+    inset = frame[-INSET_H:]
+    assert (np.abs(inset.astype(int) - AV_COLOUR).sum(axis=-1) < 30).sum() >= 9  # the AV dot
+    text = frame.min(axis=-1) > 235  # white label text and lane marks
+    assert text[:HEADER_H].any()  # the time and the legend
 
 
 def test_observation_layout():

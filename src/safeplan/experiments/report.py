@@ -455,7 +455,7 @@ def write_report(out: Path, protocol, train_tasks, gifs: bool, log=print) -> dic
             out / f"episode_{mode}.gif"
             for mode in protocol.modes
             if (out / f"episode_{mode}.gif").is_file()
-        ]  # fmt: skip
+        ]
     )
     (out / "report.md").write_text(_report_text(out, protocol, train_tasks, claims, gif_paths))
     for path in (*figures, out / "claims.md", out / "evaluation.md", out / "report.md"):

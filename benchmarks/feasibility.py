@@ -24,7 +24,7 @@ for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 from safeplan.agents.cpu import machine_description  # noqa: E402
 from safeplan.agents.policies import STRONG_RULE  # noqa: E402
 from safeplan.experiments.evaluate import run_policy, summarize  # noqa: E402
-from safeplan.experiments.reproduce import EVAL_SEED  # noqa: E402
+from safeplan.seeds import EVAL_SEED  # noqa: E402
 from safeplan.sim import SCENARIO_NAMES  # noqa: E402
 from safeplan.sim.scenarios import DEFAULT_DURATION_S  # noqa: E402
 

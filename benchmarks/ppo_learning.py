@@ -33,8 +33,8 @@ from safeplan.agents.long2018 import Long2018Policy, train_long2018
 from safeplan.agents.long2018_seeds import train_long2018_seeds
 from safeplan.envs import EnvConfig
 from safeplan.experiments.evaluate import run_policy
-from safeplan.experiments.reproduce import EVAL_SEED
 from safeplan.experiments.train import parse_seeds
+from safeplan.seeds import EVAL_SEED
 
 RESULTS = Path(__file__).parent / "results"
 ENVS_PER_SEED = 4

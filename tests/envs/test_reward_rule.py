@@ -7,7 +7,7 @@ import pytest
 
 from safeplan.envs.reward import RewardConfig, episode_bounds
 from safeplan.experiments.evaluate import run_policy
-from safeplan.experiments.reproduce import EVAL_SEED
+from safeplan.seeds import EVAL_SEED
 from safeplan.sim.params import SimParams
 from safeplan.sim.scenarios import DEFAULT_DURATION_S
 

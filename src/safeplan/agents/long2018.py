@@ -111,10 +111,11 @@ from torch import nn
 
 from safeplan.agents.checkpoint import CheckpointError
 from safeplan.agents.cpu import configure_cpu, flushed_denormals
-from safeplan.agents.policies import Policy
-from safeplan.agents.trainer import ENV_SEED_STRIDE, episode_record
+from safeplan.agents.policy import Policy
+from safeplan.agents.trainer import episode_record
 from safeplan.envs import BatchedEmergencyEnv, EnvConfig
 from safeplan.errors import ConfigError
+from safeplan.seeds import ENV_SEED_STRIDE
 from safeplan.sim import make_scenario
 from safeplan.sim.params import check_range, whole
 

@@ -24,43 +24,11 @@ import math
 
 import numpy as np
 
-from safeplan.envs.observation import EGO_FIELDS, SPEED_SCALE_MPS
+from safeplan.agents.policy import EGO_INDEX, Policy, lane_keeping_steer, longitudinal_action
+from safeplan.agents.rule_based import IDMMobil, RSSShield, StagedBraking
+from safeplan.envs.observation import SPEED_SCALE_MPS
 from safeplan.errors import ConfigError
-from safeplan.sim.params import GRAVITY_MPS2, VehicleParams
-
-_EGO = {name: i for i, name in enumerate(EGO_FIELDS)}
-OFFSET_GAIN_RAD_PER_M = 0.05  # lane keeping: steer angle per metre off the target line
-HEADING_GAIN = 1.0  # ... and per radian of heading
-SPEED_GAIN_PER_S = 1.0  # cruise control: accel command per m/s of speed error
-
-
-def lane_keeping_steer(
-    offset_m: np.ndarray, heading_rad: np.ndarray, vehicle: VehicleParams
-) -> np.ndarray:
-    """Steer command in [-1, 1] bringing the car back to its target line (offset 0)."""
-    angle = -OFFSET_GAIN_RAD_PER_M * offset_m - HEADING_GAIN * heading_rad
-    return np.clip(angle / np.radians(vehicle.max_steer_deg), -1.0, 1.0)
-
-
-def longitudinal_action(accel_mps2: np.ndarray, vehicle: VehicleParams) -> np.ndarray:
-    """(..., 3) action with throttle / brake realizing ``accel_mps2`` within limits."""
-    action = np.zeros((*np.shape(accel_mps2), 3))
-    action[..., 1] = np.clip(accel_mps2 / vehicle.max_accel_mps2, 0.0, 1.0)
-    action[..., 2] = np.clip(-accel_mps2 / (vehicle.friction_mu * GRAVITY_MPS2), 0.0, 1.0)
-    return action
-
-
-class Policy:
-    """Batched policy: ``reset`` at episode starts, ``act`` every step."""
-
-    name = "policy"
-    needs_view = False  # True: act() needs the sensor view
-
-    def reset(self, obs: np.ndarray, env_mask: np.ndarray | None = None, view=None) -> None:
-        """New episodes began for the copies in ``env_mask`` (all when None)."""
-
-    def act(self, obs: np.ndarray, view=None) -> np.ndarray:
-        raise NotImplementedError
+from safeplan.sim.params import VehicleParams
 
 
 class NoOpPolicy(Policy):
@@ -81,7 +49,7 @@ class ConstantPolicy(Policy):
         self.target_mps: np.ndarray | None = None
 
     def reset(self, obs: np.ndarray, env_mask: np.ndarray | None = None, view=None) -> None:
-        speed = obs[..., _EGO["speed"]] * SPEED_SCALE_MPS
+        speed = obs[..., EGO_INDEX["speed"]] * SPEED_SCALE_MPS
         if self.target_mps is None or env_mask is None:
             self.target_mps = speed.astype(np.float64)
         else:
@@ -90,10 +58,10 @@ class ConstantPolicy(Policy):
     def act(self, obs: np.ndarray, view=None) -> np.ndarray:
         if self.target_mps is None:
             self.reset(obs)
-        speed = obs[..., _EGO["speed"]] * SPEED_SCALE_MPS
+        speed = obs[..., EGO_INDEX["speed"]] * SPEED_SCALE_MPS
         action = longitudinal_action(SPEED_GAIN_PER_S * (self.target_mps - speed), self.vehicle)
-        offset_m = obs[..., _EGO["lat_offset"]] * self.lane_half_m
-        heading_rad = obs[..., _EGO["heading"]] * np.pi
+        offset_m = obs[..., EGO_INDEX["lat_offset"]] * self.lane_half_m
+        heading_rad = obs[..., EGO_INDEX["heading"]] * np.pi
         action[..., 0] = lane_keeping_steer(offset_m, heading_rad, self.vehicle)
         return action
 
@@ -111,8 +79,8 @@ class FullStopPolicy(Policy):
     def act(self, obs: np.ndarray, view=None) -> np.ndarray:
         action = np.zeros((*obs.shape[:-1], 3))
         action[..., 2] = 1.0
-        offset_m = obs[..., _EGO["lat_offset"]] * self.lane_half_m
-        heading_rad = obs[..., _EGO["heading"]] * np.pi
+        offset_m = obs[..., EGO_INDEX["lat_offset"]] * self.lane_half_m
+        heading_rad = obs[..., EGO_INDEX["heading"]] * np.pi
         action[..., 0] = lane_keeping_steer(offset_m, heading_rad, self.vehicle)
         return action
 
@@ -150,8 +118,6 @@ class LearnedPolicy(Policy):
 
 
 def _registry() -> dict:
-    from safeplan.agents.rule_based import IDMMobil, StagedBraking
-
     return {
         "no-op": NoOpPolicy,
         "constant": ConstantPolicy,
@@ -221,8 +187,6 @@ def make_policy(name: str) -> Policy:
     a run folder (``OUT/seed_K``) or a checkpoint file loads a trained DDPG actor or
     long2018-ppo policy."""
     from pathlib import Path
-
-    from safeplan.agents.rule_based import RSSShield
 
     if len(name) > MAX_NAME_CHARS:
         raise ConfigError(f"policy name of {len(name)} characters: at most {MAX_NAME_CHARS}")

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from safeplan.agents.policies import Policy, lane_keeping_steer, longitudinal_action
+from safeplan.agents.policy import Policy, lane_keeping_steer, longitudinal_action
 from safeplan.envs.sensors import SensorView
 from safeplan.sim.dynamics import idm_accel
 from safeplan.sim.metrics import rss_safe_distance

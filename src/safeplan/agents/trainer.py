@@ -54,10 +54,9 @@ from safeplan.agents.noise import GaussianNoise, OUNoise
 from safeplan.agents.replay import SeedReplay
 from safeplan.envs import BatchedEmergencyEnv, EnvConfig
 from safeplan.errors import ConfigError
+from safeplan.seeds import AGENT_SEED_STRIDE, ENV_SEED_STRIDE
 from safeplan.sim.params import check_range, whole
 
-ENV_SEED_STRIDE = 1000  # env copy k of seed s is seeded 1000 * s + k
-AGENT_SEED_STRIDE = 1000  # independent learner of AV a of seed s is seeded 1000 * s + a
 SHARING_MODES = ("shared", "leader-follower", "independent")
 ACTION_LOW, ACTION_HIGH = np.array([-1.0, 0.0, 0.0]), np.ones(3)
 RETIRED_ACTION = np.zeros(3)  # what a retired seed's AVs do: straight, no pedals

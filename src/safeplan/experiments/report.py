@@ -429,7 +429,7 @@ def evaluation_markdown(out: Path, protocol, train_tasks) -> str:
 # -- GIFs and the report ------------------------------------------------------------
 def write_gifs(out: Path, protocol, train_tasks, log) -> list[Path]:
     from safeplan.experiments.render import episode_frames, write_animation
-    from safeplan.experiments.reproduce import EVAL_SEED
+    from safeplan.seeds import EVAL_SEED
 
     n = max(protocol.n_avs)
     paths = []

@@ -46,9 +46,9 @@ from typing import Any
 
 from safeplan.errors import ConfigError
 from safeplan.experiments.pool import process_pool
+from safeplan.seeds import ENV_SEED_STRIDE, EVAL_SEED, MAX_TRAINING_SEEDS
 from safeplan.sim.params import check_range
 
-EVAL_SEED = 100_000  # held-out episodes; training env seeds are 1000 * seed + copy
 BASELINES = (
     "no-op", "constant", "full-stop", "staged-braking", "rss-shield:staged-braking",
     "idm-mobil", "idm-mobil@desired_speed_kmh=120", "rss-idm-mobil-120",
@@ -79,11 +79,11 @@ class Protocol:
         """Every check that can fail, before anything is written (a protocol that
         fails later would pin its folder: ``protocol.json``)."""
         from safeplan.agents.ddpg import preset  # here: a bad preset or override fails now
-        from safeplan.agents.trainer import ENV_SEED_STRIDE, SHARING_MODES
+        from safeplan.agents.trainer import SHARING_MODES
         from safeplan.envs.reward import reward_config
 
-        # seeds 0..S-1 train on env seeds 1000 s + k, all below the held-out EVAL_SEED
-        check_range("reproduce", "seeds", self.seeds, 1, EVAL_SEED // ENV_SEED_STRIDE)
+        # seeds 0..S-1 train on env seeds 1000 s + k, all below the validation episodes
+        check_range("reproduce", "seeds", self.seeds, 1, MAX_TRAINING_SEEDS)
         check_range("reproduce", "episodes", self.episodes, 1, 10**6)
         check_range("reproduce", "eval_episodes", self.eval_episodes, 1, 10**6)
         check_range("reproduce", "envs_per_seed", self.envs_per_seed, 1, ENV_SEED_STRIDE - 1)

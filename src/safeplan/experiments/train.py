@@ -36,11 +36,11 @@ import torch
 from safeplan.agents.checkpoint import CheckpointError, save_learner
 from safeplan.agents.cpu import MAX_THREADS
 from safeplan.agents.ddpg import preset
-from safeplan.agents.trainer import ENV_SEED_STRIDE, SHARING_MODES, Trainer
+from safeplan.agents.trainer import SHARING_MODES, Trainer
 from safeplan.envs import EnvConfig
 from safeplan.envs.reward import reward_config
 from safeplan.errors import ConfigError
-from safeplan.experiments.reproduce import EVAL_SEED
+from safeplan.seeds import ENV_SEED_STRIDE, MAX_TRAINING_SEEDS, VALIDATION_SEED
 
 
 @dataclass(frozen=True)
@@ -58,21 +58,20 @@ class CheckpointFormat:
 DDPG_CHECKPOINT = CheckpointFormat("safeplan-trainer", 2, (1, 2), "safeplan trainer")
 CHECKPOINT_EVERY = 50  # episodes of a group's slowest seed between its checkpoints
 ROLLING_EPISODES = 100  # rollout/ep_rew_mean is a mean over this many episodes, as in SB3
-HELD_OUT_SEED = EVAL_SEED  # first held-out episode seed (evaluate's and reproduce's default)
-MAX_SEED = HELD_OUT_SEED // ENV_SEED_STRIDE - 1  # training episodes stay below held-out ones
+MAX_SEED = MAX_TRAINING_SEEDS - 1  # training episodes stay below validation and held-out ones
 # options of their own, so not scenario fields (--set) or DDPG settings (--ddpg)
 OWN_OPTIONS = {"scenario": "--scenario", "mode": "--mode", "n_avs": "--n-avs"}
 
 
 def check_training_seeds(seeds) -> None:
     """Distinct whole numbers in [0, MAX_SEED]: a training seed's episodes (env seeds
-    ``1000 * seed + k``) stay below the held-out ones."""
+    ``1000 * seed + k``) stay below the validation and held-out ones."""
     if (not seeds or len(set(seeds)) != len(seeds)
             or any(isinstance(s, bool) or not isinstance(s, int) or not 0 <= s <= MAX_SEED
                    for s in seeds)):  # fmt: skip
         raise ConfigError(
             f"--seeds: need distinct whole numbers in [0, {MAX_SEED}] (their episodes stay "
-            f"below the held-out seeds {HELD_OUT_SEED}+), got {tuple(seeds)!r}"
+            f"below the validation seeds {VALIDATION_SEED}+), got {tuple(seeds)!r}"
         )
 
 

@@ -24,7 +24,13 @@ import math
 
 import numpy as np
 
-from safeplan.agents.policy import EGO_INDEX, Policy, lane_keeping_steer, longitudinal_action
+from safeplan.agents.policy import (
+    EGO_INDEX,
+    SPEED_GAIN_PER_S,
+    Policy,
+    lane_keeping_steer,
+    longitudinal_action,
+)
 from safeplan.agents.rule_based import IDMMobil, RSSShield, StagedBraking
 from safeplan.envs.observation import SPEED_SCALE_MPS
 from safeplan.errors import ConfigError

@@ -24,6 +24,7 @@ def test_sb3_check_env_passes():
     assert not unexpected, unexpected
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", ["PPO", "DDPG"])
 def test_sb3_learns_a_few_steps(algo):
     import torch

@@ -247,6 +247,7 @@ def test_cli_quick_help_and_bad_backend(tmp_path):
     assert done.returncode == 2 and "local or ray" in done.stderr
 
 
+@pytest.mark.slow
 def test_ray_backend_gives_the_same_weights_and_progress(micro_run, tmp_path):
     pytest.importorskip("ray")  # a test dependency: installed by `make test`
     import torch
@@ -266,6 +267,7 @@ def test_ray_backend_gives_the_same_weights_and_progress(micro_run, tmp_path):
         assert (tmp_path / csv_path).read_text() == (micro_run / csv_path).read_text()
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="workers die with it on Linux")
 def test_killing_the_runner_mid_grid_loses_and_recomputes_nothing_finished(tmp_path):
     import os

@@ -5,6 +5,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 
 def run(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run(
@@ -12,6 +14,7 @@ def run(*args: str) -> subprocess.CompletedProcess:
     )
 
 
+@pytest.mark.slow
 def test_train_writes_a_folder_per_seed_and_evaluate_reads_it(tmp_path):
     out = tmp_path / "runs"
     done = run("train", "--episodes", "3", "--seeds", "0-1", "--envs-per-seed", "2", "--out", str(out),
@@ -66,6 +69,7 @@ def actor_weights(path):
     return [p.detach() for p in load_learner(path).actor.parameters()]
 
 
+@pytest.mark.slow
 def test_training_killed_at_any_moment_resumes_to_the_same_weights(tmp_path):
     import os
     import signal
@@ -112,6 +116,7 @@ def test_tensorboard_has_sb3_names_and_safety_scalars(tmp_path):
     assert len(events.Scalars("rollout/ep_rew_mean")) == 3
 
 
+@pytest.mark.slow
 def test_an_existing_run_is_not_overwritten_and_resume_needs_a_run(tmp_path):
     out = tmp_path / "r"
     assert (
@@ -126,6 +131,7 @@ def test_an_existing_run_is_not_overwritten_and_resume_needs_a_run(tmp_path):
     assert missing.returncode == 2 and "train.json" in missing.stderr
 
 
+@pytest.mark.slow
 def test_long2018_ppo_trains_from_the_cli_and_evaluates_by_path(tmp_path):
     out = tmp_path / "ppo"
     done = run("train", "--algo", "long2018-ppo", "--episodes", "3", "--envs-per-seed", "2",
@@ -174,6 +180,7 @@ def test_a_ppo_group_killed_after_a_checkpoint_resumes_from_the_cli_as_uninterru
     assert main(["train", "--algo", "long2018-ppo", "--out", str(out)]) == 2  # not overwritten
 
 
+@pytest.mark.slow
 def test_seeds_split_over_processes_train_as_one_group_and_resume_when_killed(tmp_path):
     """``--workers 2``: the seeds in two processes, a part folder each; every seed's run
     equals the one-group run to batched-matmul rounding; the whole job killed after a
@@ -225,6 +232,7 @@ def test_seeds_split_over_processes_train_as_one_group_and_resume_when_killed(tm
         assert ours == (tmp_path / "split" / f"seed_{seed}" / "progress.csv").read_text()
 
 
+@pytest.mark.slow
 def test_two_threads_train_the_same_weights_twice_and_train_json_keeps_the_count(tmp_path):
     import torch
 

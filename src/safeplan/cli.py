@@ -280,14 +280,22 @@ def cmd_render(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from safeplan.agents import make_policy
+    from safeplan.experiments.locks import exclusive
     from safeplan.experiments.render import episode_frames, write_animation
 
-    if Path(args.out).suffix.lower() not in (".gif", ".mp4"):
-        raise ConfigError(f"--out: give a .gif or .mp4 file name, got {Path(args.out).name!r}")
+    out = Path(args.out)
+    if out.suffix.lower() not in (".gif", ".mp4"):
+        raise ConfigError(f"--out: give a .gif or .mp4 file name, got {out.name!r}")
+    if out.is_dir():
+        raise ConfigError(f"--out {out}: is a folder; give a .gif or .mp4 file name")
     make_policy(args.policy)  # an unknown name fails before any work
     fields = scenario_fields(args.set, ("scenario", "policy", "seed"))
-    frames = episode_frames(args.scenario, args.policy, args.seed, **fields)
-    for path in write_animation(frames, Path(args.out)):
+    lock = out.parent / f".{out.name}.lock"
+    with exclusive(lock, f"--out {out}"):
+        frames = episode_frames(args.scenario, args.policy, args.seed, **fields)
+        written = write_animation(frames, out)
+    lock.unlink(missing_ok=True)
+    for path in written:
         print(f"wrote {path} ({len(frames)} frames, {(len(frames) - 1) * 0.1:.1f} s of driving)")
     return 0
 

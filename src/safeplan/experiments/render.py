@@ -65,7 +65,9 @@ def write_gif(frames: list[np.ndarray], out: Path) -> None:
 
     samples = np.concatenate([frames[0], frames[len(frames) // 2], frames[-1]], axis=0)
     palette = Image.fromarray(samples).quantize(colors=128, dither=Image.Dither.NONE)
-    images = [Image.fromarray(f).quantize(palette=palette, dither=Image.Dither.NONE) for f in frames]
+    images = [
+        Image.fromarray(f).quantize(palette=palette, dither=Image.Dither.NONE) for f in frames
+    ]
     images[0].save(out, save_all=True, append_images=images[1:], duration=1000 // FPS, loop=0)
 
 

@@ -45,6 +45,7 @@ from pathlib import Path
 from typing import Any
 
 from safeplan.errors import ConfigError
+from safeplan.experiments.locks import folder_lock
 from safeplan.experiments.pool import process_pool
 from safeplan.seeds import ENV_SEED_STRIDE, EVAL_SEED, MAX_TRAINING_SEEDS
 from safeplan.sim.params import check_range
@@ -252,10 +253,12 @@ def _run_task_body(task: Task, root: Path) -> None:
         from safeplan.experiments.train_ppo import run_long2018_training
 
         args = task.args  # resume: from the group's checkpoint, else the unfinished seeds
-        run_long2018_training(root / "runs" / task.name, args["scenario"], args["mode"],
-                              args["n_avs"], args["episodes"], args["seeds"],
-                              args["envs_per_seed"], resume=True,
-                              checkpoint_every=CHECKPOINT_EVERY, **args["fields"])  # fmt: skip
+        folder = root / "runs" / task.name
+        with folder_lock(folder):
+            run_long2018_training(folder, args["scenario"], args["mode"],
+                                  args["n_avs"], args["episodes"], args["seeds"],
+                                  args["envs_per_seed"], resume=True,
+                                  checkpoint_every=CHECKPOINT_EVERY, **args["fields"])  # fmt: skip
     elif task.kind == "evaluate":
         from safeplan.experiments import jsonio
         from safeplan.experiments.evaluate import evaluate
@@ -438,7 +441,13 @@ def reproduce(
     check_range("reproduce", "workers", workers, 1, 4096)
     if backend not in ("local", "ray"):
         raise ConfigError(f"--backend: must be local or ray, got {backend!r}")
-    out.mkdir(parents=True, exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out}: is a file, not a folder")
+    with folder_lock(out):
+        return _reproduce_locked(out, protocol, workers, backend, address, gifs, log)
+
+
+def _reproduce_locked(out, protocol, workers, backend, address, gifs, log) -> dict[str, Any]:
     _check_protocol_file(out, protocol)
     for marker in (out / "timings").glob("*.started"):  # "started" means in this invocation
         marker.unlink()
@@ -514,7 +523,8 @@ def report_only(out: Path, log=print) -> dict[str, Any]:
     out = Path(out)
     protocol = load_protocol(out)
     train_tasks, _ = grid(protocol)
-    return write_report(out, protocol, train_tasks, gifs=False, log=log)
+    with folder_lock(out):
+        return write_report(out, protocol, train_tasks, gifs=False, log=log)
 
 
 def _check_protocol_file(out: Path, protocol: Protocol) -> None:

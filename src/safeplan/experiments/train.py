@@ -40,6 +40,7 @@ from safeplan.agents.trainer import SHARING_MODES, Trainer
 from safeplan.envs import EnvConfig
 from safeplan.envs.reward import reward_config
 from safeplan.errors import ConfigError
+from safeplan.experiments.locks import folder_lock
 from safeplan.seeds import ENV_SEED_STRIDE, MAX_TRAINING_SEEDS, VALIDATION_SEED
 
 
@@ -196,15 +197,20 @@ def run_training(
     returns the seed folders. With ``spec.workers > 1`` the seeds are split over that
     many processes (:func:`run_split`)."""
     out = Path(out)
-    if resume:
-        spec = load_spec(out)
-        if (out / "done.json").is_file():
-            return seed_folders(out, spec)
-    elif (out / "train.json").exists():
-        raise ConfigError(f"--out {out}: already holds a run; resume it with --resume {out}")
-    if spec.workers > 1:
-        return run_split(out, spec, progress)
-    return train_group(out, spec, progress, resume)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out}: is a file, not a folder")
+    if resume and not (out / "train.json").is_file():
+        load_spec(out)  # the one-line "no run here" error, before a lock file is made
+    with folder_lock(out, "--resume" if resume else "--out"):
+        if resume:
+            spec = load_spec(out)
+            if (out / "done.json").is_file():
+                return seed_folders(out, spec)
+        elif (out / "train.json").exists():
+            raise ConfigError(f"--out {out}: already holds a run; resume it with --resume {out}")
+        if spec.workers > 1:
+            return run_split(out, spec, progress)
+        return train_group(out, spec, progress, resume)
 
 
 def train_group(

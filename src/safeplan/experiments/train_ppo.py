@@ -39,6 +39,7 @@ from safeplan.agents.long2018 import POLICY_NAME, Long2018Config, save_long2018
 from safeplan.agents.long2018_seeds import SeedBatchedLong2018
 from safeplan.envs import EnvConfig
 from safeplan.errors import ConfigError
+from safeplan.experiments.locks import folder_lock
 from safeplan.experiments.train import (
     CHECKPOINT_EVERY,
     CheckpointFormat,
@@ -108,22 +109,26 @@ def run_ppo_training(
     ``resume``, continue the one ``OUT/train.json`` describes from its last checkpoint
     (a finished group is left as it is); returns the seed folders."""
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out}: is a file, not a folder")
     if resume:
-        spec = load_ppo_spec(out)
+        load_ppo_spec(out)  # "no run here" before a lock file is made
     elif spec is None:
         raise ValueError("run_ppo_training: give a spec, or resume=True")
-    elif (out / "train.json").exists():
-        raise ConfigError(f"--out {out}: already holds a run; resume it with --resume {out}")
-    elif any(out.glob("seed_*/final.pt")):  # a run of before train.json; never overwritten
-        raise ConfigError(f"--out {out}: holds finished runs; use another --out")
-    else:
-        out.mkdir(parents=True, exist_ok=True)
-        write_train_json(out, spec)
-    return run_long2018_training(
-        out, spec.scenario, spec.mode, spec.n_avs, spec.episodes, list(spec.seeds),
-        spec.envs_per_seed, ppo_config=spec.ppo_config(),
-        checkpoint_every=spec.checkpoint_every, resume=resume, **spec.fields,
-    )  # fmt: skip
+    with folder_lock(out, "--resume" if resume else "--out"):
+        if resume:
+            spec = load_ppo_spec(out)
+        elif (out / "train.json").exists():
+            raise ConfigError(f"--out {out}: already holds a run; resume it with --resume {out}")
+        elif any(out.glob("seed_*/final.pt")):  # a run of before train.json; never overwritten
+            raise ConfigError(f"--out {out}: holds finished runs; use another --out")
+        else:
+            write_train_json(out, spec)
+        return run_long2018_training(
+            out, spec.scenario, spec.mode, spec.n_avs, spec.episodes, list(spec.seeds),
+            spec.envs_per_seed, ppo_config=spec.ppo_config(),
+            checkpoint_every=spec.checkpoint_every, resume=resume, **spec.fields,
+        )  # fmt: skip
 
 
 def run_long2018_training(

@@ -1,0 +1,90 @@
+"""Hostile use: what must never lose or expose anything. Each case is a regression
+test of a failure an outside hostile test found."""
+
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+TINY = ["--scenario", "sudden-slowdown", "--ddpg", "hidden=16,16", "--ddpg", "warmup_steps=20",
+        "--envs-per-seed", "1", "--no-progress"]  # fmt: skip
+
+
+def cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "safeplan.cli", *args], capture_output=True,
+                          text=True, timeout=timeout)  # fmt: skip
+
+
+def start(*args: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "safeplan.cli", *args],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)  # fmt: skip
+
+
+def wait_for_lock_holder(lock: Path, pid: int, timeout_s: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if lock.is_file() and lock.read_text().strip() == str(pid):
+            return
+        time.sleep(0.1)
+    raise AssertionError(f"{lock} never named PID {pid}")
+
+
+def one_line(out: subprocess.CompletedProcess) -> str:
+    lines = out.stderr.strip().splitlines()
+    assert out.returncode == 2 and len(lines) == 1, out.stderr
+    return lines[0]
+
+
+@pytest.mark.slow
+def test_a_second_train_on_the_same_folder_is_refused_and_a_killed_holder_blocks_no_resume(
+    tmp_path,
+):
+    out = tmp_path / "run"
+    first = start("train", *TINY, "--episodes", "100000", "--out", str(out))
+    try:
+        wait_for_lock_holder(out / ".lock", first.pid)
+        line = one_line(cli("train", *TINY, "--episodes", "3", "--out", str(out)))
+        assert f"PID {first.pid}" in line and str(out) in line
+        line = one_line(cli("train", "--resume", str(out), "--no-progress"))
+        assert f"PID {first.pid}" in line
+    finally:
+        first.send_signal(signal.SIGKILL)
+        first.wait()
+    # the dead holder's lock file is still there, and blocks nothing
+    assert (out / ".lock").read_text().strip() == str(first.pid)
+    resumed = start("train", "--resume", str(out), "--no-progress")
+    try:
+        wait_for_lock_holder(out / ".lock", resumed.pid)
+    finally:
+        resumed.send_signal(signal.SIGKILL)
+        resumed.wait()
+
+
+@pytest.mark.slow
+def test_a_second_reproduce_on_the_same_folder_is_refused(tmp_path):
+    out = tmp_path / "grid"
+    first = start("reproduce", "--quick", "--no-ppo", "--no-gifs", "--out", str(out))
+    try:
+        wait_for_lock_holder(out / ".lock", first.pid)
+        line = one_line(cli("reproduce", "--quick", "--no-ppo", "--out", str(out)))
+        assert f"PID {first.pid}" in line
+    finally:
+        assert first.poll() is None  # still running: it held the lock throughout
+        first.send_signal(signal.SIGKILL)
+        first.wait()
+
+
+def test_train_into_a_file_is_one_line(tmp_path):
+    target = tmp_path / "file"
+    target.write_text("x")
+    assert "is a file" in one_line(cli("train", *TINY, "--episodes", "1", "--out", str(target)))
+    assert target.read_text() == "x"
+
+
+def test_render_into_a_folder_is_one_line(tmp_path):
+    folder = tmp_path / "out.gif"
+    folder.mkdir()
+    assert "is a folder" in one_line(cli("render", "--out", str(folder)))

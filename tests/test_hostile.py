@@ -88,3 +88,28 @@ def test_render_into_a_folder_is_one_line(tmp_path):
     folder = tmp_path / "out.gif"
     folder.mkdir()
     assert "is a folder" in one_line(cli("render", "--out", str(folder)))
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["train", "--seeds", "0-1000000000", "--episodes", "1"],
+        ["simulate", "--episodes", "99999999999999999999"],
+        ["evaluate", "--policy", "no-op", "--episodes", "100000000000"],
+    ],
+    ids=["train-seeds", "simulate-episodes", "evaluate-episodes"],
+)
+def test_a_huge_count_is_refused_before_anything_is_allocated(args, tmp_path):
+    """Under a 3 GB address-space limit (the interpreter, numba and torch need about
+    2), a count that would allocate before its check fails with MemoryError or is
+    killed; checked first, it is one line."""
+    limit = 3 * 1024**3
+    command = [sys.executable, "-m", "safeplan.cli", *args]
+    if args[0] == "train":
+        command += ["--out", str(tmp_path / "run")]
+    out = subprocess.run(
+        ["bash", "-c", f"ulimit -v {limit // 1024} && exec \"$@\"", "--", *command],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    line = one_line(out)
+    assert "must be in" in line or "outside" in line

@@ -45,6 +45,9 @@ class EpisodeOutcomes:
     wall_s: float
 
 
+MAX_EPISODES = 100_000  # env copies one batch holds at once
+
+
 def run_episodes(
     scenario: str,
     episodes: int,
@@ -55,6 +58,10 @@ def run_episodes(
 ) -> EpisodeOutcomes:
     """One batched run: ``episodes`` env copies stepped until each one's time limit."""
     import time
+
+    from safeplan.sim.params import check_range
+
+    check_range("simulate", "episodes", episodes, 1, MAX_EPISODES)
 
     if behaviour not in AV_BEHAVIOURS:
         raise ConfigError(f"unknown AV behaviour {behaviour!r}; valid: {', '.join(AV_BEHAVIOURS)}")

@@ -93,14 +93,25 @@ def check_group_counts(spec) -> None:
 
 
 def parse_seeds(text: str) -> list[int]:
-    """``"3"``, ``"0-9"`` or ``"1,4,7"`` -> a list of distinct seeds."""
+    """``"3"``, ``"0-9"`` or ``"1,4,7"`` -> a list of distinct seeds. Every number is
+    checked against [0, MAX_SEED] before a range is expanded, so a huge range costs
+    nothing."""
+    if len(text) > 10_000:
+        raise ConfigError(f"--seeds: {len(text)} characters; give N, A-B or A,B,C")
     try:
-        seeds: list[int] = []
-        for part in text.split(","):
-            low, _, high = part.strip().partition("-")
-            seeds.extend(range(int(low), int(high) + 1) if high else [int(low)])
+        ranges = [
+            (int(low), int(high) if high else int(low))
+            for low, _, high in (part.strip().partition("-") for part in text.split(","))
+        ]
     except ValueError:
         raise ConfigError(f"--seeds: give N, A-B or A,B,C (whole numbers), got {text!r}") from None
+    for number in (n for pair in ranges for n in pair):
+        if not 0 <= number <= MAX_SEED:
+            raise ConfigError(
+                f"--seeds: {number} is outside [0, {MAX_SEED}] (training episodes stay below "
+                f"the validation seeds {VALIDATION_SEED}+)"
+            )
+    seeds = [seed for low, high in ranges for seed in range(low, high + 1)]
     if any(
         high and int(low) > int(high)
         for low, _, high in (p.strip().partition("-") for p in text.split(","))

@@ -279,6 +279,8 @@ def _scaling_claims(out: Path, protocol, train_tasks) -> list[dict[str, Any]]:
 
 def _claim(key, text, paper, value, unit, holds, detail) -> dict[str, Any]:
     mean, low, high = value
+    if not math.isfinite(mean):  # not measurable (e.g. a median never reached): no interval
+        low = high = math.nan
     return {"claim": key, "text": text, "paper": paper, "ours": mean, "low": low, "high": high,
             "unit": unit, "holds": bool(holds) and math.isfinite(low), "detail": detail}  # fmt: skip
 
@@ -299,6 +301,8 @@ def claims_markdown(claims: list[dict[str, Any]]) -> str:
     ]
     for c in claims:
         ours = f"{c['ours']:+.1f} [{c['low']:+.1f}, {c['high']:+.1f}] {c['unit']}"
+        if not math.isfinite(c["ours"]):
+            ours = "not measurable (see how measured)"
         if abs(c["ours"]) < 1 and "rate" in c["unit"]:
             ours = f"{c['ours']:+.3f} [{c['low']:+.3f}, {c['high']:+.3f}] {c['unit']}"
         lines.append(

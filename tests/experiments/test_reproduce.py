@@ -468,3 +468,18 @@ def test_an_evaluation_runs_on_one_thread_whichever_worker_it_lands_in(tmp_path,
     finally:
         torch.set_num_threads(before)
     assert seen == [1]
+
+
+def test_the_committed_results_recompute_byte_for_byte(tmp_path):
+    """results/paper keeps what the claims and tables are computed from (no weights):
+    --report-only on a copy gives the committed claims, tables and report again."""
+    committed = Path(__file__).resolve().parents[2] / "results" / "paper"
+    copy = tmp_path / "paper"
+    shutil.copytree(committed, copy)
+    out = subprocess.run(
+        [sys.executable, "-m", "safeplan.cli", "reproduce", "--report-only", "--out", str(copy)],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    for name in ("claims.json", "claims.md", "evaluation.md", "report.md"):
+        assert (copy / name).read_bytes() == (committed / name).read_bytes(), name

@@ -22,7 +22,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import platform
 from pathlib import Path
 from typing import Any
 
@@ -490,19 +489,14 @@ def task_times(out: Path, protocol, train_tasks) -> tuple[list[str], float]:
     return lines, total
 
 
-def invocation_walls(out: Path) -> list[float]:
-    """Wall times of the reproduce invocations that ran tasks in ``out`` [s]."""
-    path = out / "timings" / "invocations.json"
-    return [float(w) for w in json.loads(path.read_text())] if path.is_file() else []
-
-
 def _report_text(out, protocol, train_tasks, claims, gif_paths) -> str:
-    import torch
-
-    from safeplan.agents.cpu import machine_description
 
     task_lines, total_s = task_times(out, protocol, train_tasks)
-    walls = invocation_walls(out)
+    from safeplan.experiments.reproduce import read_invocations
+
+    invocations = read_invocations(out)
+    walls = [r["wall_s"] for r in invocations]
+    machines = list(dict.fromkeys(r["machine"] for r in invocations)) or ["not recorded"]
     walls_text = (
         "one invocation" if len(walls) == 1
         else f"{len(walls)} invocations: " + " + ".join(f"{w:.0f}" for w in walls)
@@ -555,8 +549,7 @@ def _report_text(out, protocol, train_tasks, claims, gif_paths) -> str:
             f"- time spent on each task, summed over the invocations that ran it (tasks run "
             f"side by side, so they add up to more than the wall time): {total_s:.0f} s in all",
             *task_lines,
-            f"- machine: {machine_description()}, Python {platform.python_version()}, "
-            f"torch {torch.__version__}. The numbers are the same bit for bit on a machine "
+            f"- machine: {'; '.join(machines)}. The numbers are the same bit for bit on a machine "
             "with the same CPU kernels; another CPU rounds some matmuls otherwise, and its "
             "runs diverge into other episodes (the same protocol, other samples of it).",
             "",

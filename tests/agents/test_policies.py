@@ -39,3 +39,20 @@ def test_unknown_policy_lists_the_known_ones():
         match=r"unknown policy .teleport.; valid: no-op, constant, full-stop, staged-braking",
     ):
         make_policy("teleport")
+
+
+def test_rule_parameters_in_the_name_set_the_rule_and_bad_ones_are_named():
+    from safeplan.agents.policies import make_policy
+
+    policy = make_policy("idm-mobil@desired_speed_kmh=90,politeness=0.5")
+    assert policy.desired_mps == pytest.approx(25.0) and policy.politeness == 0.5
+    assert policy.name == "idm-mobil@desired_speed_kmh=90,politeness=0.5"
+    strong = make_policy("rss-idm-mobil-120")
+    assert strong.name == "rss-idm-mobil-120" and strong.base.desired_mps == pytest.approx(
+        120 / 3.6
+    )
+    for bad, says in (("idm-mobil@speed=3", "no parameter 'speed'"),
+                      ("idm-mobil@politeness=2", "politeness must be"),
+                      ("no-op@x=1", "takes no parameters"), ("x" * 2000, "at most")):  # fmt: skip
+        with pytest.raises(ConfigError, match=says):
+            make_policy(bad)

@@ -70,3 +70,74 @@ def test_evaluate_rejects_unknown_fields_and_policies():
             capture_output=True, text=True, timeout=60,
         )  # fmt: skip
         assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1, out.stderr
+
+
+def test_clustered_rate_counts_an_episode_once_when_its_avs_agree():
+    from safeplan.experiments.evaluate import clustered_rate
+
+    rng = np.random.default_rng(0)
+    per_episode = rng.random(400) < 0.2
+    together = np.repeat(per_episode[:, None], 2, axis=1)  # both AVs share every outcome
+    apart = rng.random((400, 2)) < 0.2
+    p, low, high = clustered_rate(together)
+    assert (p, low, high) == pytest.approx(wilson(per_episode.sum(), 400))  # 400, not 800
+    _, low_apart, high_apart = clustered_rate(apart)
+    _, low_800, high_800 = wilson(apart.sum(), 800)
+    assert high_apart - low_apart == pytest.approx(high_800 - low_800, rel=0.15)
+    # a rate of 0 has no spread to measure: the episodes are the sample
+    assert clustered_rate(np.zeros((2000, 2), dtype=bool))[2] == pytest.approx(wilson(0, 2000)[2])
+
+
+def test_clustered_mean_is_the_t_interval_with_one_value_per_episode():
+    from safeplan.experiments.evaluate import clustered_mean
+
+    values = np.random.default_rng(1).normal(size=200)
+    assert clustered_mean(values) == pytest.approx(mean_ci(values))
+    twice = np.repeat(values[:, None], 2, axis=1)
+    assert clustered_mean(twice) == pytest.approx(mean_ci(values))  # not narrower
+
+
+def test_a_multi_seed_run_folder_is_evaluated_seed_by_seed_pooled_and_across_seeds(tmp_path):
+    run = tmp_path / "run"
+    trained = subprocess.run(
+        [sys.executable, "-m", "safeplan.cli", "train", "--seeds", "0-1", "--episodes", "1",
+         "--envs-per-seed", "1", "--ddpg", "hidden=16,16", "--no-progress", "--out", str(run)],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert trained.returncode == 0, trained.stderr
+    out = subprocess.run(
+        [sys.executable, "-m", "safeplan.cli", "evaluate", "--policy", str(run), "--policy",
+         "rss-idm-mobil-120", "--episodes", "8", "--json"],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    result = json.loads(out.stdout)
+    group = result["groups"][str(run)]
+    assert group["seeds"] == [str(run / "seed_0"), str(run / "seed_1")]
+    assert set(group["seeds"]) | {"rss-idm-mobil-120"} == set(result["policies"])
+    for key in ("success_rate", "failure_rate", "arrival_rate"):
+        seeds = [result["policies"][s][key]["value"] for s in group["seeds"]]
+        assert group["across_seeds"][key]["value"] == pytest.approx(np.mean(seeds))
+        assert group["pooled"][key]["value"] == pytest.approx(np.mean(seeds))  # same episodes
+    text = subprocess.run(
+        [sys.executable, "-m", "safeplan.cli", "evaluate", "--policy", str(run), "--episodes", "4"],
+        capture_output=True, text=True, timeout=300,
+    ).stdout  # fmt: skip
+    assert f"{run}, pooled over 2 seeds" in text and f"{run}, mean over 2 seeds" in text
+
+
+def test_reward_overrides_reach_the_return_and_a_bad_one_is_one_line():
+    base = ["evaluate", "--policy", "no-op", "--episodes", "4", "--json"]
+    runs = [
+        subprocess.run([sys.executable, "-m", "safeplan.cli", *base, *extra],
+                       capture_output=True, text=True, timeout=120)
+        for extra in ([], ["--reward", "w_collision=160"])
+    ]  # fmt: skip
+    default, doubled = (
+        json.loads(r.stdout)["policies"]["no-op"]["own_return"]["value"] for r in runs
+    )
+    assert doubled < default
+    for bad in ("w_colision=1", "w_collision=-1", "w_collision=fast"):
+        out = subprocess.run([sys.executable, "-m", "safeplan.cli", *base, "--reward", bad],
+                             capture_output=True, text=True, timeout=60)  # fmt: skip
+        assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1, out.stderr

@@ -253,3 +253,17 @@ def test_two_threads_train_the_same_weights_twice_and_train_json_keeps_the_count
         for a, b in zip(actor_weights(tmp_path / "a" / f"seed_{seed}" / "final.pt"),
                         actor_weights(tmp_path / "b" / f"seed_{seed}" / "final.pt"), strict=True):  # fmt: skip
             assert torch.equal(a, b)
+
+
+def test_train_keeps_reward_overrides_in_train_json_and_refuses_bad_ones(tmp_path):
+    out = tmp_path / "run"
+    done = run("train", "--episodes", "1", "--envs-per-seed", "1", "--ddpg", "hidden=16,16",
+               "--reward", "w_collision=100", "--no-progress", "--out", str(out))  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert json.loads((out / "train.json").read_text())["reward"] == {"w_collision": 100}
+    config = json.loads((out / "seed_0" / "config.json").read_text())
+    assert config["reward"]["w_collision"] == 100.0  # the resolved reward
+    for bad in ("w_colision=1", "w_off_road=-3"):
+        refused = run("train", "--episodes", "1", "--reward", bad, "--out", str(tmp_path / bad))
+        assert refused.returncode == 2 and len(refused.stderr.strip().splitlines()) == 1
+        assert "reward" in refused.stderr and not (tmp_path / bad).exists()

@@ -1,0 +1,155 @@
+"""Write docs/benchmarks.md from benchmarks/results/*.json: each measured figure with
+its date, its machine and the peer it is compared with. The date is the file's own
+``date`` field, else the date of the last commit that changed the file.
+
+    python benchmarks/docs_benchmarks.py
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results"
+OUT = ROOT / "docs" / "benchmarks.md"
+
+
+def committed_date(path: Path) -> str:
+    try:
+        out = subprocess.run(["git", "log", "-1", "--format=%cs", "--", str(path)], cwd=ROOT,
+                             capture_output=True, text=True, timeout=30)  # fmt: skip
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return out.stdout.strip() or "not committed yet"
+
+
+def machine_of(data: dict) -> str:
+    meta = data.get("meta", {}) if isinstance(data.get("meta"), dict) else {}
+    return str(data.get("machine") or meta.get("machine") or "not recorded")
+
+
+def f(x: float, digits: int = 1) -> str:
+    return f"{x:,.{digits}f}"
+
+
+def sim_throughput(d: dict) -> list[str]:
+    return [f"- {c['num_envs']} envs x {c['num_vehicles']} vehicles: {f(c['vehicle_steps_per_s'], 0)} "
+            "vehicle-steps/s" for c in d["cases"]]  # fmt: skip
+
+
+def env_throughput(d: dict) -> list[str]:
+    lines = [f"- one Gymnasium env, {r['vehicles']} vehicles: {f(r['safeplan_steps_per_s'], 0)} steps/s, "
+             f"highway-env `highway-v0` {f(r['highway_env_steps_per_s'], 0)}: **{f(r['ratio'])}x**"
+             for r in d["single"]]  # fmt: skip
+    lines += [f"- vector env, {r['num_envs']} copies: {f(r['agent_steps_per_s'], 0)} agent-steps/s"
+              for r in d["vector"]]  # fmt: skip
+    return lines
+
+
+def ddpg_vs_sb3(d: dict) -> list[str]:
+    lines = []
+    for r in d["rows"]:
+        lines.append(
+            f"- {r['env']}, batch {r['batch']}, {r['steps']} steps: SB3 {f(r['sb3_env_steps_per_s'])} "
+            f"env steps/s; safeplan one run **{f(r['single_run_speedup_vs_sb3'], 2)}x**, 10 seeds at once "
+            f"**{f(r['ten_seeds_speedup_vs_one_sb3_run'], 2)}x** SB3's one run; held-out return "
+            f"safeplan {f(r['safeplan_eval_return_mean'])} against SB3 {f(r['sb3_eval_return_mean'])}"
+        )
+    return lines
+
+
+def ppo_seeds(d: dict) -> list[str]:
+    return [f"- SB3 PPO one seed at a time {f(d['sb3']['transitions_per_s'], 0)} transitions/s; "
+            f"{d['seed_batched']['seeds']} seeds batched {f(d['seed_batched']['transitions_per_s'], 0)}: "
+            f"**{f(d['speedup'], 2)}x**"]  # fmt: skip
+
+
+def train_workers(d: dict) -> list[str]:
+    return [f"- {name}: {f(d['median_wall_s'][name])} s, {f(d['speedup_over_one_process'][name], 2)}x one process"
+            for name in d["median_wall_s"]]  # fmt: skip
+
+
+def feasibility(d: dict) -> list[str]:
+    lines = [f"- every scenario feasible: **{d['every_scenario_feasible']}** "
+             f"({d['held_out']['episodes']} held-out episodes per row, {d['held_out']['duration_s']} s episodes)"]  # fmt: skip
+    for r in d["rows"]:
+        strong = r["rss-idm-mobil-120"]
+        lines.append(f"- {r['scenario']}, {r['n_avs']} AV: strong rule arrives {f(strong['arrival_rate'][0], 3)}, "
+                     f"collides {f(strong['collision_rate'][0], 4)}; no-op collides {f(r['no-op']['collision_rate'][0], 3)}")  # fmt: skip
+    return lines
+
+
+def learning_curve(d: dict) -> list[str]:
+    lines = []
+    for name, preset in d["presets"].items():
+        rates = [s.get("eval", s).get("collision_rate") for s in preset["seeds"]]
+        shown = ", ".join(f(r, 2) if isinstance(r, (int, float)) else "?" for r in rates)
+        lines.append(
+            f"- `{name}` ({preset['budget']}): {f(preset['wall_s'])} s; held-out collision rate per seed {shown}"
+        )
+    return lines
+
+
+def generic(d: dict) -> list[str]:
+    """Top-level numbers of a file without a summary of its own."""
+    lines = []
+    for key, value in d.items():
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            lines.append(f"- {key}: {value:,.4g}")
+        elif isinstance(value, dict) and all(isinstance(v, (int, float)) for v in value.values()):
+            lines.append(f"- {key}: " + ", ".join(f"{k} {v:,.4g}" for k, v in value.items()))
+    return lines or ["- (see the file: no top-level figures)"]
+
+
+SUMMARIES = {
+    "sim_throughput": ("Batched simulator throughput", "python benchmarks/sim_throughput.py", "", sim_throughput),
+    "env_throughput": ("Environment throughput", "python benchmarks/env_throughput.py", "highway-env", env_throughput),
+    "ddpg_vs_sb3": ("DDPG against Stable-Baselines3", "python benchmarks/ddpg_vs_sb3.py", "SB3 DDPG", ddpg_vs_sb3),
+    "ppo_seeds": ("Seed-batched PPO against SB3", "python benchmarks/ppo_seeds.py", "SB3 PPO", ppo_seeds),
+    "train_workers": ("Training on both cores", "python benchmarks/train_workers.py", "one process", train_workers),
+    "feasibility": ("Is the task well posed?", "python benchmarks/feasibility.py", "no-op", feasibility),
+    "learning_curve": ("Learning curves of the presets", "python benchmarks/learning_curve.py", "no-op", learning_curve),
+}  # fmt: skip
+
+
+def section(path: Path) -> list[str]:
+    data = json.loads(path.read_text())
+    family = next((k for k in SUMMARIES if path.stem.startswith(k)), None)
+    title, command, peer, summarize = SUMMARIES.get(
+        family, (path.stem, f"python benchmarks/{path.stem}.py", "", generic)
+    )
+    try:
+        body = summarize(data)
+    except (KeyError, TypeError, AttributeError):
+        body = generic(data)
+    date = data.get("date") or committed_date(path)
+    return [
+        f"## {title} (`{path.name}`)",
+        "",
+        f"Measured {date} on {machine_of(data)}. Command: `{command}`."
+        + (f" Peer: {peer}." if peer else ""),
+        "",
+        *body,
+        "",
+    ]
+
+
+def main() -> None:
+    lines = [
+        "# Benchmarks",
+        "",
+        "Generated by `python benchmarks/docs_benchmarks.py` from `benchmarks/results/*.json`; do not",
+        "edit by hand. Machines here are shared and noisy, so speed is compared side by side in one",
+        "run, as ratios; a figure holds for the machine and date it names.",
+        "",
+    ]
+    for path in sorted(RESULTS.glob("*.json")):
+        lines += section(path)
+    OUT.write_text("\n".join(lines))
+    print(f"wrote {OUT}")
+
+
+if __name__ == "__main__":
+    main()

@@ -29,6 +29,7 @@ import numpy as np
 
 from safeplan.experiments import jsonio
 from safeplan.experiments.evaluate import markdown_table, mean_ci
+from safeplan.experiments.timings import read_invocations
 
 BOOTSTRAP = 2000
 CLAIM_SEED = 0
@@ -492,8 +493,6 @@ def task_times(out: Path, protocol, train_tasks) -> tuple[list[str], float]:
 def _report_text(out, protocol, train_tasks, claims, gif_paths) -> str:
 
     task_lines, total_s = task_times(out, protocol, train_tasks)
-    from safeplan.experiments.reproduce import read_invocations
-
     invocations = read_invocations(out)
     walls = [r["wall_s"] for r in invocations]
     machines = list(dict.fromkeys(r["machine"] for r in invocations)) or ["not recorded"]

@@ -1,6 +1,7 @@
 """Hostile use: what must never lose or expose anything. Each case is a regression
 test of a failure an outside hostile test found."""
 
+import os
 import signal
 import subprocess
 import sys
@@ -113,3 +114,75 @@ def test_a_huge_count_is_refused_before_anything_is_allocated(args, tmp_path):
     )  # fmt: skip
     line = one_line(out)
     assert "must be in" in line or "outside" in line
+
+
+def test_a_full_disk_is_one_line_naming_the_folder_and_the_last_checkpoint_resumes(
+    tmp_path, monkeypatch, capsys
+):
+    """torch reports a full disk as RuntimeError('[enforce fail at inline_container.cc
+    ...]'); simulated here at the second checkpoint's tensor write, with no free space."""
+    import shutil as shutil_module
+    from collections import namedtuple
+
+    import torch
+
+    from safeplan import cli
+
+    real_save, calls = torch.save, []
+
+    def failing_save(payload, path, *args, **kwargs):
+        calls.append(path)
+        if len(calls) == 2:
+            Path(path).write_bytes(b"partial")
+            raise RuntimeError("[enforce fail at inline_container.cc:672] . unexpected pos 4 vs 0")
+        return real_save(payload, path, *args, **kwargs)
+
+    usage = namedtuple("usage", "total used free")
+    monkeypatch.setattr(torch, "save", failing_save)
+    monkeypatch.setattr(shutil_module, "disk_usage", lambda _path: usage(10**9, 10**9, 0))
+    out = tmp_path / "run"
+    code = cli.main(
+        ["train", *TINY, "--episodes", "4", "--checkpoint-every", "1", "--out", str(out)]
+    )
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1, err
+    assert "no space left on" in err[0] and str(out / "checkpoints") in err[0]
+    checkpoints = out / "checkpoints"
+    assert not list(checkpoints.glob(".*.tmp"))  # the failed write's space is given back
+    latest = (checkpoints / "LATEST").read_text().strip()
+    assert (checkpoints / latest / "learner.pt").is_file()
+    monkeypatch.undo()
+    assert cli.main(["train", "--resume", str(out), "--no-progress"]) == 0
+    assert (out / "seed_0" / "final.pt").is_file()
+
+
+def test_ctrl_c_is_one_line_saying_how_to_resume(monkeypatch, capsys, tmp_path):
+    from safeplan import cli
+    from safeplan.experiments import train
+
+    def interrupted(*_args, **_kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(train, "run_training", interrupted)
+    out = tmp_path / "run"
+    assert cli.main(["train", *TINY, "--episodes", "2", "--out", str(out)]) == 130
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"safeplan: interrupted; continue with: safeplan train --resume {out}"]
+
+
+def test_an_unwritable_output_folder_is_one_line(tmp_path):
+    if os.geteuid() == 0:
+        locked = tmp_path / "immutable"
+        locked.mkdir()
+        made = subprocess.run(["chattr", "+i", str(locked)], capture_output=True)
+        if made.returncode != 0:
+            pytest.skip("root ignores permissions and chattr is unavailable here")
+        try:
+            line = one_line(cli("train", *TINY, "--episodes", "1", "--out", str(locked / "run")))
+        finally:
+            subprocess.run(["chattr", "-i", str(locked)], capture_output=True)
+    else:
+        locked = tmp_path / "readonly"
+        locked.mkdir(mode=0o500)
+        line = one_line(cli("train", *TINY, "--episodes", "1", "--out", str(locked / "run")))
+    assert str(locked / "run") in line and ("not permitted" in line or "denied" in line)

@@ -7,6 +7,7 @@ line naming the problem and exit with status 2.
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import sys
 from collections.abc import Sequence
@@ -490,6 +491,46 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConfigError as err:
         print(f"safeplan: error: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"safeplan: interrupted; {_after_interrupt(args)}", file=sys.stderr)
+        return 130
+    except OSError as err:
+        if err.errno not in OS_REFUSALS:
+            raise  # not the operating system refusing what was asked: a bug, with its traceback
+        print(f"safeplan: error: {os_refusal(err)}", file=sys.stderr)
+        return 2
+
+
+# what the operating system refuses for reasons of the user's machine, not of safeplan
+OS_REFUSALS = {
+    errno.EEXIST: "already exists", errno.EACCES: "permission denied",
+    errno.EPERM: "operation not permitted (immutable?)", errno.ENOTDIR: "not a folder",
+    errno.EISDIR: "is a folder", errno.ENOSPC: "no space left", errno.EDQUOT: "disk quota exceeded",
+    errno.ENAMETOOLONG: "name too long", errno.EROFS: "read-only file system",
+    errno.ENOENT: "no such file or folder",
+}  # fmt: skip
+
+
+def os_refusal(err: OSError) -> str:
+    """One line for an operating-system refusal, naming the path (``no space left on
+    PATH``)."""
+    where = err.filename if err.filename is not None else "the output folder"
+    what = OS_REFUSALS[err.errno]
+    if err.errno in (errno.ENOSPC, errno.EDQUOT):
+        return f"{what} on {where}; the last checkpoint there is still usable (free space, then --resume)"
+    name = str(where)
+    shown = name if len(name) <= 120 else name[:60] + "..." + name[-40:]
+    return f"{shown}: {what}"
+
+
+def _after_interrupt(args: argparse.Namespace) -> str:
+    """What to do after Ctrl-C: training and the grid resume from their last checkpoint."""
+    if getattr(args, "command", None) == "train":
+        out = getattr(args, "resume", None) or getattr(args, "out", None) or TRAIN_DEFAULTS["out"]
+        return f"continue with: safeplan train --resume {out}"
+    if getattr(args, "command", None) == "reproduce":
+        return f"continue with: safeplan reproduce --out {args.out} (finished work is kept)"
+    return "nothing was written that needs cleaning up"
 
 
 if __name__ == "__main__":

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 from pathlib import Path
 
 import torch
@@ -61,9 +62,30 @@ def save_learner(learner: SeedBatchedDDPG, path: str | Path, layout: str = "shar
         "critic_opt": learner.critic_opt.state_dict(),
     }
     tmp = path.with_suffix(path.suffix + ".tmp")
-    torch.save(payload, tmp)
+    save_tensors(payload, tmp)
     tmp.replace(path)  # a crash mid-write never leaves a half checkpoint under the name
     return path
+
+
+LOW_SPACE_BYTES = 64 * 1024**2  # below this much free space, a failed write ran out of it
+
+
+def save_tensors(payload, path: Path) -> None:
+    """``torch.save``, with its failed writes as ``OSError``: torch reports a full disk as
+    ``RuntimeError: [enforce fail at inline_container.cc...]``, which never says so. The
+    partial file is removed."""
+    import errno
+    import shutil
+
+    try:
+        torch.save(payload, path)
+    except RuntimeError as err:
+        Path(path).unlink(missing_ok=True)
+        if "enforce fail" not in str(err) and "write" not in str(err).lower():
+            raise
+        free = shutil.disk_usage(Path(path).parent).free
+        code = errno.ENOSPC if free < LOW_SPACE_BYTES else errno.EIO
+        raise OSError(code, os.strerror(code), str(Path(path).parent)) from err
 
 
 def load_learner(path: str | Path) -> SeedBatchedDDPG:

@@ -109,7 +109,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from safeplan.agents.checkpoint import CheckpointError
+from safeplan.agents.checkpoint import CheckpointError, save_tensors
 from safeplan.agents.cpu import configure_cpu, flushed_denormals
 from safeplan.agents.policy import Policy
 from safeplan.agents.trainer import episode_record
@@ -698,7 +698,7 @@ def save_long2018(path: str | Path, state: Long2018State) -> Path:
         "optimizer": state.optimizer,
     }
     tmp = path.with_suffix(path.suffix + ".tmp")
-    torch.save(payload, tmp)
+    save_tensors(payload, tmp)
     tmp.replace(path)  # a crash mid-write never leaves a half checkpoint under the name
     return path
 

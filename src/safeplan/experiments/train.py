@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from safeplan.agents.checkpoint import CheckpointError, save_learner
+from safeplan.agents.checkpoint import CheckpointError, save_learner, save_tensors
 from safeplan.agents.cpu import MAX_THREADS
 from safeplan.agents.ddpg import preset
 from safeplan.agents.trainer import SHARING_MODES, Trainer
@@ -402,13 +402,19 @@ def save_checkpoint(
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir()
     arrays, meta, tensors = trainer.snapshot()
-    # raw, not zlib: a reproduce group's full replay (1.3 GB) writes in 2 s instead of
-    # 35 s, nine times per group (benchmarks/checkpoint_cost.py); the disk holds it
-    # until the group ends, when the checkpoints are removed
-    np.savez(tmp / "trainer.npz", **arrays)
-    header = {"format": kind.name, "version": kind.version, "wall_s": wall_s}
-    (tmp / "trainer.json").write_text(json.dumps({**header, **meta}))
-    torch.save({"format": kind.name, "tensors": tensors}, tmp / "learner.pt")
+    try:
+        # raw, not zlib: a reproduce group's full replay (1.3 GB) writes in 2 s instead of
+        # 35 s, nine times per group (benchmarks/checkpoint_cost.py); the disk holds it
+        # until the group ends, when the checkpoints are removed
+        np.savez(tmp / "trainer.npz", **arrays)
+        header = {"format": kind.name, "version": kind.version, "wall_s": wall_s}
+        (tmp / "trainer.json").write_text(json.dumps({**header, **meta}))
+        save_tensors({"format": kind.name, "tensors": tensors}, tmp / "learner.pt")
+    except OSError:
+        shutil.rmtree(
+            tmp, ignore_errors=True
+        )  # the space it took; LATEST still points at the last one
+        raise
     final = root / name
     shutil.rmtree(final, ignore_errors=True)
     tmp.rename(final)

@@ -186,3 +186,83 @@ def test_an_unwritable_output_folder_is_one_line(tmp_path):
         locked.mkdir(mode=0o500)
         line = one_line(cli("train", *TINY, "--episodes", "1", "--out", str(locked / "run")))
     assert str(locked / "run") in line and ("not permitted" in line or "denied" in line)
+
+
+def _trained_run(tmp_path: Path) -> Path:
+    out = tmp_path / "run"
+    done = cli("train", *TINY, "--episodes", "2", "--checkpoint-every", "1", "--out", str(out))
+    assert done.returncode == 0, done.stderr
+    return out
+
+
+@pytest.mark.parametrize(
+    "latest",
+    [b"\xff\xfe\x00binary", b"../../../../etc\n", b"step_1/../../x\n"],
+    ids=["binary", "outside", "traversal"],
+)
+def test_a_damaged_or_escaping_latest_pointer_is_one_line(tmp_path, latest):
+    from safeplan.agents.checkpoint import CheckpointError
+    from safeplan.experiments.train import latest_checkpoint
+
+    (tmp_path / "checkpoints").mkdir()
+    (tmp_path / "checkpoints" / "LATEST").write_bytes(latest)
+    with pytest.raises(CheckpointError, match="damaged"):
+        latest_checkpoint(tmp_path)
+
+
+def test_a_deeply_nested_train_json_is_one_line(tmp_path):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "train.json").write_text("[" * 100_000 + "]" * 100_000)
+    assert "damaged" in one_line(cli("train", "--resume", str(out)))
+
+
+def test_gymnasium_env_refuses_a_step_after_the_episode_ended_until_reset():
+    import gymnasium as gym
+    import numpy as np
+
+    import safeplan  # noqa: F401
+
+    env = gym.make("safeplan/SuddenSlowdown-v0")
+    env.reset(seed=0)
+    for _ in range(1000):
+        *_, terminated, truncated, _ = env.step(np.zeros(3, dtype=np.float32))
+        if terminated or truncated:
+            break
+    with pytest.raises(gym.error.ResetNeeded, match="reset"):
+        env.step(np.zeros(3, dtype=np.float32))
+    env.reset(seed=1)
+    env.step(np.zeros(3, dtype=np.float32))  # fine again
+
+
+def test_complex_actions_and_bad_env_counts_are_refused():
+    import gymnasium as gym
+    import numpy as np
+
+    from safeplan.envs import BatchedEmergencyEnv
+    from safeplan.envs.spaces import InvalidActionError
+    from safeplan.errors import ConfigError
+
+    env = gym.make("safeplan/SuddenSlowdown-v0")
+    env.reset(seed=0)
+    with pytest.raises(InvalidActionError, match="complex"):
+        env.step(np.zeros(3, dtype=complex))
+    for bad in (0, -1, 2.5):
+        with pytest.raises(ConfigError, match="num_envs"):
+            BatchedEmergencyEnv(bad)
+
+
+def test_smaller_inconsistencies(tmp_path):
+    assert "n_avs" in one_line(cli("simulate", "--set", "n_avs=0", "--episodes", "2"))
+    assert "ddpg.hidden" in one_line(
+        cli("train", "--ddpg", "hidden=9,9,9", "--out", str(tmp_path / "a"))
+    )
+    from safeplan.agents.policies import make_policy
+    from safeplan.agents.rule_based import RSSShield
+
+    out = _trained_run(tmp_path)
+    shielded = make_policy(f"rss-shield:{out / 'seed_0' / 'final.pt'}")
+    assert isinstance(shielded, RSSShield)
+    # every JSON file a run writes is strict (no bare NaN)
+    for name in ("train.json", "done.json", "seed_0/config.json"):
+        assert "NaN" not in (out / name).read_text() and "Infinity" not in (out / name).read_text()

@@ -16,10 +16,11 @@ from pathlib import Path
 from safeplan.errors import ConfigError
 
 
-def parse_field(text: str) -> tuple[str, object]:
-    """``FIELD=VALUE`` where VALUE is a number, ``low,high``, none, true, false or a word."""
+def parse_field(text: str, option: str = "--set") -> tuple[str, object]:
+    """``FIELD=VALUE`` where VALUE is a number, ``low,high``, none, true, false or a word;
+    for ``--ddpg``, also a list of numbers (``hidden=400,300,200``)."""
     if "=" not in text:
-        raise ConfigError(f"--set: expected FIELD=VALUE, got {text!r}")
+        raise ConfigError(f"{option}: expected FIELD=VALUE, got {text!r}")
     key, raw = (part.strip() for part in text.split("=", 1))
     words = {"none": None, "true": True, "false": False}  # e.g. noise_sigma_steer=none
     if raw.lower() in words:
@@ -35,9 +36,9 @@ def parse_field(text: str) -> tuple[str, object]:
     ]
     if len(numbers) == 1:
         return key, numbers[0]
-    if len(numbers) == 2:
-        return key, (numbers[0], numbers[1])
-    raise ConfigError(f"--set {key}: a value is a number or low,high; got {raw!r}")
+    if len(numbers) == 2 or option == "--ddpg":
+        return key, tuple(numbers)
+    raise ConfigError(f"{option} {key}: a value is a number or low,high; got {raw!r}")
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
@@ -45,6 +46,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from safeplan.sim import SCENARIO_NAMES
 
     fields = scenario_fields(args.set, ("scenario", "episodes", "seed", "behaviour"))
+    if fields.get("n_avs", 1) == 0:
+        raise ConfigError("--set n_avs: simulate reports the AVs' outcomes; give at least 1")
     scenarios = SCENARIO_NAMES if args.scenario == ["all"] else args.scenario
     rows = []
     for scenario in scenarios:
@@ -114,7 +117,7 @@ def parse_fields(items: list[str], option: str = "--set") -> dict[str, object]:
     """``--set`` / ``--ddpg`` items as a dict; a field given twice is refused."""
     fields: dict[str, object] = {}
     for item in items:
-        key, value = parse_field(item)
+        key, value = parse_field(item, option)
         if key in fields:
             raise ConfigError(f"{option} {key}: given twice ({fields[key]!r} and {value!r})")
         fields[key] = value
@@ -183,7 +186,7 @@ def _resume(out: Path, given: set[str], progress: bool | None) -> int:
     if read_train_json(out).get("algo", "ddpg") == "long2018-ppo":
         from safeplan.experiments.train_ppo import run_ppo_training
 
-        if progress is not None:
+        if progress:  # --no-progress is what it does anyway
             raise ConfigError("--progress: a long2018-ppo run shows no progress bar")
         folders = run_ppo_training(out, resume=True)
         what = "config.json, progress.csv, final.pt"

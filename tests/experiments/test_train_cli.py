@@ -169,9 +169,9 @@ def test_a_ppo_group_killed_after_a_checkpoint_resumes_from_the_cli_as_uninterru
         train_ppo.run_ppo_training(out, spec)
     assert json.loads((out / "train.json").read_text())["algo"] == "long2018-ppo"
     assert (out / "checkpoints" / "LATEST").is_file() and not list(out.glob("seed_*/final.pt"))
-    assert main(["train", "--resume", str(out), "--no-progress"]) == 2
+    assert main(["train", "--resume", str(out), "--progress"]) == 2
     assert "a long2018-ppo run shows no progress bar" in capsys.readouterr().err
-    assert main(["train", "--resume", str(out)]) == 0
+    assert main(["train", "--resume", str(out), "--no-progress"]) == 0  # what it does anyway
     assert not (out / "checkpoints").exists()
     assert_same_ppo_runs(whole, [out / f"seed_{seed}" for seed in (0, 3)])
     finals = {f: f.stat().st_mtime_ns for f in out.glob("seed_*/final.pt")}
@@ -195,9 +195,11 @@ def test_seeds_split_over_processes_train_as_one_group_and_resume_when_killed(tm
 
     from safeplan.experiments.train import TrainSpec, run_training
 
-    args = ["train", "--episodes", "3", "--seeds", "0-2", "--envs-per-seed", "1",
+    # enough episodes after the first checkpoint that the kill lands before the end
+    # (these AVs leave the road within 2 s, so an episode is a few steps)
+    args = ["train", "--episodes", "40", "--seeds", "0-2", "--envs-per-seed", "1",
             "--checkpoint-every", "1", "--set", "n_cvs=1", *TINY_DDPG]  # fmt: skip
-    spec = TrainSpec(episodes=3, seeds=(0, 1, 2), envs_per_seed=1, checkpoint_every=1,
+    spec = TrainSpec(episodes=40, seeds=(0, 1, 2), envs_per_seed=1, checkpoint_every=1,
                      fields={"n_cvs": 1}, ddpg={"hidden": (32, 32), "batch_size": 16,
                                                 "warmup_steps": 50})  # fmt: skip
     run_training(tmp_path / "split", dataclasses.replace(spec, workers=2))
@@ -209,7 +211,7 @@ def test_seeds_split_over_processes_train_as_one_group_and_resume_when_killed(tm
     for seed in (0, 1, 2):
         a, b = (list(csv.DictReader(open(tmp_path / run_ / f"seed_{seed}" / "progress.csv")))
                 for run_ in ("split", "one"))  # fmt: skip
-        assert len(a) == len(b) == 3
+        assert len(a) == len(b) == 40
         for row_a, row_b in zip(a, b, strict=True):
             assert float(row_a["return"]) == pytest.approx(float(row_b["return"]), rel=1e-4)
     out = tmp_path / "killed"

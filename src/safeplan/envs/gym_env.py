@@ -58,10 +58,12 @@ class EmergencyEnv(gym.Env):
         self.observation_space = observation_space(self.config.obs_dim)
         self.action_space = action_space()
         self.core: EmergencyCore | None = None
+        self._episode_over = False
         self._viewer = HumanViewer(RENDER_FPS) if render_mode == "human" else None
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
+        self._episode_over = False
         if self.core is None:
             self.core = EmergencyCore(self.config, num_envs=1, seed=seed)
         else:
@@ -79,7 +81,12 @@ class EmergencyEnv(gym.Env):
     def step(self, action):
         if self.core is None:
             raise gym.error.ResetNeeded("call reset() before step()")
+        if self._episode_over:  # Gymnasium's convention: an ended episode steps no more
+            raise gym.error.ResetNeeded(
+                "the episode has ended (terminated or truncated); call reset()"
+            )
         obs, reward, terminated, truncated, info = self.core.step(checked_action(action, (1, 1, 3)))
+        self._episode_over = bool(terminated[0, 0] or truncated[0, 0])
         if self._viewer is not None:
             self._viewer.show(self.render_frame())
         return (

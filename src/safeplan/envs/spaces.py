@@ -27,6 +27,10 @@ def checked_action(action, shape: tuple[int, ...]) -> np.ndarray:
     box, is refused rather than reshaped or clipped behind the caller's back (wrap the
     env in ``gymnasium.wrappers.ClipAction`` to clip). NaN is left to the simulator's
     own check, which names it."""
+    if np.iscomplexobj(action):
+        raise InvalidActionError(
+            "action must be real numbers [steer, throttle, brake]; got complex values"
+        )
     array = np.asarray(action, dtype=np.float64)
     if array.size != math.prod(shape):
         raise InvalidActionError(

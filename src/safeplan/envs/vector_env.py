@@ -20,6 +20,9 @@ from safeplan.envs.reward import RewardConfig
 from safeplan.envs.spaces import action_space, checked_action, observation_space
 from safeplan.errors import ConfigError
 from safeplan.sim import SimParams
+from safeplan.sim.params import check_range
+
+MAX_ENV_COPIES = 100_000  # env copies one batch holds at once
 
 VECTOR_METADATA = {
     "autoreset_mode": AutoresetMode.NEXT_STEP,
@@ -43,6 +46,9 @@ class BatchedEmergencyEnv:
         params: SimParams | None = None,
         **fields: Any,
     ):
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)):
+            raise ConfigError(f"num_envs: must be a whole number, got {num_envs!r}")
+        check_range("env", "num_envs", num_envs, 1, MAX_ENV_COPIES)
         self.config = EnvConfig.make(scenario, mode, neighbours, reward, params, **fields)
         self.num_envs = int(num_envs)
         self.n_avs = self.config.n_avs

@@ -23,6 +23,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
+import re
 import shutil
 import time
 from collections import deque
@@ -40,6 +41,7 @@ from safeplan.agents.trainer import SHARING_MODES, Trainer
 from safeplan.envs import EnvConfig
 from safeplan.envs.reward import reward_config
 from safeplan.errors import ConfigError
+from safeplan.experiments import jsonio
 from safeplan.experiments.locks import folder_lock
 from safeplan.seeds import ENV_SEED_STRIDE, MAX_TRAINING_SEEDS, VALIDATION_SEED
 
@@ -270,7 +272,7 @@ def train_group(
 
 
 def write_done(out: Path, wall_s: float, env_steps: int) -> None:
-    (out / "done.json").write_text(json.dumps({"wall_s": wall_s, "env_steps": env_steps}) + "\n")
+    (out / "done.json").write_text(jsonio.dumps({"wall_s": wall_s, "env_steps": env_steps}) + "\n")
 
 
 # -- several processes -----------------------------------------------------------
@@ -339,7 +341,10 @@ def seed_folders(out: Path, spec: TrainSpec) -> list[Path]:
 
 def write_train_json(out: Path, spec) -> None:
     """``OUT/train.json``: what a group (``TrainSpec``, ``PPOTrainSpec``) is made from."""
-    (Path(out) / "train.json").write_text(json.dumps(spec.to_json(), indent=2) + "\n")
+    (Path(out) / "train.json").write_text(jsonio.dumps(spec.to_json(), indent=2) + "\n")
+
+
+MAX_TRAIN_JSON_BYTES = 1_000_000  # a real one is about 1 KB
 
 
 def read_train_json(out: Path) -> dict[str, Any]:
@@ -348,9 +353,13 @@ def read_train_json(out: Path) -> dict[str, Any]:
     path = Path(out) / "train.json"
     if not path.is_file():
         raise ConfigError(f"--resume {out}: no train.json there (not a safeplan run folder)")
+    if path.stat().st_size > MAX_TRAIN_JSON_BYTES:
+        raise ConfigError(
+            f"--resume {out}: train.json is damaged (over {MAX_TRAIN_JSON_BYTES} bytes)"
+        )
     try:
         data = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as err:
         raise ConfigError(f"--resume {out}: train.json is damaged ({type(err).__name__})") from None
     if not isinstance(data, dict):
         raise ConfigError(f"--resume {out}: train.json is damaged (not an object)")
@@ -386,7 +395,7 @@ def write_config(folder: Path, spec: TrainSpec, seed: int, env_config, config, w
         "reward": dataclasses.asdict(env_config.reward), "wall_s": wall_s,
         "torch": torch.__version__,
     }  # fmt: skip
-    (folder / "config.json").write_text(json.dumps(resolved, indent=2) + "\n")
+    (folder / "config.json").write_text(jsonio.dumps(resolved, indent=2) + "\n")
 
 
 # -- checkpoints ----------------------------------------------------------------
@@ -428,10 +437,19 @@ def save_checkpoint(
 
 
 def latest_checkpoint(out: Path) -> Path | None:
+    """The checkpoint folder ``checkpoints/LATEST`` names: always ``step_N`` inside
+    ``checkpoints/`` (a pointer elsewhere, or that is not text, is refused)."""
     pointer = Path(out) / "checkpoints" / "LATEST"
     if not pointer.is_file():
         return None
-    folder = pointer.parent / pointer.read_text().strip()
+    raw = pointer.read_bytes()[:200]
+    try:
+        name = raw.decode("ascii").strip()
+    except UnicodeDecodeError:
+        name = None
+    if name is None or not re.fullmatch(r"step_[0-9]{1,12}", name):
+        raise CheckpointError(f"{pointer}: damaged (not the name of a checkpoint step_N)")
+    folder = pointer.parent / name
     if not folder.is_dir():
         raise CheckpointError(f"checkpoint {folder}: LATEST points to a missing folder")
     return folder

@@ -266,3 +266,36 @@ def test_smaller_inconsistencies(tmp_path):
     # every JSON file a run writes is strict (no bare NaN)
     for name in ("train.json", "done.json", "seed_0/config.json"):
         assert "NaN" not in (out / name).read_text() and "Infinity" not in (out / name).read_text()
+
+
+@pytest.mark.parametrize("hidden", [[16384, 16384], [64, 64]], ids=["huge", "mismatched"])
+def test_a_checkpoint_declaring_a_model_it_does_not_hold_is_refused_before_building_it(
+    tmp_path, hidden
+):
+    """A small final.pt whose meta claims other layer widths: refused with one line, and
+    under a 3 GB address-space limit (a 16384-wide model would need 4.6 GB first)."""
+    import json
+
+    import torch
+
+    out = _trained_run(tmp_path)
+    payload = torch.load(out / "seed_0" / "final.pt", weights_only=True)
+    meta = json.loads(payload["meta"])
+    meta["config"]["hidden"] = hidden
+    payload["meta"] = json.dumps(meta)
+    hostile = tmp_path / "hostile.pt"
+    torch.save(payload, hostile)
+    limit_kb = 3 * 1024**2
+    command = [
+        sys.executable,
+        "-m",
+        "safeplan.cli",
+        "evaluate",
+        "--policy",
+        str(hostile),
+        "--episodes",
+        "2",
+    ]
+    out = subprocess.run(["bash", "-c", f'ulimit -v {limit_kb} && exec "$@"', "--", *command],
+                         capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert "declares" in one_line(out)

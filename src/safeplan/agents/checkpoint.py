@@ -11,6 +11,7 @@ raises :class:`CheckpointError` with one line naming the file and the problem.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 import os
 from pathlib import Path
@@ -92,6 +93,30 @@ def load_learner(path: str | Path) -> SeedBatchedDDPG:
     return load_learner_with_layout(path)[0]
 
 
+MAX_WIDTH = 8192  # widest layer, observation or action this code builds from a file
+MAX_SLOTS = 50 * 64  # learner slots: every training seed x the most AVs
+
+
+def check_declared_size(
+    path: Path, payload: dict, config, obs_dim: int, slots: int, act_dim: int
+) -> None:
+    """Refuse, before anything is built, a file whose declared model is larger than the
+    code builds or than the actor weights it carries: a hostile file must cost no more
+    memory than its own size and the model it really holds."""
+    widths = [obs_dim, *config.hidden, act_dim]
+    if not (1 <= slots <= MAX_SLOTS and all(1 <= int(w) <= MAX_WIDTH for w in widths)):
+        raise CheckpointError(
+            f"checkpoint {path}: declares {slots} learners of widths {widths}, beyond what "
+            f"safeplan builds (at most {MAX_SLOTS} learners, widths up to {MAX_WIDTH})"
+        )
+    declared = slots * sum(a * b + b for a, b in itertools.pairwise(widths))
+    carried = sum(t.numel() for t in payload["actor"].values() if isinstance(t, torch.Tensor))
+    if carried != declared:
+        raise CheckpointError(
+            f"checkpoint {path}: declares an actor of {declared} weights but holds {carried}"
+        )
+
+
 def load_learner_with_layout(path: str | Path) -> tuple[SeedBatchedDDPG, str]:
     path = Path(path)
     if not path.is_file():
@@ -117,6 +142,9 @@ def load_learner_with_layout(path: str | Path) -> tuple[SeedBatchedDDPG, str]:
         seeds = [int(s) for s in meta["seeds"]]
         if payload["version"] == 2:  # written before other action spaces existed
             meta = {**meta, "act_dim": 3, "squash": "driving"}
+        check_declared_size(
+            path, payload, config, int(meta["obs_dim"]), len(seeds), int(meta["act_dim"])
+        )
         learner = SeedBatchedDDPG(
             config, int(meta["obs_dim"]), seeds, int(meta["act_dim"]), meta["squash"]
         )
@@ -127,6 +155,8 @@ def load_learner_with_layout(path: str | Path) -> tuple[SeedBatchedDDPG, str]:
         layout = meta["layout"]
         if layout not in LAYOUTS:
             raise ValueError(layout)
+    except CheckpointError:
+        raise  # already says what is wrong
     except (KeyError, TypeError, ValueError, RuntimeError, AttributeError, ConfigError) as err:
         raise CheckpointError(
             f"checkpoint {path}: damaged contents ({type(err).__name__})"

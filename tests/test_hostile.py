@@ -299,3 +299,28 @@ def test_a_checkpoint_declaring_a_model_it_does_not_hold_is_refused_before_build
     out = subprocess.run(["bash", "-c", f'ulimit -v {limit_kb} && exec "$@"', "--", *command],
                          capture_output=True, text=True, timeout=120)  # fmt: skip
     assert "declares" in one_line(out)
+
+
+@pytest.mark.parametrize(
+    "damage",
+    [
+        ("timings/ddpg_cooperative_2av.json", b'{"wall_s": 1'),
+        ("timings/invocations.json", b"[1, 2"),
+        ("protocol.json", b"\xff\xfe"),
+        ("runs/ddpg_cooperative_2av/train.json", b"{"),
+    ],
+    ids=["torn-timing", "torn-invocations", "binary-protocol", "torn-train-json"],
+)
+def test_reproduce_refuses_a_damaged_file_before_any_work(tmp_path, damage):
+    name, content = damage
+    out = tmp_path / "grid"
+    (out / name).parent.mkdir(parents=True, exist_ok=True)
+    (out / name).write_bytes(content)
+    started = time.monotonic()
+    line = one_line(cli("reproduce", "--quick", "--no-ppo", "--no-gifs", "--out", str(out)))
+    assert time.monotonic() - started < 60 and not (out / "runs" / "ddpg_cooperative_1av").exists()
+    assert Path(name).name in line
+
+
+def test_an_address_without_the_ray_backend_is_refused():
+    assert "--address" in one_line(cli("reproduce", "--quick", "--address", "127.0.0.1:6379"))

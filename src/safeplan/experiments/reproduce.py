@@ -442,6 +442,8 @@ def reproduce(
     check_range("reproduce", "workers", workers, 1, 4096)
     if backend not in ("local", "ray"):
         raise ConfigError(f"--backend: must be local or ray, got {backend!r}")
+    if address is not None and backend != "ray":
+        raise ConfigError("--address: only with --backend ray (a local pool has no address)")
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {out}: is a file, not a folder")
     with folder_lock(out):
@@ -450,6 +452,7 @@ def reproduce(
 
 def _reproduce_locked(out, protocol, workers, backend, address, gifs, log) -> dict[str, Any]:
     _check_protocol_file(out, protocol)
+    check_files_read_back(out)
     for marker in (out / "timings").glob("*.started"):  # "started" means in this invocation
         marker.unlink()
     train_tasks, eval_tasks = grid(protocol)
@@ -512,12 +515,35 @@ def report_only(out: Path, log=print) -> dict[str, Any]:
         return write_report(out, protocol, train_tasks, gifs=False, log=log)
 
 
+def check_files_read_back(out: Path) -> None:
+    """Every file the grid reads back later (task times, invocation records, each run
+    folder's train.json), checked before any work: a damaged one is refused now,
+    naming it, not after an hour of training."""
+    from safeplan.experiments.timings import read_invocations
+    from safeplan.experiments.train import read_train_json
+
+    read_invocations(out)
+    for path in sorted((out / "timings").glob("*.json")):
+        if path.name == "invocations.json":
+            continue
+        try:
+            wall = json.loads(path.read_text()).get("wall_s")
+        except (ValueError, UnicodeDecodeError, AttributeError):
+            wall = None
+        if not isinstance(wall, (int, float)):
+            raise ConfigError(
+                f"{path}: damaged (not a task time); delete it and the task's time is measured anew"
+            )
+    for train_json in sorted((out / "runs").glob("*/train.json")):
+        read_train_json(train_json.parent)
+
+
 def _check_protocol_file(out: Path, protocol: Protocol) -> None:
     """``OUT/protocol.json`` pins what the folder holds; a different protocol in the same
     folder is refused rather than mixed."""
     path = out / "protocol.json"
     wanted = json.dumps(asdict(protocol), indent=2, sort_keys=True) + "\n"
-    if path.is_file() and path.read_text() != wanted:
+    if path.is_file() and path.read_bytes() != wanted.encode():
         raise ConfigError(
             f"--out {out}: holds results of another protocol ({path}); use another --out"
         )

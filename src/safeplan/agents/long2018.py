@@ -118,6 +118,7 @@ from safeplan.errors import ConfigError
 from safeplan.seeds import ENV_SEED_STRIDE
 from safeplan.sim import make_scenario
 from safeplan.sim.params import check_range, whole
+from safeplan.sim.step import ACTION_HIGH, ACTION_LOW
 
 if TYPE_CHECKING:
     from stable_baselines3 import PPO
@@ -127,8 +128,6 @@ VERSION = 1
 POLICY_NAME = "long2018-ppo"
 STAGE1_SEED_OFFSET = ENV_SEED_STRIDE // 2  # stage-1 copy k of seed s: 1000 s + 500 + k
 MAX_ENVS_PER_SEED = STAGE1_SEED_OFFSET  # keeps the two stages' env seeds apart
-ACTION_LOW = np.array([-1.0, 0.0, 0.0])
-ACTION_HIGH = np.array([1.0, 1.0, 1.0])
 NO_STEP_LIMIT = 2**62  # PPO.learn needs a step budget; the episode callback stops it
 
 

@@ -28,6 +28,8 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from safeplan.sim.step import ACTION_HIGH, ACTION_LOW
+
 FINAL_INIT = 3e-3
 SQUASHES = ("driving", "symmetric")
 
@@ -35,7 +37,9 @@ SQUASHES = ("driving", "symmetric")
 def action_bounds(squash: str, act_dim: int) -> tuple[torch.Tensor, torch.Tensor]:
     """The box the actor's outputs live in."""
     if squash == "driving":
-        return torch.tensor([-1.0, 0.0, 0.0]), torch.ones(3)
+        return torch.tensor(ACTION_LOW, dtype=torch.float32), torch.tensor(
+            ACTION_HIGH, dtype=torch.float32
+        )
     return -torch.ones(act_dim), torch.ones(act_dim)
 
 

@@ -56,9 +56,9 @@ from safeplan.envs import BatchedEmergencyEnv, EnvConfig
 from safeplan.errors import ConfigError
 from safeplan.seeds import AGENT_SEED_STRIDE, ENV_SEED_STRIDE
 from safeplan.sim.params import check_range, whole
+from safeplan.sim.step import ACTION_HIGH, ACTION_LOW
 
 SHARING_MODES = ("shared", "leader-follower", "independent")
-ACTION_LOW, ACTION_HIGH = np.array([-1.0, 0.0, 0.0]), np.ones(3)
 RETIRED_ACTION = np.zeros(3)  # what a retired seed's AVs do: straight, no pedals
 
 

@@ -9,9 +9,11 @@ from gymnasium import spaces
 
 from safeplan.envs.kernels import NONE, first_outside
 from safeplan.sim import InvalidActionError
+from safeplan.sim.step import ACTION_HIGH as SIM_ACTION_HIGH
+from safeplan.sim.step import ACTION_LOW as SIM_ACTION_LOW
 
-ACTION_LOW = np.array([-1.0, 0.0, 0.0], dtype=np.float32)  # steer, throttle, brake
-ACTION_HIGH = np.array([1.0, 1.0, 1.0], dtype=np.float32)
+ACTION_LOW = SIM_ACTION_LOW.astype(np.float32)  # the simulator's box, as the spaces' dtype
+ACTION_HIGH = SIM_ACTION_HIGH.astype(np.float32)
 ACTION_NAMES = ("steer", "throttle", "brake")
 _LOW64, _HIGH64 = ACTION_LOW.astype(np.float64), ACTION_HIGH.astype(np.float64)
 

@@ -31,8 +31,9 @@ from safeplan.sim.neighbours import x_order
 from safeplan.sim.params import GRAVITY_MPS2, SimParams
 from safeplan.sim.state import NO_VEHICLE, SimState
 
-ACTION_LOW = np.array([-1.0, 0.0, 0.0])  # steer, throttle, brake
-ACTION_HIGH = np.array([1.0, 1.0, 1.0])
+# the AV's actuator box, [steer, throttle, brake]: the one definition every layer uses
+ACTION_LOW = np.array([-1.0, 0.0, 0.0])  # full lock right, no throttle, no brake
+ACTION_HIGH = np.array([1.0, 1.0, 1.0])  # full lock left, full throttle, full brake
 
 
 class InvalidActionError(ValueError):

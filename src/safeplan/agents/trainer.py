@@ -338,9 +338,9 @@ class Trainer:
     def step(self) -> list[tuple[int, dict]]:
         """One env step for every copy; returns the episodes it finished (seed slot, record)."""
         lay = self.layout
-        active = self.env.core.active.copy()  # (E, A) AVs in the episode before this step
+        active = self.env.active  # (E, A) AVs in the episode before this step
         if self.followers is not None:
-            self.followers.broadcast(self.learner, self.env.core.avs_in_range(), self.learner_row())
+            self.followers.broadcast(self.learner, self.env.avs_in_range(), self.learner_row())
         action = self._actions()
         next_obs, reward, terminated, _truncated, info = self.env.step(action)
         restarted = info["autoreset"]
@@ -353,7 +353,7 @@ class Trainer:
         for name, value in info["reward_terms"].items():
             self.term_sums.setdefault(name, np.zeros_like(self.episode_return))
             self.term_sums[name] += value * in_episode
-        done_env = self.env.core.episode_over & ~restarted
+        done_env = self.env.episode_over & ~restarted
         finished = []
         for e in np.flatnonzero(done_env):
             slot = e // lay.m
@@ -423,7 +423,7 @@ class Trainer:
             self.grad_credit -= 1.0
 
     def _av_x(self) -> np.ndarray:
-        return self.env.core.state.x_m[:, self.env.core.av_slice]
+        return self.env.av_positions_m()
 
     # -- resuming -------------------------------------------------------------
     def snapshot(self) -> tuple[dict[str, np.ndarray], dict[str, Any], dict[str, Any]]:

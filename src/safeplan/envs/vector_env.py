@@ -120,6 +120,32 @@ class BatchedEmergencyEnv:
     def render(self, env: int = 0) -> np.ndarray:
         return render_frame(self.core.state, self.config.params, env)
 
+    # -- what a trainer reads besides observations (documented accessors) ---------
+    @property
+    def active(self) -> np.ndarray:
+        """(E, A) bool: AVs still driving in their episode (not ended by a crash,
+        leaving the road or arriving), a copy."""
+        return self._started().active.copy()
+
+    @property
+    def episode_over(self) -> np.ndarray:
+        """(E,) bool: copies with no AV still driving (they restart on the next step)."""
+        return self._started().episode_over
+
+    def av_positions_m(self) -> np.ndarray:
+        """(E, A) x of each AV along the road [m] (who leads, for leader-follower)."""
+        core = self._started()
+        return core.state.x_m[:, core.av_slice].copy()
+
+    def avs_in_range(self) -> np.ndarray:
+        """(E, A, A) bool: distinct AV pairs within V2V range of each other."""
+        return self._started().avs_in_range()
+
+    def _started(self) -> EmergencyCore:
+        if self.core is None:
+            raise ConfigError("call reset() before reading the env's state")
+        return self.core
+
     def close(self) -> None:
         pass
 

@@ -121,14 +121,20 @@ def test_report_only_recomputes_the_claims_from_the_kept_files_alone(micro_run, 
             target.parent.mkdir(parents=True, exist_ok=True)
             shutil.copy(file, target)
     assert not list(kept.rglob("*.pt"))
+    assert_report_only_rebuilds(kept, micro_run)
+    assert (kept / "fig5_rewards.png").stat().st_size > 0
+
+
+def assert_report_only_rebuilds(folder: Path, reference: Path) -> None:
+    """``reproduce --report-only`` on ``folder`` writes the claims, tables and report
+    of ``reference`` byte for byte."""
     out = subprocess.run(
-        [sys.executable, "-m", "safeplan.cli", "reproduce", "--report-only", "--out", str(kept)],
+        [sys.executable, "-m", "safeplan.cli", "reproduce", "--report-only", "--out", str(folder)],
         capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert out.returncode == 0, out.stderr
     for name in ("claims.json", "claims.md", "evaluation.md", "report.md"):
-        assert (kept / name).read_text() == (micro_run / name).read_text(), name
-    assert (kept / "fig5_rewards.png").stat().st_size > 0
+        assert (folder / name).read_bytes() == (reference / name).read_bytes(), name
 
 
 def test_report_only_on_a_folder_without_a_protocol_is_one_line(tmp_path):
@@ -476,10 +482,4 @@ def test_the_committed_results_recompute_byte_for_byte(tmp_path):
     committed = Path(__file__).resolve().parents[2] / "results" / "paper"
     copy = tmp_path / "paper"
     shutil.copytree(committed, copy)
-    out = subprocess.run(
-        [sys.executable, "-m", "safeplan.cli", "reproduce", "--report-only", "--out", str(copy)],
-        capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
-    assert out.returncode == 0, out.stderr
-    for name in ("claims.json", "claims.md", "evaluation.md", "report.md"):
-        assert (copy / name).read_bytes() == (committed / name).read_bytes(), name
+    assert_report_only_rebuilds(copy, committed)

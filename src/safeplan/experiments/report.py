@@ -202,26 +202,20 @@ def _mode_claims(out: Path, protocol, train_tasks, ddpg, n: int) -> list[dict[st
                f"cooperative {b.mean():.1f} per seed",
     ))  # fmt: skip
     train_own = lambda rows: float(np.mean([own_return(r, n) for r in rows]))  # noqa: E731
-    a, b = per_seed(coop, train_own), per_seed(comp, train_own)
-    value = bootstrap_ci(lambda x, y: float(np.mean(x - y)), a, b)
-    claims.append(_claim(
-        f"cooperative-reward:{n}av", f"Cooperative DDPG earns a higher average reward than competitive, in training ({n} AVs)",
-        "+33%", value, "return per AV-episode", holds=value[1] > 0,
-        detail=f"each AV's own reward (return less the shared or zero-sum term), mean over the {protocol.episodes} "
-               f"training episodes: cooperative {a.mean():.2f} vs competitive {b.mean():.2f} per seed",
+    claims.append(_reward_claim(
+        f"cooperative-reward:{n}av", f"in training ({n} AVs)", per_seed(coop, train_own),
+        per_seed(comp, train_own),
+        f"each AV's own reward (return less the shared or zero-sum term), mean over the {protocol.episodes} "
+        "training episodes",
     ))  # fmt: skip
     evaluation = json.loads((out / "evaluation" / f"{n}av.json").read_text())
     held = {mode: np.array([
         jsonio.number(evaluation["policies"][f"runs/{runs_folder(train_tasks, mode, n)}/seed_{s}"]["own_return"]["value"])
         for s in range(protocol.seeds)]) for mode in ("cooperative", "competitive")}  # fmt: skip
-    value = bootstrap_ci(
-        lambda x, y: float(np.mean(x - y)), held["cooperative"], held["competitive"]
-    )
-    claims.append(_claim(
-        f"cooperative-reward-held-out:{n}av", f"Cooperative DDPG earns a higher average reward than competitive, final policies on held-out episodes ({n} AVs)",
-        "+33%", value, "return per AV-episode", holds=value[1] > 0,
-        detail=f"each AV's own return over {evaluation['episodes']} held-out episodes: cooperative "
-               f"{held['cooperative'].mean():.2f} vs competitive {held['competitive'].mean():.2f} per seed",
+    claims.append(_reward_claim(
+        f"cooperative-reward-held-out:{n}av", f"final policies on held-out episodes ({n} AVs)",
+        held["cooperative"], held["competitive"],
+        f"each AV's own return over {evaluation['episodes']} held-out episodes",
     ))  # fmt: skip
     times = {m: np.array([episodes_to_zero(rows, block) for rows in runs]) for m, runs in
              (("cooperative", coop), ("competitive", comp))}  # fmt: skip
@@ -247,6 +241,20 @@ def _mode_claims(out: Path, protocol, train_tasks, ddpg, n: int) -> list[dict[st
                f"competitive {shown['competitive']} ({(~reached['competitive']).sum()} of {len(comp)} censored)",
     ))  # fmt: skip
     return claims
+
+
+def _reward_claim(key: str, where: str, coop: np.ndarray, comp: np.ndarray, what: str) -> dict:
+    """The paper's "+33% reward" claim as a difference in return units, paired by seed."""
+    value = bootstrap_ci(lambda x, y: float(np.mean(x - y)), coop, comp)
+    return _claim(
+        key,
+        f"Cooperative DDPG earns a higher average reward than competitive, {where}",
+        "+33%",
+        value,
+        "return per AV-episode",
+        holds=value[1] > 0,
+        detail=f"{what}: cooperative {coop.mean():.2f} vs competitive {comp.mean():.2f} per seed",
+    )
 
 
 def _scaling_claims(out: Path, protocol, train_tasks) -> list[dict[str, Any]]:

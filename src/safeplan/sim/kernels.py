@@ -24,6 +24,7 @@ from numba import njit
 from safeplan.sim.dynamics import idm_accel_one, ovm_accel_one
 from safeplan.sim.geometry import box_pair_overlaps
 from safeplan.sim.manoeuvres import LC_MIN_SPEED_MPS
+from safeplan.sim.metrics import capped_ratio_one, drac_one, rss_distance_one, sends_warning_one
 from safeplan.sim.state import NEVER_S, NO_VEHICLE
 
 CF_OVM, CF_IDM = 0, 1  # car-following models
@@ -373,16 +374,6 @@ FREE_ROAD_GAP_M = 1.0e6  # gap used for car following when there is no leader
 
 
 @njit(cache=True)
-def _capped_ratio(gap: float, rate: float, cap: float) -> float:
-    """``max(gap, 0) / rate`` where ``rate > 1e-9``, else ``cap``; at most ``cap``
-    (as ``metrics._capped_ratio``)."""
-    ratio = cap
-    if rate > 1e-9:
-        ratio = max(gap, 0.0) / rate
-    return min(ratio, cap)
-
-
-@njit(cache=True)
 def surroundings(
     x, y, vx, accel, ttc_out, length, width, heading, present, crashed, order,
     lane_width, n_lanes, road_length, road_width, no_vehicle, ttc_cap, rss_consts,
@@ -392,7 +383,7 @@ def surroundings(
     (:func:`leaders`), gap, TTC, headway, DRAC, RSS distance and violation (formulas
     of :mod:`safeplan.sim.metrics`, term by term), off-road flags and collision
     warnings (:func:`warnings_heard`). ``ttc_out`` receives the TTC (the warnings read
-    it). ``rss_consts``: (rho, rho a_acc, a_acc rho^2 / 2, 1 / (2 b_min), 1 / (2 b_max))."""
+    it). ``rss_consts``: ``metrics.rss_constants``."""
     num_envs, num_vehicles = x.shape
     half_y = np.empty((num_envs, num_vehicles))
     for e in range(num_envs):
@@ -406,7 +397,6 @@ def surroundings(
     rss_violation = np.zeros((num_envs, num_vehicles), np.bool_)
     off_road = np.zeros((num_envs, num_vehicles), np.bool_)
     sender = np.zeros((num_envs, num_vehicles), np.bool_)
-    rho, rho_accel, half_accel_rho2, half_over_bmin, half_over_bmax = rss_consts
     for e in range(num_envs):
         for v in range(num_vehicles):
             w = leader_flat[e, v] - e * num_vehicles
@@ -417,30 +407,17 @@ def surroundings(
             lead_vx = vx[e, w] * has
             closing = (vx[e, v] - lead_vx) * has
             gap_out[e, v] = min(gap, road_length)
-            ttc_out[e, v] = _capped_ratio(gap, closing, ttc_cap)
-            headway[e, v] = _capped_ratio(gap, vx[e, v], ttc_cap)
-            drac[e, v] = 0.0
-            if closing > 0.0:
-                drac[e, v] = min(closing * closing / (2.0 * max(gap, 1e-3)), 1000.0)
-            v_r = max(vx[e, v], 0.0)
-            v_f = max(lead_vx, 0.0)
-            reach = v_r + rho_accel
-            d = (
-                v_r * rho
-                + half_accel_rho2
-                + reach * reach * half_over_bmin
-                - v_f * v_f * half_over_bmax
-            )
-            rss_distance[e, v] = max(d, 0.0) * has
+            ttc_out[e, v] = capped_ratio_one(gap, closing, ttc_cap)
+            headway[e, v] = capped_ratio_one(gap, vx[e, v], ttc_cap)
+            drac[e, v] = drac_one(gap, closing)
+            rss_distance[e, v] = rss_distance_one(vx[e, v], lead_vx, rss_consts) * has
             rss_violation[e, v] = has > 0.0 and gap < rss_distance[e, v]
             if present[e, v]:
                 off_road[e, v] = (y[e, v] - half_y[e, v] < 0.0) or (
                     y[e, v] + half_y[e, v] > road_width
                 )
-                sender[e, v] = (
-                    accel[e, v] < -cw_decel
-                    or ttc_out[e, v] < cw_ttc
-                    or (crashed_broadcast and crashed[e, v])
+                sender[e, v] = sends_warning_one(
+                    accel[e, v], ttc_out[e, v], crashed[e, v], cw_decel, cw_ttc, crashed_broadcast
                 )
     received, range_m = warnings_heard(x, y, present, sender, order, comm_range)
     return (

@@ -11,8 +11,10 @@ O(V log V) per env, no pairs.
 from __future__ import annotations
 
 import numpy as np
+from numba import vectorize
 
 from safeplan.sim import kernels
+from safeplan.sim.metrics import sends_warning_one
 from safeplan.sim.params import RoadParams, V2VParams
 from safeplan.sim.road import half_extent_y
 from safeplan.sim.state import NO_VEHICLE, SimState
@@ -110,6 +112,11 @@ def neighbour_table(state: SimState, range_m: float) -> np.ndarray:
     return within
 
 
+@vectorize(["boolean(float64, float64, boolean, float64, float64, boolean)"], cache=True)
+def _sends_warning(accel, ttc, crashed, decel_threshold, ttc_threshold, crashed_broadcast):
+    return sends_warning_one(accel, ttc, crashed, decel_threshold, ttc_threshold, crashed_broadcast)
+
+
 def collision_warnings(
     state: SimState, v2v: V2VParams, order: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -124,11 +131,10 @@ def collision_warnings(
     """
     num_vehicles = state.num_vehicles
     present = state.present
-    sender = (state.accel_mps2 < -v2v.cw_decel_threshold_mps2) | (
-        state.ttc_s < v2v.cw_ttc_threshold_s
-    )
-    if v2v.crashed_broadcast:
-        sender |= state.crashed
+    sender = _sends_warning(
+        state.accel_mps2, state.ttc_s, state.crashed, v2v.cw_decel_threshold_mps2,
+        v2v.cw_ttc_threshold_s, v2v.crashed_broadcast,
+    )  # fmt: skip
     sender &= present
     if not sender.any():
         return sender, np.zeros_like(sender), np.zeros_like(state.x_m)

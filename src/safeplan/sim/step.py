@@ -27,6 +27,7 @@ from safeplan.sim import kernels
 from safeplan.sim.collisions import ImpactEvents, Pose, resolve_collisions
 from safeplan.sim.dynamics import idm_constants, ovm_constants
 from safeplan.sim.kernels import surroundings
+from safeplan.sim.metrics import rss_constants
 from safeplan.sim.neighbours import x_order
 from safeplan.sim.params import GRAVITY_MPS2, SimParams
 from safeplan.sim.state import NO_VEHICLE, SimState
@@ -113,11 +114,7 @@ def refresh_surroundings(state: SimState, params: SimParams, order: np.ndarray |
         order = x_order(state)
     state.x_order = order
     road, rss, v2v = params.road, params.rss, params.v2v
-    rho = rss.response_time_s
-    rss_consts = (
-        rho, rho * rss.accel_max_mps2, 0.5 * rss.accel_max_mps2 * rho**2,
-        0.5 / rss.brake_min_mps2, 0.5 / rss.brake_max_mps2,
-    )  # fmt: skip
+    rss_consts = tuple(float(c) for c in rss_constants(rss))
     state.ttc_s = np.empty_like(state.x_m)
     (
         state.leader, state.leader_flat, state.gap_m, state.headway_s, state.drac_mps2,

@@ -11,6 +11,7 @@ import numpy as np
 from numba import njit
 
 from safeplan.envs.reward import REWARD_TERMS, weighted_terms
+from safeplan.sim.road import lane_index_one
 
 N_TERMS = len(REWARD_TERMS)
 NONE = -1
@@ -86,7 +87,7 @@ def settle_step(
                 min_ttc_s[e, a] = ttc_s[e, i]
             rss_violation_s[e, a] += dt_s * (1.0 if rss_violation[e, i] and was else 0.0)
 
-            lane = min(max(int(np.floor(y_m[e, i] / lane_width_m)), 0), n_lanes - 1)
+            lane = lane_index_one(y_m[e, i], lane_width_m, n_lanes)
             offset = y_m[e, i] - (lane + 0.5) * lane_width_m
             weighted_terms(
                 row, vx_mps[e, i], crashed_now, delta_v_mps[e, i], ttc_s[e, i],

@@ -25,6 +25,7 @@ from safeplan.sim.dynamics import idm_accel_one, ovm_accel_one
 from safeplan.sim.geometry import box_pair_overlaps
 from safeplan.sim.manoeuvres import LC_MIN_SPEED_MPS
 from safeplan.sim.metrics import capped_ratio_one, drac_one, rss_distance_one, sends_warning_one
+from safeplan.sim.road import lane_index_one, lane_span_one
 from safeplan.sim.state import NEVER_S, NO_VEHICLE
 
 CF_OVM, CF_IDM = 0, 1  # car-following models
@@ -240,7 +241,7 @@ def observe_avs(
         for a in range(n_avs):
             v = num_vehicles - n_avs + a
             half_y = _half_extent_y(length[e, v], width[e, v], heading[e, v])
-            lane = min(max(math.floor(y[e, v] / lane_width), 0), n_lanes - 1)
+            lane = lane_index_one(y[e, v], lane_width, n_lanes)
             ego[0] = speed[e, v] / speed_scale
             ego[1] = _wrapped_over_pi(heading[e, v])
             ego[2] = (y[e, v] - (lane + 0.5) * lane_width) / (0.5 * lane_width)
@@ -324,7 +325,6 @@ def leaders(y, half_y, present, order, lane_width, n_lanes, no_vehicle):
     leader = np.full((num_envs, num_vehicles), no_vehicle, np.int64)
     leader_flat = np.empty((num_envs, num_vehicles), np.int64)
     last_in_lane = np.empty(n_lanes, np.int64)  # slot of the last vehicle seen per lane
-    top = float(n_lanes - 1)
     for e in range(num_envs):
         last_in_lane[:] = -1
         for p in range(num_vehicles):
@@ -332,8 +332,7 @@ def leaders(y, half_y, present, order, lane_width, n_lanes, no_vehicle):
             leader_flat[e, v] = e * num_vehicles + v
             if not present[e, v]:
                 continue  # touches no lane
-            low = int(min(max((y[e, v] - half_y[e, v] + 1e-6) / lane_width, 0.0), top))
-            high = int(min(max((y[e, v] + half_y[e, v] - 1e-6) / lane_width, 0.0), top))
+            low, high = lane_span_one(y[e, v], half_y[e, v], lane_width, n_lanes)
             nearest = -1
             for lane in range(low, high + 1):
                 nearest = max(nearest, last_in_lane[lane])

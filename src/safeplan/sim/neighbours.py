@@ -16,7 +16,7 @@ from numba import vectorize
 from safeplan.sim import kernels
 from safeplan.sim.metrics import sends_warning_one
 from safeplan.sim.params import RoadParams, V2VParams
-from safeplan.sim.road import half_extent_y
+from safeplan.sim.road import half_extent_y, lane_span_arrays
 from safeplan.sim.state import NO_VEHICLE, SimState
 
 FAR_X_M = 1.0e12  # where absent vehicles sort: beyond everything
@@ -47,14 +47,7 @@ def lane_span(
     on a lane line does not occupy the next lane. Absent vehicles touch no lane.
     ``half_y``: :func:`box_half_extent_y` if already computed."""
     half = box_half_extent_y(state) if half_y is None else half_y
-    top = float(road.n_lanes - 1)
-
-    def lane_of(y_m: np.ndarray) -> np.ndarray:
-        # truncation after clipping to [0, top] is the floor, clipped
-        return np.minimum(np.maximum(y_m / road.lane_width_m, 0.0), top).astype(np.int8)
-
-    low = lane_of(state.y_m - half + 1e-6)
-    high = lane_of(state.y_m + half - 1e-6)
+    low, high = (a.astype(np.int8) for a in lane_span_arrays(state.y_m, half, road))
     absent = ~state.present
     low[absent] = road.n_lanes
     high[absent] = -1

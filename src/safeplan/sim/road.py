@@ -5,15 +5,59 @@ Lane 0 is the rightmost lane, its centre at ``y = lane_width / 2``.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numba import njit, vectorize
 
 from safeplan.sim.params import RoadParams
+
+# Lane geometry is written once, as scalar compiled functions the kernels call; the
+# array versions broadcast them.
+LANE_LINE_TOLERANCE_M = 1e-6  # a box exactly on a lane line does not occupy the next lane
+
+
+@njit(cache=True)
+def lane_index_one(y_m: float, lane_width_m: float, n_lanes: int) -> int:
+    """Lane holding y; a point off the road maps to the nearest lane."""
+    return min(max(math.floor(y_m / lane_width_m), 0), n_lanes - 1)
+
+
+@njit(cache=True)
+def lane_span_one(y_m: float, half_y_m: float, lane_width_m: float, n_lanes: int):
+    """(lowest, highest) lane a box of half-extent ``half_y_m`` across the road touches
+    (truncation after clipping to [0, top] is the floor, clipped)."""
+    top = float(n_lanes - 1)
+    low = int(min(max((y_m - half_y_m + LANE_LINE_TOLERANCE_M) / lane_width_m, 0.0), top))
+    high = int(min(max((y_m + half_y_m - LANE_LINE_TOLERANCE_M) / lane_width_m, 0.0), top))
+    return low, high
+
+
+@vectorize(["int64(float64, float64, int64)"], cache=True)
+def _lane_index_ufunc(y_m, lane_width_m, n_lanes):
+    return lane_index_one(y_m, lane_width_m, n_lanes)
+
+
+@vectorize(["int64(float64, float64, float64, int64)"], cache=True)
+def _lane_low_ufunc(y_m, half_y_m, lane_width_m, n_lanes):
+    return lane_span_one(y_m, half_y_m, lane_width_m, n_lanes)[0]
+
+
+@vectorize(["int64(float64, float64, float64, int64)"], cache=True)
+def _lane_high_ufunc(y_m, half_y_m, lane_width_m, n_lanes):
+    return lane_span_one(y_m, half_y_m, lane_width_m, n_lanes)[1]
 
 
 def lane_index(y_m: np.ndarray, road: RoadParams) -> np.ndarray:
     """Lane holding the point's y (int array); points off the road map to the nearest lane."""
-    lane = np.floor(np.asarray(y_m) / road.lane_width_m).astype(np.int64)
-    return np.minimum(np.maximum(lane, 0), road.n_lanes - 1)  # np.clip costs more
+    return _lane_index_ufunc(np.asarray(y_m, dtype=np.float64), road.lane_width_m, road.n_lanes)
+
+
+def lane_span_arrays(y_m: np.ndarray, half_y_m: np.ndarray, road: RoadParams):
+    """(low, high) lane indices each box touches, per :func:`lane_span_one`."""
+    args = (np.asarray(y_m, dtype=np.float64), np.asarray(half_y_m, dtype=np.float64),
+            road.lane_width_m, road.n_lanes)  # fmt: skip
+    return _lane_low_ufunc(*args), _lane_high_ufunc(*args)
 
 
 def lane_center_y(lane: np.ndarray | int, road: RoadParams) -> np.ndarray:

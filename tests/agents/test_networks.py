@@ -46,7 +46,7 @@ def test_critic_backward_matches_autograd(n_q):
     _assert_close(_grads(critic), auto)
 
 
-@pytest.mark.parametrize("squash", ["driving", "symmetric"])
+@pytest.mark.parametrize("squash", ["driving", "planner", "symmetric"])
 def test_actor_loss_gradient_through_the_critic_matches_autograd(squash):
     actor = Actor(_generators(), OBS, hidden=(16, 12), act_dim=ACT, squash=squash)
     critic = Critic(_generators(), OBS, ACT, hidden=(16, 12), n_q=2)

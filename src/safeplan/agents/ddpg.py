@@ -49,6 +49,10 @@ class DDPGConfig:
     # warm-up); "uniform" over the box (SB3's learning_starts): +-45 deg steering noise
     warmup_actions: str = "policy"
     td3: bool = False  # twin critics, delayed actor, target smoothing
+    # the actor's head on the env's [steer, throttle, brake]: "driving" (the paper's:
+    # tanh steer over +-45 deg, sigmoid throttle and brake) or "planner" (steer over
+    # +-3 deg, one signed acceleration onto throttle and brake; networks.py)
+    action_head: str = "driving"
     policy_delay: int = 2
     target_noise: float = 0.2
     target_noise_clip: float = 0.5
@@ -71,6 +75,10 @@ class DDPGConfig:
         check_range(
             "ddpg", "gradient_steps_per_env_step", self.gradient_steps_per_env_step, 0.0, 64.0
         )
+        if self.action_head not in ("driving", "planner"):
+            raise ConfigError(
+                f"ddpg.action_head: must be driving or planner, got {self.action_head!r}"
+            )
         if self.noise not in ("ou", "gaussian"):
             raise ConfigError(f"ddpg.noise: must be ou or gaussian, got {self.noise!r}")
         check_range("ddpg", "noise_sigma", self.noise_sigma, 0.0, 10.0)

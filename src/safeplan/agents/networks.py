@@ -31,12 +31,17 @@ from torch import nn
 from safeplan.sim.step import ACTION_HIGH, ACTION_LOW
 
 FINAL_INIT = 3e-3
-SQUASHES = ("driving", "symmetric")
+SQUASHES = ("driving", "planner", "symmetric")
+# the planner head's steering range: +-3 deg of wheel (the paper's +-45 deg box scaled by
+# 1/15). At 30 m/s, 1.4 deg already reaches the mu g yaw-rate bound, so +-45 deg leaves
+# nearly all of the actor's output range past it; 3 deg keeps lane changes possible at
+# 10 m/s (docs/decisions.md)
+PLANNER_STEER_FRACTION = 3.0 / 45.0
 
 
 def action_bounds(squash: str, act_dim: int) -> tuple[torch.Tensor, torch.Tensor]:
     """The box the actor's outputs live in."""
-    if squash == "driving":
+    if squash in ("driving", "planner"):
         return torch.tensor(ACTION_LOW, dtype=torch.float32), torch.tensor(
             ACTION_HIGH, dtype=torch.float32
         )
@@ -104,7 +109,7 @@ class Actor(nn.Module):
         squash: str = "driving",
     ):
         super().__init__()
-        if squash not in SQUASHES or (squash == "driving" and act_dim != 3):
+        if squash not in SQUASHES or (squash in ("driving", "planner") and act_dim != 3):
             raise ValueError(f"actor: squash {squash!r} with {act_dim} actions")
         h1, h2 = hidden
         self.squash = squash
@@ -118,6 +123,13 @@ class Actor(nn.Module):
     def _squash(self, z: torch.Tensor) -> torch.Tensor:
         if self.squash == "symmetric":
             return torch.tanh(z)
+        if self.squash == "planner":
+            # a physically scaled steer and one signed acceleration onto throttle / brake:
+            # an untrained actor (z near 0) drives straight and coasts (the third output
+            # is unused)
+            t = torch.tanh(z[..., :2])
+            steer = PLANNER_STEER_FRACTION * t[..., :1]
+            return torch.cat([steer, torch.relu(t[..., 1:2]), torch.relu(-t[..., 1:2])], dim=-1)
         return torch.cat([torch.tanh(z[..., :1]), torch.sigmoid(z[..., 1:])], dim=-1)
 
     def forward_cached(self, obs: torch.Tensor) -> _Pass:
@@ -133,6 +145,15 @@ class Actor(nn.Module):
         a = cache.out
         if self.squash == "symmetric":
             d_z = d_action * (1 - a * a)
+        elif self.squash == "planner":
+            steer_t = a[..., :1] / PLANNER_STEER_FRACTION  # tanh(z0)
+            accel_t = a[..., 1:2] - a[..., 2:3]  # tanh(z1): throttle - brake
+            d_accel = torch.where(accel_t > 0, d_action[..., 1:2], -d_action[..., 2:3])
+            d_z = torch.cat([
+                d_action[..., :1] * PLANNER_STEER_FRACTION * (1 - steer_t * steer_t),
+                d_accel * (1 - accel_t * accel_t),
+                torch.zeros_like(a[..., 2:3]),
+            ], dim=-1)  # fmt: skip
         else:  # tanh'(z) = 1 - tanh^2 for steer, sigmoid'(z) = s (1 - s) for the rest
             slope = torch.cat([1 - a[..., :1] * a[..., :1], a[..., 1:] * (1 - a[..., 1:])], -1)
             d_z = d_action * slope

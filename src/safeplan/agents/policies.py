@@ -99,7 +99,7 @@ class LearnedPolicy(Policy):
     def __init__(self, learner, seed_slot: int = 0, layout: str = "shared"):
         self.learner, self.slot, self.layout = learner, seed_slot, layout
         self.name = f"ddpg-seed-{learner.seeds[seed_slot]}"
-        if learner.act_dim != 3 or learner.squash != "driving":
+        if learner.act_dim != 3 or learner.squash not in ("driving", "planner"):
             raise ConfigError(
                 f"{self.name}: trained for {learner.act_dim} actions ({learner.squash} squash), "
                 "not the driving action [steer, throttle, brake]"

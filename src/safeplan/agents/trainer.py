@@ -254,7 +254,9 @@ class Trainer:
         n_avs = self.env.n_avs
         self.layout = SlotLayout(sharing, n_seeds, m, n_avs)
         lay = self.layout
-        self.learner = SeedBatchedDDPG(config, env_config.obs_dim, lay.learner_seeds(seeds))
+        self.learner = SeedBatchedDDPG(
+            config, env_config.obs_dim, lay.learner_seeds(seeds), squash=config.action_head
+        )
         self.live = np.arange(lay.n_slots)  # the learner's rows: slots still training
         self.replay = SeedReplay(lay.n_slots, config.buffer_size, env_config.obs_dim)
         self.action_shape = (lay.n_slots, n_seeds * m * n_avs // lay.n_slots, 3)

@@ -373,7 +373,8 @@ def test_records_of_other_runs_do_not_count_as_this_runs_time(micro_run, tmp_pat
     shutil.copytree(micro_run / "timings", out / "timings")
     shutil.copy(micro_run / "protocol.json", out / "protocol.json")
     for path in (out / "timings").glob("*.json"):
-        path.write_text(json.dumps({"wall_s": 99999.0}))
+        if path.name != "invocations.json":  # a list of records; kept as committed
+            path.write_text(json.dumps({"wall_s": 99999.0}))
     for stale in ("ddpg_competitive_1av", "long2018-ppo_1av"):  # the former schedule's
         (out / "timings" / f"{stale}.json").write_text(json.dumps({"wall_s": 99999.0}))
     (out / "timings" / "ddpg_competitive_2av.started").touch()  # left by another run

@@ -29,11 +29,14 @@ empty slot is all zeros:
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numba import njit
 
 from safeplan.envs.spaces import OBS_BOUND
 from safeplan.sim import SimParams, SimState
-from safeplan.sim.kernels import EGO_SIZE, NEIGHBOUR_SIZE, observe_avs
+from safeplan.sim.road import half_extent_y_one, lane_index_one
 
 SPEED_SCALE_MPS = 40.0
 ACCEL_SCALE_MPS2 = 10.0
@@ -43,6 +46,8 @@ EGO_FIELDS = (
     "cw_range", "progress", "edge_right", "edge_left", "accel", "time_left",
 )  # fmt: skip
 NEIGHBOUR_FIELDS = ("present", "dx", "dy", "dvx", "dvy", "heading", "accel", "crashed")
+EGO_SIZE = 14  # safeplan.envs.observation.EGO_FIELDS
+NEIGHBOUR_SIZE = 8  # safeplan.envs.observation.NEIGHBOUR_FIELDS
 assert (len(EGO_FIELDS), len(NEIGHBOUR_FIELDS)) == (EGO_SIZE, NEIGHBOUR_SIZE)  # the kernel's
 
 
@@ -54,7 +59,7 @@ def observe(
     state: SimState, params: SimParams, last_action: np.ndarray, neighbours: int
 ) -> np.ndarray:
     """(E, A, obs_dim) float32 observations of every AV (A = n_avs), by one compiled
-    loop over the env copies (:func:`safeplan.sim.kernels.observe_avs`)."""
+    loop over the env copies (:func:`observe_avs` below)."""
     road = params.road
     return observe_avs(
         state.x_m, state.y_m, state.vx_mps, state.vy_mps, state.speed_mps,
@@ -64,3 +69,96 @@ def observe(
         state.n_avs, int(neighbours), road.lane_width_m, road.n_lanes, road.length_m,
         road.width_m, params.v2v.comm_range_m, SPEED_SCALE_MPS, ACCEL_SCALE_MPS2, OBS_BOUND,
     )  # fmt: skip
+
+
+# -- the observation kernel: every AV's observation of every env copy, compiled ------
+
+
+@njit(cache=True)
+def _wrapped_over_pi(angle_rad: float) -> float:
+    """Angle wrapped to [-pi, pi), over pi (Python's float modulo, as NumPy's)."""
+    return ((angle_rad + math.pi) % (2.0 * math.pi) - math.pi) / math.pi
+
+
+@njit(cache=True)
+def observe_avs(
+    x, y, vx, vy, speed, heading, accel, length, width, present, crashed,
+    cw_received, cw_range, time_s, time_limit_s, last_action, n_avs, neighbours,
+    lane_width, n_lanes, road_length, road_width, comm_range, speed_scale, accel_scale,
+    bound,
+):  # fmt: skip
+    """(E, A, obs_dim) float32 observations of the AVs (the last ``n_avs`` columns);
+    the layout and scales are documented in :mod:`safeplan.envs.observation`.
+
+    Neighbours: the ``neighbours`` nearest present vehicles within ``comm_range``
+    (centre to centre), nearest first, ties by index (a stable sort's order); empty
+    slots are zeros. Every value is clipped to [-bound, bound]."""
+    num_envs, num_vehicles = x.shape
+    out = np.zeros((num_envs, n_avs, EGO_SIZE + NEIGHBOUR_SIZE * neighbours), np.float32)
+    take = min(neighbours, num_vehicles - 1)
+    ego = np.empty(EGO_SIZE)
+    slot = np.empty(NEIGHBOUR_SIZE)
+    best_key = np.empty(max(take, 1))
+    best_idx = np.empty(max(take, 1), np.int64)
+    comm2 = comm_range * comm_range
+    for e in range(num_envs):
+        limit = time_limit_s[e]
+        time_left = min(max((limit - time_s[e]) / limit, 0.0), 1.0)
+        for a in range(n_avs):
+            v = num_vehicles - n_avs + a
+            half_y = half_extent_y_one(length[e, v], width[e, v], heading[e, v])
+            lane = lane_index_one(y[e, v], lane_width, n_lanes)
+            ego[0] = speed[e, v] / speed_scale
+            ego[1] = _wrapped_over_pi(heading[e, v])
+            ego[2] = (y[e, v] - (lane + 0.5) * lane_width) / (0.5 * lane_width)
+            ego[3] = lane / max(n_lanes - 1, 1)
+            ego[4] = last_action[e, a, 0]
+            ego[5] = last_action[e, a, 1]
+            ego[6] = last_action[e, a, 2]
+            ego[7] = 1.0 if cw_received[e, v] else 0.0
+            ego[8] = cw_range[e, v] / comm_range
+            ego[9] = x[e, v] / road_length
+            ego[10] = (y[e, v] - half_y) / road_width
+            ego[11] = (road_width - y[e, v] - half_y) / road_width
+            ego[12] = accel[e, v] / accel_scale
+            ego[13] = time_left
+            for f in range(EGO_SIZE):
+                out[e, a, f] = min(max(ego[f], -bound), bound)
+            if take == 0:
+                continue
+            # the `take` smallest keys (squared distance, inf when not visible), stable
+            count = 0
+            for w in range(num_vehicles):
+                dx = x[e, w] - x[e, v]
+                dy = y[e, w] - y[e, v]
+                dist2 = dx * dx + dy * dy
+                key = dist2 if (present[e, w] and dist2 <= comm2 and w != v) else np.inf
+                if count == take and not key < best_key[take - 1]:
+                    continue
+                pos = min(count, take - 1)
+                while pos > 0 and best_key[pos - 1] > key:  # shift the larger ones back
+                    best_key[pos] = best_key[pos - 1]
+                    best_idx[pos] = best_idx[pos - 1]
+                    pos -= 1
+                best_key[pos] = key
+                best_idx[pos] = w
+                count = min(count + 1, take)
+            for k in range(take):
+                w = best_idx[k]
+                seen = 1.0 if best_key[k] < np.inf else 0.0
+                slot[0] = 1.0
+                slot[1] = (x[e, w] - x[e, v]) / comm_range
+                slot[2] = (y[e, w] - y[e, v]) / comm_range
+                slot[3] = (vx[e, w] - vx[e, v]) / speed_scale
+                slot[4] = (vy[e, w] - vy[e, v]) / speed_scale
+                slot[5] = _wrapped_over_pi(heading[e, w])
+                slot[6] = accel[e, w] / accel_scale
+                slot[7] = 1.0 if crashed[e, w] else 0.0
+                base = EGO_SIZE + NEIGHBOUR_SIZE * k
+                for f in range(NEIGHBOUR_SIZE):
+                    # times seen (0 or 1), as the NumPy version: an empty slot may hold -0.0
+                    out[e, a, base + f] = min(max(slot[f] * seen, -bound), bound)
+    return out
+
+
+# -- who is ahead of whom -----------------------------------------------------------

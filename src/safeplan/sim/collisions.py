@@ -12,7 +12,7 @@ distance is within the sum of their bounding radii plus how far they moved, so e
 vehicle is paired only with those behind it up to the largest such reach (exact, and
 cheap on a road where cars spread out along x). Narrow phase: the separating-axis
 test of :mod:`safeplan.sim.geometry` on the remaining candidates only. Both are
-compiled loops (:mod:`safeplan.sim.kernels`).
+compiled loops (:mod:`safeplan.sim.collision_kernels`).
 
 Impacts: a new contact (a pair that touches during this step and did not at the
 end of the previous one) is a perfectly plastic impact: both cars take their common
@@ -27,10 +27,11 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from safeplan.sim import kernels
+from safeplan.sim import collision_kernels as kernels
 from safeplan.sim.metrics import injury_risk_mais3
 from safeplan.sim.neighbours import FAR_X_M
 from safeplan.sim.state import SimState
+from safeplan.sim.surroundings_kernels import front_to_back
 
 
 @dataclass
@@ -116,7 +117,7 @@ def _move(state: SimState, before: Pose | None) -> tuple:
     change again before the end-of-step refresh, which reuses it)."""
     start = Pose(state.x_m, state.y_m, state.heading_rad) if before is None else before
     present = state.present
-    state.x_order, slots = kernels.front_to_back(state.x_m, present, FAR_X_M)
+    state.x_order, slots = front_to_back(state.x_m, present, FAR_X_M)
     return (
         state.x_m, state.y_m, state.heading_rad, start.x_m, start.y_m, start.heading_rad,
         state.length_m, state.width_m, present, slots,

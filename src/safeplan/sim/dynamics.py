@@ -1,6 +1,6 @@
 """Car following for CVs (OVM, IDM). Each model is one compiled scalar function
 (``ovm_accel_one``, ``idm_accel_one``) called per vehicle by the compiled sub-step
-(:mod:`safeplan.sim.kernels`); the array functions below broadcast the same
+(:mod:`safeplan.sim.motion_kernels`); the array functions below broadcast the same
 functions over arrays (for the rule-based baselines and the tests), so each formula
 is written once. The kinematic bicycle of the AVs, the motion at constant
 acceleration and the lane-change profile are in the compiled sub-step."""

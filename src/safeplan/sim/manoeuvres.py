@@ -17,8 +17,8 @@ Crashed vehicles follow no script. A lane change pauses (its start moves later b
 the sub-step) while the car is slower than ``LC_MIN_SPEED_MPS``: a car nearly at rest
 cannot make a motion along the road (its heading would turn toward 90 degrees).
 
-These rules run inside the compiled sub-step, :func:`safeplan.sim.kernels.
-trigger_lane_changes` and :func:`safeplan.sim.kernels.substep`.
+These rules run inside the compiled sub-step, :func:`safeplan.sim.motion_kernels.
+trigger_lane_changes` and :func:`safeplan.sim.motion_kernels.substep`.
 """
 
 LC_MIN_SPEED_MPS = 3.0  # a lane change pauses while the car is slower than this

@@ -23,7 +23,7 @@ def injury_risk_mais3(delta_v_mps: np.ndarray) -> np.ndarray:
 
 # -- surrogate safety measures to the leader --------------------------------------
 # Each formula is written once, as a scalar compiled function: the simulator's
-# kernels (sim/kernels.py ``surroundings``) call these per vehicle, and the array
+# kernels (``surroundings_kernels.surroundings``) call these per vehicle, and the array
 # versions below broadcast the same functions (NumPy ufuncs), for the rule-based
 # drivers and for tests.
 

@@ -4,7 +4,7 @@ Both searches walk the vehicles of each env from the front (largest x) to the ba
 in one sort per step shared with the collision broad phase: a vehicle's leader is
 the nearest vehicle ahead whose box shares a lane with its box, a collision warning
 reaches a vehicle from the nearest sender ahead of it. One pass per env with a
-running "last seen" per lane (compiled loops, :mod:`safeplan.sim.kernels`): cost
+running "last seen" per lane (compiled loops, :mod:`safeplan.sim.surroundings_kernels`): cost
 O(V log V) per env, no pairs.
 """
 
@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 from numba import vectorize
 
-from safeplan.sim import kernels
+from safeplan.sim import surroundings_kernels as kernels
 from safeplan.sim.metrics import sends_warning_one
 from safeplan.sim.params import RoadParams, V2VParams
 from safeplan.sim.road import half_extent_y, lane_span_arrays

@@ -70,6 +70,14 @@ def lateral_offset(y_m: np.ndarray, road: RoadParams) -> np.ndarray:
     return np.asarray(y_m) - lane_center_y(lane_index(y_m, road), road)
 
 
+@njit(cache=True)
+def half_extent_y_one(length: float, width: float, heading: float) -> float:
+    """Half the box's extent across the road [m]; no trigonometry when aligned."""
+    if heading == 0.0:
+        return 0.5 * width
+    return 0.5 * (abs(length * math.sin(heading)) + abs(width * math.cos(heading)))
+
+
 def half_extent_y(length_m: np.ndarray, width_m: np.ndarray, heading_rad: np.ndarray):
     """Half of the box's extent across the road [m]."""
     return 0.5 * (np.abs(length_m * np.sin(heading_rad)) + np.abs(width_m * np.cos(heading_rad)))

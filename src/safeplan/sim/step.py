@@ -23,14 +23,14 @@ import math
 
 import numpy as np
 
-from safeplan.sim import kernels
+from safeplan.sim import motion_kernels as kernels
 from safeplan.sim.collisions import ImpactEvents, Pose, resolve_collisions
 from safeplan.sim.dynamics import idm_constants, ovm_constants
-from safeplan.sim.kernels import surroundings
 from safeplan.sim.metrics import rss_constants
 from safeplan.sim.neighbours import x_order
 from safeplan.sim.params import GRAVITY_MPS2, SimParams
 from safeplan.sim.state import NO_VEHICLE, SimState
+from safeplan.sim.surroundings_kernels import surroundings
 
 # the AV's actuator box, [steer, throttle, brake]: the one definition every layer uses
 ACTION_LOW = np.array([-1.0, 0.0, 0.0])  # full lock right, no throttle, no brake
@@ -107,7 +107,7 @@ def refresh_surroundings(state: SimState, params: SimParams, order: np.ndarray |
     for the current positions (called at the end of every step and after reset).
     ``order``: ``x_order(state)`` if already computed for these positions.
 
-    One compiled pass (:func:`safeplan.sim.kernels.surroundings`) with the formulas of
+    One compiled pass (:func:`safeplan.sim.surroundings_kernels.surroundings`) with the formulas of
     :mod:`safeplan.sim.metrics`. Without a leader the gap is FREE_ROAD_GAP_M and the
     closing speed 0, so the capped measures come out as "no conflict"."""
     if order is None:

@@ -92,6 +92,22 @@ def learning_curve(d: dict) -> list[str]:
     return lines
 
 
+def planner_ablation(d: dict) -> list[str]:
+    v = d["validation"]
+    lines = [f"- validation: {v['episodes']} episodes of `{v['scenario']}` from seed {v['first_seed']}, "
+             f"{v['n_avs']} AV, {v['n_cvs']} CVs; pooled over the seeds' episodes, 95% intervals"]  # fmt: skip
+    cell = lambda m: f"{f(m['value'], 3)} [{f(m['low'], 3)}, {f(m['high'], 3)}]"  # noqa: E731
+    for r in d["rows"]:
+        p = r["pooled"]
+        against = f" (against {r['against']})" if r["against"] else ""
+        lines.append(f"- `{r['name']}`{against}: success {cell(p['success_rate'])}, collision "
+                     f"{cell(p['collision_rate'])}, off-road {cell(p['off_road_rate'])}; {r['change']}")  # fmt: skip
+    strong = d["rss-idm-mobil-120"]
+    lines.append(f"- strong rule reference `rss-idm-mobil-120`: success {cell(strong['success_rate'])}, "
+                 f"collision {cell(strong['collision_rate'])}")  # fmt: skip
+    return lines
+
+
 def generic(d: dict) -> list[str]:
     """Top-level numbers of a file without a summary of its own."""
     lines = []
@@ -110,6 +126,7 @@ SUMMARIES = {
     "ppo_seeds": ("Seed-batched PPO against SB3", "python benchmarks/ppo_seeds.py", "SB3 PPO", ppo_seeds),
     "train_workers": ("Training on both cores", "python benchmarks/train_workers.py", "one process", train_workers),
     "feasibility": ("Is the task well posed?", "python benchmarks/feasibility.py", "no-op", feasibility),
+    "planner_ablation": ("The planner's ablation", "python benchmarks/planner_ablation.py", "the strong rule reference", planner_ablation),
     "learning_curve": ("Learning curves of the presets", "python benchmarks/learning_curve.py", "no-op", learning_curve),
 }  # fmt: skip
 
@@ -125,6 +142,7 @@ def section(path: Path) -> list[str]:
     except (KeyError, TypeError, AttributeError):
         body = generic(data)
     date = data.get("date") or committed_date(path)
+    command = data.get("command", command)  # the file's own, with its arguments
     return [
         f"## {title} (`{path.name}`)",
         "",

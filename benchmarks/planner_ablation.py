@@ -1,0 +1,106 @@
+"""The planner's ablation: each design change against the configuration without it,
+on validation episodes (seeds 50000+, apart from training and held-out ones), in
+success, collision, off-road and arrival, with 95% intervals (pooled over the seeds'
+episodes, an episode one cluster), beside the strong rule reference.
+
+Each configuration is trained first (10 seeds x 500 episodes of ``mixed`` by default,
+into ``--out/NAME``; a finished run folder is reused), then evaluated.
+
+    python benchmarks/planner_ablation.py [--seeds 0-4] [--episodes 500] [--eval-episodes 1000]
+
+Writes benchmarks/results/planner_ablation.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import os
+import time
+from pathlib import Path
+
+for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(var, "1")
+
+from safeplan.agents.cpu import machine_description  # noqa: E402
+from safeplan.agents.policies import STRONG_RULE  # noqa: E402
+from safeplan.experiments import jsonio  # noqa: E402
+from safeplan.experiments.evaluate import evaluate  # noqa: E402
+from safeplan.experiments.train import TrainSpec, parse_seeds, run_training  # noqa: E402
+from safeplan.seeds import VALIDATION_SEED  # noqa: E402
+
+RESULTS = Path(__file__).parent / "results" / "planner_ablation.json"
+SCENARIO, N_CVS = "mixed", 2
+METRICS = (
+    "success_rate",
+    "collision_rate",
+    "off_road_rate",
+    "arrival_rate",
+    "time_of_arrival",
+    "jerk",
+)
+# each row: (name, what it changes, the row it is compared against, DDPG overrides)
+CONFIGURATIONS = (
+    ("paper-head", "the paper's actor head: tanh steer over +-45 deg, sigmoid throttle and brake", None, {}),
+    ("planner-head", "steer over +-3 deg and one signed acceleration; steering noise scaled with it",
+     "paper-head", {"action_head": "planner", "noise_sigma_steer": 0.005}),
+)  # fmt: skip
+
+
+def train(name: str, overrides: dict, args, out: Path) -> Path:
+    spec = TrainSpec(
+        scenario=SCENARIO, mode="cooperative", n_avs=args.n_avs, episodes=args.episodes,
+        seeds=tuple(parse_seeds(args.seeds)), sharing="leader-follower",
+        fields={"n_cvs": N_CVS}, ddpg=dict(overrides),
+    )  # fmt: skip
+    folder = out / name
+    resume = (folder / "train.json").is_file()
+    run_training(folder, spec, resume=resume)
+    return folder
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", default="0-9")
+    parser.add_argument("--episodes", type=int, default=500)
+    parser.add_argument("--n-avs", type=int, default=1)
+    parser.add_argument("--eval-episodes", type=int, default=1000)
+    parser.add_argument("--out", default="runs/planner_ablation", help="run folders")
+    args = parser.parse_args()
+    out = Path(args.out)
+    start = time.perf_counter()
+    folders = {name: train(name, overrides, args, out) for name, _, _, overrides in CONFIGURATIONS}
+    result = evaluate([*map(str, folders.values()), STRONG_RULE], SCENARIO, args.eval_episodes,
+                      VALIDATION_SEED, n_avs=args.n_avs, n_cvs=N_CVS)  # fmt: skip
+    rows = []
+    for name, change, against, overrides in CONFIGURATIONS:
+        group = result["groups"][str(folders[name])]
+        rows.append({
+            "name": name, "change": change, "against": against, "ddpg": overrides,
+            "pooled": {k: group["pooled"][k] for k in METRICS},
+            "across_seeds": {k: group["across_seeds"][k] for k in METRICS},
+        })  # fmt: skip
+    report = {
+        "benchmark": "planner_ablation",
+        "date": datetime.date.today().isoformat(),
+        "machine": machine_description(),
+        "command": f"python benchmarks/planner_ablation.py --seeds {args.seeds} --episodes {args.episodes} "
+                   f"--n-avs {args.n_avs} --eval-episodes {args.eval_episodes}",
+        "validation": {"scenario": SCENARIO, "n_avs": args.n_avs, "n_cvs": N_CVS,
+                       "episodes": args.eval_episodes, "first_seed": VALIDATION_SEED},
+        "rows": rows,
+        STRONG_RULE: {k: result["policies"][STRONG_RULE][k] for k in METRICS},
+        "wall_s": round(time.perf_counter() - start, 1),
+    }  # fmt: skip
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(jsonio.dumps(report, indent=2) + "\n")
+    for row in rows:
+        pooled = row["pooled"]
+        print(f"{row['name']:14s} success {pooled['success_rate']['value']:.3f} collision "
+              f"{pooled['collision_rate']['value']:.3f} off-road {pooled['off_road_rate']['value']:.3f} "
+              f"arrival {pooled['arrival_rate']['value']:.3f}")  # fmt: skip
+    print(f"wrote {RESULTS}")
+
+
+if __name__ == "__main__":
+    main()

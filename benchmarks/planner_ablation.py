@@ -44,14 +44,17 @@ CONFIGURATIONS = (
     ("paper-head", "the paper's actor head: tanh steer over +-45 deg, sigmoid throttle and brake", None, {}),
     ("planner-head", "steer over +-3 deg and one signed acceleration; steering noise scaled with it",
      "paper-head", {"action_head": "planner", "noise_sigma_steer": 0.005}),
+    ("planner-head-td3", "TD3's twin critics, delayed actor and target smoothing (in each output's range)",
+     "planner-head", {"action_head": "planner", "noise_sigma_steer": 0.005, "td3": True}),
 )  # fmt: skip
 
 
 def train(name: str, overrides: dict, args, out: Path) -> Path:
+    ddpg = dict(overrides)
     spec = TrainSpec(
         scenario=SCENARIO, mode="cooperative", n_avs=args.n_avs, episodes=args.episodes,
         seeds=tuple(parse_seeds(args.seeds)), sharing="leader-follower",
-        fields={"n_cvs": N_CVS}, ddpg=dict(overrides),
+        fields={"n_cvs": N_CVS}, td3=bool(ddpg.pop("td3", False)), ddpg=ddpg,
     )  # fmt: skip
     folder = out / name
     resume = (folder / "train.json").is_file()

@@ -265,7 +265,11 @@ class SeedBatchedDDPG:
             noise = torch.stack([
                 torch.randn(next_action.shape[1:], generator=g) for g in self.smoothing
             ])  # fmt: skip
+            # in units of each output's own range (the planner's steer spans +-3 deg, not 45)
+            span = 0.5 * (self.action_high - self.action_low)
             noise = (cfg.target_noise * noise).clamp(-cfg.target_noise_clip, cfg.target_noise_clip)
+            if self.squash == "planner":
+                noise = noise * span
             next_action = torch.maximum(
                 torch.minimum(next_action + noise, self.action_high), self.action_low
             )

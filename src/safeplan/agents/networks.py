@@ -40,11 +40,13 @@ PLANNER_STEER_FRACTION = 3.0 / 45.0
 
 
 def action_bounds(squash: str, act_dim: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """The box the actor's outputs live in."""
+    """The box the actor's outputs live in (the planner's steer spans its own range)."""
     if squash in ("driving", "planner"):
-        return torch.tensor(ACTION_LOW, dtype=torch.float32), torch.tensor(
-            ACTION_HIGH, dtype=torch.float32
-        )
+        low = torch.tensor(ACTION_LOW, dtype=torch.float32)
+        high = torch.tensor(ACTION_HIGH, dtype=torch.float32)
+        if squash == "planner":
+            low[0], high[0] = -PLANNER_STEER_FRACTION, PLANNER_STEER_FRACTION
+        return low, high
     return -torch.ones(act_dim), torch.ones(act_dim)
 
 

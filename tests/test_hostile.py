@@ -324,3 +324,26 @@ def test_reproduce_refuses_a_damaged_file_before_any_work(tmp_path, damage):
 
 def test_an_address_without_the_ray_backend_is_refused():
     assert "--address" in one_line(cli("reproduce", "--quick", "--address", "127.0.0.1:6379"))
+
+
+def test_a_train_json_edited_to_another_worker_count_is_refused_not_retrained(tmp_path):
+    import json
+
+    out = tmp_path / "run"
+    first = start(
+        "train", *TINY, "--episodes", "100000", "--checkpoint-every", "1", "--out", str(out)
+    )
+    try:
+        latest = out / "checkpoints" / "LATEST"
+        deadline = time.monotonic() + 60
+        while not latest.is_file() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert latest.is_file()
+    finally:
+        first.send_signal(signal.SIGKILL)
+        first.wait()
+    spec = json.loads((out / "train.json").read_text())
+    (out / "train.json").write_text(json.dumps({**spec, "workers": 2, "seeds": [0, 1]}))
+    line = one_line(cli("train", "--resume", str(out), "--no-progress"))
+    assert "workers=2" in line and "one group's checkpoints" in line
+    assert not (out / "parts").exists()

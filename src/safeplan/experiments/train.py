@@ -219,11 +219,31 @@ def run_training(
             spec = load_spec(out)
             if (out / "done.json").is_file():
                 return seed_folders(out, spec)
+            check_layout_matches(out, spec)
         elif (out / "train.json").exists():
             raise ConfigError(f"--out {out}: already holds a run; resume it with --resume {out}")
         if spec.workers > 1:
             return run_split(out, spec, progress)
         return train_group(out, spec, progress, resume)
+
+
+def check_layout_matches(out: Path, spec: TrainSpec) -> None:
+    """A run resumes only as it was laid out: its checkpoints belong to one group
+    (``checkpoints/``) or to ``workers`` shares (``parts/part_J``). A ``train.json``
+    edited to another worker count would retrain from scratch beside them."""
+    parts = (
+        sorted(p.name for p in (out / "parts").glob("part_*")) if (out / "parts").is_dir() else []
+    )
+    one_group = (out / "checkpoints").is_dir()
+    expected = [f"part_{k}" for k in range(spec.workers)] if spec.workers > 1 else []
+    if (spec.workers == 1 and parts) or (
+        spec.workers > 1 and (one_group or parts not in ([], expected))
+    ):
+        held = f"{len(parts)} shares (parts/)" if parts else "one group's checkpoints"
+        raise ConfigError(
+            f"--resume {out}: train.json says workers={spec.workers}, but the folder holds {held}; "
+            "restore train.json's workers or start a new --out"
+        )
 
 
 def train_group(

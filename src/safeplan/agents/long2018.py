@@ -97,6 +97,7 @@ import contextlib
 import copy
 import dataclasses
 import functools
+import itertools
 import json
 import math
 import random
@@ -109,7 +110,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from safeplan.agents.checkpoint import CheckpointError, save_tensors
+from safeplan.agents.checkpoint import MAX_WIDTH, CheckpointError, save_tensors
 from safeplan.agents.cpu import configure_cpu, flushed_denormals
 from safeplan.agents.policy import Policy
 from safeplan.agents.trainer import episode_record
@@ -727,6 +728,8 @@ def load_long2018(path: str | Path) -> Long2018State:
         )
     try:
         state = _state_from_payload(payload)
+    except CheckpointError as err:
+        raise CheckpointError(f"checkpoint {path}: {err}") from None
     except (KeyError, TypeError, ValueError, AttributeError, RuntimeError) as err:
         raise CheckpointError(
             f"checkpoint {path}: damaged contents ({type(err).__name__})"
@@ -749,6 +752,14 @@ def _read_payload(path: Path):
 def _state_from_payload(payload: dict) -> Long2018State:
     meta = json.loads(payload["meta"])
     config = Long2018Config.from_dict(meta["config"])  # ConfigError is a ValueError
+    widths = [int(meta["obs_dim"]), *(int(h) for h in config.hidden), 3]
+    carried = sum(t.numel() for t in payload["actor"].values() if isinstance(t, torch.Tensor))
+    declared = sum(a * b + b for a, b in itertools.pairwise(widths))
+    if not all(1 <= w <= MAX_WIDTH for w in widths) or declared > carried:
+        # refused before anything is built: a hostile file costs no more than its size
+        raise CheckpointError(
+            f"declares an actor of widths {widths} ({declared} weights) but holds {carried}"
+        )
     actor = actor_mlp(int(meta["obs_dim"]), config.hidden)
     actor.load_state_dict(payload["actor"])  # strict: names and shapes must match
     for name in ("policy", "optimizer"):

@@ -161,7 +161,7 @@ MAX_NAME_CHARS = 1000  # a longer name is refused before it is parsed
 def parse_rule_parameters(name: str) -> tuple[str, dict[str, float]]:
     """``NAME@F=V,...`` -> (NAME, {F: V}); a plain name has no parameters."""
     base, sep, text = name.partition("@")
-    if not sep:
+    if not sep or base not in _registry():  # e.g. a run folder whose path holds an @
         return name, {}
     allowed = RULE_PARAMETERS.get(base)
     if allowed is None:

@@ -46,6 +46,8 @@ CONFIGURATIONS = (
      "paper-head", {"action_head": "planner", "noise_sigma_steer": 0.005}),
     ("planner-head-td3", "TD3's twin critics, delayed actor and target smoothing (in each output's range)",
      "planner-head", {"action_head": "planner", "noise_sigma_steer": 0.005, "td3": True}),
+    ("planner-head-gamma", "gamma 0.998: a 50 s horizon at 10 Hz, the episode's length (0.99 sees 10 s)",
+     "planner-head", {"action_head": "planner", "noise_sigma_steer": 0.005, "gamma": 0.998}),
 )  # fmt: skip
 
 

@@ -7,7 +7,7 @@ simulated clock, each task taking the time the run recorded for it. Two orders o
 training tasks:
 
 - ``DDPG first``: the DDPG groups, then the PPO groups, more AVs first within each
-  (the order up to session 11);
+  (the grid's earlier order);
 - ``now``: ``safeplan.experiments.reproduce.work_units``.
 
 The ``as run`` figure (the order the recorded run used) against its measured wall
@@ -16,13 +16,9 @@ for a machine as fast as the one that recorded them.
 
     python benchmarks/grid_schedule.py --out results/paper [--out OTHER_RUN ...]
 
-The committed figures, one row per run:
-- session 11's (results/paper);
-- session 9's (results/paper at b38e6cf, its timings and report extracted with git show);
-- session 12's, the first with the new order (results/paper_v5, not committed: the same
-  outputs byte for byte as results/paper, on a machine 1.11x slower by task time);
-- session 13's (results/paper_v6, not committed either: the same outputs again, 1.08x
-  slower).
+The committed figures are one row per recorded run, named by the folder it was read
+from (``source``); runs of earlier commits were read from their results folders as
+they stood then (``git show``).
 """
 
 from __future__ import annotations

@@ -580,8 +580,8 @@ def test_velocity_follows_speed_and_course(ep: Episode):
 def test_crashed_car_slides_along_its_course(is_av, heading):
     """A wreck pointing (nearly) along the road but sliding straight across it (course
     pi/2, as after a side impact) moves across the road as it brakes, by exactly the
-    distance travelled, whatever its heading; AV or CV alike. (Until session 6 a
-    wreck in an AV slot also moved by distance * sin(heading) across the road.)"""
+    distance travelled, whatever its heading; AV or CV alike. (A wreck in an AV slot
+    must not also move by distance * sin(heading) across the road: docs/decisions.md.)"""
     wreck = {"x": 100.0, "speed": 20.0, "heading": heading, "course": math.pi / 2}
     wreck["crashed"] = True
     state = stepped_state([{"x": 40.0}, wreck], n_avs=int(is_av))

@@ -230,7 +230,9 @@ def test_damaged_and_newer_checkpoints_are_named(run, tmp_path):
     payload = torch.load(run[0] / "final.pt", weights_only=True)
     payload["actor"] = {k: v[:1] for k, v in payload["actor"].items()}  # wrong shapes
     torch.save(payload, tmp_path / "shapes.pt")
-    with pytest.raises(CheckpointError, match=r"shapes\.pt: declares an actor of widths .* but holds"):
+    with pytest.raises(
+        CheckpointError, match=r"shapes\.pt: declares an actor of widths .* but holds"
+    ):
         load_long2018(tmp_path / "shapes.pt")
     payload = torch.load(run[0] / "final.pt", weights_only=True)
     payload["meta"] = "{not json"

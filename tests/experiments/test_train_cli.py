@@ -75,7 +75,9 @@ def test_training_killed_at_any_moment_resumes_to_the_same_weights(tmp_path):
     import signal
     import time
 
-    args = ["train", "--episodes", "8", "--seeds", "0-1", "--envs-per-seed", "1", "--n-avs", "2",
+    # enough episodes that a kill 0.2 s after the first checkpoint lands before the end
+    # on a fast machine (these AVs leave the road within 2 s: an episode is a few steps)
+    args = ["train", "--episodes", "30", "--seeds", "0-1", "--envs-per-seed", "1", "--n-avs", "2",
             "--sharing", "leader-follower", "--checkpoint-every", "1", "--set", "n_cvs=2", *TINY_DDPG]  # fmt: skip
     whole = run(*args, "--out", str(tmp_path / "whole"))
     assert whole.returncode == 0, whole.stderr

@@ -347,3 +347,15 @@ def test_a_train_json_edited_to_another_worker_count_is_refused_not_retrained(tm
     line = one_line(cli("train", "--resume", str(out), "--no-progress"))
     assert "workers=2" in line and "one group's checkpoints" in line
     assert not (out / "parts").exists()
+
+
+def test_a_ray_address_is_checked_in_bounded_time_and_ray_client_urls_are_refused():
+    started = time.monotonic()
+    line = one_line(cli("reproduce", "--quick", "--backend", "ray", "--address", "127.0.0.1:1"))
+    assert "no Ray cluster answers" in line and time.monotonic() - started < 30
+    assert "ray://" in one_line(
+        cli("reproduce", "--quick", "--backend", "ray", "--address", "ray://127.0.0.1:10001")
+    )
+    assert "HOST:PORT" in one_line(
+        cli("reproduce", "--quick", "--backend", "ray", "--address", "nowhere")
+    )

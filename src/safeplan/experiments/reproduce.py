@@ -404,6 +404,36 @@ def run_when_ready(tasks, needs, limit, start, wait_some, result, status) -> Non
         status(queue + list(running.values()), tasks)
 
 
+RAY_CONNECT_TIMEOUT_S = 10.0  # a cluster that does not answer by then is reported, not retried
+
+
+def check_cluster_address(address: str) -> None:
+    """``HOST:PORT`` of a Ray cluster's head (its GCS) that answers within
+    RAY_CONNECT_TIMEOUT_S. Ray Client addresses (``ray://``) are refused: their results
+    come back as pickles from whatever answers there. A cluster runs the tasks it is
+    given with the rights of its workers and has no authentication: give the address
+    of one you trust (docs/reproduction.md)."""
+    import socket
+
+    if "://" in address:
+        raise ConfigError(
+            f"--address {address}: give the head's HOST:PORT; Ray Client (ray://) addresses are not accepted"
+        )
+    host, sep, port = address.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ConfigError(
+            f"--address {address}: must be HOST:PORT (the cluster head's GCS address)"
+        )
+    try:
+        with socket.create_connection((host, int(port)), timeout=RAY_CONNECT_TIMEOUT_S):
+            pass
+    except OSError as err:
+        raise ConfigError(
+            f"--address {address}: no Ray cluster answers there within {RAY_CONNECT_TIMEOUT_S:.0f} s "
+            f"({err.strerror or type(err).__name__})"
+        ) from None
+
+
 def run_ray(tasks: list[Task], out: Path, workers: int, address: str | None, status,
             needs: dict[str, set[str]] | None = None) -> None:  # fmt: skip
     """Each task a Ray task (retried on worker failure), started once the tasks it
@@ -444,6 +474,8 @@ def reproduce(
         raise ConfigError(f"--backend: must be local or ray, got {backend!r}")
     if address is not None and backend != "ray":
         raise ConfigError("--address: only with --backend ray (a local pool has no address)")
+    if address is not None:
+        check_cluster_address(address)
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {out}: is a file, not a folder")
     with folder_lock(out):

@@ -48,6 +48,8 @@ CONFIGURATIONS = (
      "planner-head", {"action_head": "planner", "noise_sigma_steer": 0.005, "td3": True}),
     ("planner-head-gamma", "gamma 0.998: a 50 s horizon at 10 Hz, the episode's length (0.99 sees 10 s)",
      "planner-head", {"action_head": "planner", "noise_sigma_steer": 0.005, "gamma": 0.998}),
+    ("planner-head-decay", "exploration decays linearly to a tenth over a seed's first 250 episodes",
+     "planner-head", {"action_head": "planner", "noise_sigma_steer": 0.005, "noise_decay_episodes": 250}),
 )  # fmt: skip
 
 

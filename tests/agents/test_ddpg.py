@@ -165,3 +165,18 @@ def test_with_an_episode_budget_each_seed_ends_as_it_would_alone():
     assert together.records[1][:3] == alone.records[0][:3]
     for a, b in zip(params_of(together.final[1], 0), params_of(alone.final[0], 0), strict=True):
         assert torch.allclose(a, b, atol=1e-5, rtol=1e-4)
+
+
+def test_exploration_decays_to_its_floor_and_stays_constant_by_default():
+    from safeplan.agents.ddpg import NOISE_FLOOR, DDPGConfig
+
+    decaying = DDPGConfig(noise_decay_episodes=100)
+    assert decaying.noise_factor(np.array([0, 50, 100, 1000])).tolist() == [
+        1.0,
+        0.5,
+        NOISE_FLOOR,
+        NOISE_FLOOR,
+    ]
+    assert DDPGConfig().noise_factor(np.array([0, 10_000])).tolist() == [1.0, 1.0]
+    with pytest.raises(ConfigError, match="noise_decay_episodes"):
+        DDPGConfig(noise_decay_episodes=-1)

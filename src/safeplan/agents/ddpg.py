@@ -25,6 +25,8 @@ from safeplan.agents.networks import Actor, Critic, action_bounds
 from safeplan.errors import ConfigError
 from safeplan.sim.params import check_range, whole
 
+NOISE_FLOOR = 0.1  # decayed exploration keeps a tenth of its scale
+
 
 @dataclass(frozen=True)
 class DDPGConfig:
@@ -45,6 +47,9 @@ class DDPGConfig:
     # for 2 s leaves the road, so OU noise of 0.2 on steer ends nearly every episode
     # off-road before anything is learned (measured, docs/decisions.md)
     noise_sigma_steer: float | None = 0.05
+    # exploration decays linearly to NOISE_FLOOR of its scale over this many of a seed's
+    # episodes (0: never; the paper's DDPG keeps it constant)
+    noise_decay_episodes: int = 0
     # "policy": actor + noise from the first step, as Lillicrap et al. (no random
     # warm-up); "uniform" over the box (SB3's learning_starts): +-45 deg steering noise
     warmup_actions: str = "policy"
@@ -56,6 +61,13 @@ class DDPGConfig:
     policy_delay: int = 2
     target_noise: float = 0.2
     target_noise_clip: float = 0.5
+
+    def noise_factor(self, episodes_done: np.ndarray) -> np.ndarray:
+        """Multiplier of the exploration noise after ``episodes_done`` of a seed's episodes."""
+        if self.noise_decay_episodes == 0:
+            return np.ones(np.shape(episodes_done))
+        left = 1.0 - np.asarray(episodes_done, dtype=np.float64) / self.noise_decay_episodes
+        return np.maximum(left, NOISE_FLOOR)
 
     @property
     def noise_scale(self) -> np.ndarray:
@@ -84,6 +96,7 @@ class DDPGConfig:
         check_range("ddpg", "noise_sigma", self.noise_sigma, 0.0, 10.0)
         if self.noise_sigma_steer is not None:
             check_range("ddpg", "noise_sigma_steer", self.noise_sigma_steer, 0.0, 10.0)
+        check_range("ddpg", "noise_decay_episodes", self.noise_decay_episodes, 0, 10**7)
         if self.warmup_actions not in ("uniform", "policy"):
             raise ConfigError(
                 f"ddpg.warmup_actions: must be uniform or policy, got {self.warmup_actions!r}"

@@ -386,7 +386,10 @@ class Trainer:
                 for rng in self.learner.noise_rngs
             ])  # fmt: skip
         else:
-            explored = self.learner.act(lay.to_slots(self.obs)[self.live]) + self.noise.sample()
+            noise = self.noise.sample()
+            if self.config.noise_decay_episodes:
+                noise = noise * self._noise_factor()[:, None, None]
+            explored = self.learner.act(lay.to_slots(self.obs)[self.live]) + noise
         if len(self.live) < lay.n_slots:
             every = np.broadcast_to(RETIRED_ACTION, self.action_shape).copy()
             every[self.live] = explored
@@ -396,6 +399,13 @@ class Trainer:
             lead = self.followers.is_leader()[..., None]
             action = np.where(lead, action, self.followers.act(self.obs))
         return action
+
+    def _noise_factor(self) -> np.ndarray:
+        """(live slots,) noise multiplier from each slot's seed's finished episodes."""
+        lay = self.layout
+        seed_of_slot = self.live // lay.n_avs if lay.per_agent else self.live
+        done = np.array([len(self.records[s]) for s in seed_of_slot])
+        return self.config.noise_factor(done)
 
     def _store(self, action, reward, next_obs, terminated, stored) -> None:
         lay = self.layout

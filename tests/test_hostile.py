@@ -359,3 +359,16 @@ def test_a_ray_address_is_checked_in_bounded_time_and_ray_client_urls_are_refuse
     assert "HOST:PORT" in one_line(
         cli("reproduce", "--quick", "--backend", "ray", "--address", "nowhere")
     )
+
+
+def test_a_split_run_killed_before_every_share_started_still_resumes(tmp_path):
+    """Only part_0 of a 2-worker run may exist when it is killed: that is its own layout."""
+    from safeplan.experiments.train import TrainSpec, check_layout_matches
+
+    out = tmp_path / "run"
+    (out / "parts" / "part_0").mkdir(parents=True)
+    spec = TrainSpec(seeds=(0, 1), workers=2)
+    check_layout_matches(out, spec)  # fine
+    (out / "parts" / "part_2").mkdir()
+    with pytest.raises(Exception, match="workers=2"):
+        check_layout_matches(out, spec)

@@ -236,9 +236,9 @@ def check_layout_matches(out: Path, spec: TrainSpec) -> None:
     )
     one_group = (out / "checkpoints").is_dir()
     expected = [f"part_{k}" for k in range(spec.workers)] if spec.workers > 1 else []
-    if (spec.workers == 1 and parts) or (
-        spec.workers > 1 and (one_group or parts not in ([], expected))
-    ):
+    # a split run killed early may not have made every share's folder yet
+    extra_parts = not set(parts) <= set(expected)
+    if (spec.workers == 1 and parts) or (spec.workers > 1 and (one_group or extra_parts)):
         held = f"{len(parts)} shares (parts/)" if parts else "one group's checkpoints"
         raise ConfigError(
             f"--resume {out}: train.json says workers={spec.workers}, but the folder holds {held}; "

@@ -84,10 +84,11 @@ def feasibility(d: dict) -> list[str]:
 def learning_curve(d: dict) -> list[str]:
     lines = []
     for name, preset in d["presets"].items():
-        rates = [s.get("eval", s).get("collision_rate") for s in preset["seeds"]]
-        shown = ", ".join(f(r, 2) if isinstance(r, (int, float)) else "?" for r in rates)
+        per_seed = lambda key, seeds=preset["seeds"]: ", ".join(f(s[key], 2) for s in seeds)  # noqa: E731
         lines.append(
-            f"- `{name}` ({preset['budget']}): {f(preset['wall_s'])} s; held-out collision rate per seed {shown}"
+            f"- `{name}` ({preset['budget']}): {f(preset['wall_s'])} s; held-out per seed: collision "
+            f"{per_seed('eval_collision_rate')}, off-road {per_seed('eval_off_road_rate')}, "
+            f"arrival {per_seed('eval_arrival_rate')}"
         )
     return lines
 

@@ -21,9 +21,9 @@ import numpy as np
 import torch
 
 from safeplan.agents.cpu import flushed_denormals
-from safeplan.agents.networks import Actor, Critic, action_bounds
+from safeplan.agents.networks import DRIVING_SQUASHES, Actor, Critic, action_bounds
 from safeplan.errors import ConfigError
-from safeplan.sim.params import check_range, whole
+from safeplan.sim.params import check_choice, check_range, whole
 
 NOISE_FLOOR = 0.1  # decayed exploration keeps a tenth of its scale
 
@@ -87,10 +87,7 @@ class DDPGConfig:
         check_range(
             "ddpg", "gradient_steps_per_env_step", self.gradient_steps_per_env_step, 0.0, 64.0
         )
-        if self.action_head not in ("driving", "planner"):
-            raise ConfigError(
-                f"ddpg.action_head: must be driving or planner, got {self.action_head!r}"
-            )
+        check_choice("ddpg", "action_head", self.action_head, DRIVING_SQUASHES)
         if self.noise not in ("ou", "gaussian"):
             raise ConfigError(f"ddpg.noise: must be ou or gaussian, got {self.noise!r}")
         check_range("ddpg", "noise_sigma", self.noise_sigma, 0.0, 10.0)

@@ -31,7 +31,8 @@ from torch import nn
 from safeplan.sim.step import ACTION_HIGH, ACTION_LOW
 
 FINAL_INIT = 3e-3
-SQUASHES = ("driving", "planner", "symmetric")
+DRIVING_SQUASHES = ("driving", "planner")  # heads onto the env's [steer, throttle, brake]
+SQUASHES = (*DRIVING_SQUASHES, "symmetric")
 # the planner head's steering range: +-3 deg of wheel (the paper's +-45 deg box scaled by
 # 1/15). At 30 m/s, 1.4 deg already reaches the mu g yaw-rate bound, so +-45 deg leaves
 # nearly all of the actor's output range past it; 3 deg keeps lane changes possible at
@@ -41,7 +42,7 @@ PLANNER_STEER_FRACTION = 3.0 / 45.0
 
 def action_bounds(squash: str, act_dim: int) -> tuple[torch.Tensor, torch.Tensor]:
     """The box the actor's outputs live in (the planner's steer spans its own range)."""
-    if squash in ("driving", "planner"):
+    if squash in DRIVING_SQUASHES:
         low = torch.tensor(ACTION_LOW, dtype=torch.float32)
         high = torch.tensor(ACTION_HIGH, dtype=torch.float32)
         if squash == "planner":
@@ -111,7 +112,7 @@ class Actor(nn.Module):
         squash: str = "driving",
     ):
         super().__init__()
-        if squash not in SQUASHES or (squash in ("driving", "planner") and act_dim != 3):
+        if squash not in SQUASHES or (squash in DRIVING_SQUASHES and act_dim != 3):
             raise ValueError(f"actor: squash {squash!r} with {act_dim} actions")
         h1, h2 = hidden
         self.squash = squash

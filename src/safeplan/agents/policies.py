@@ -97,9 +97,11 @@ class LearnedPolicy(Policy):
     or, for independent learners (``layout="per-agent"``), slot a's actor for AV a."""
 
     def __init__(self, learner, seed_slot: int = 0, layout: str = "shared"):
+        from safeplan.agents.networks import DRIVING_SQUASHES  # torch: only for a learned policy
+
         self.learner, self.slot, self.layout = learner, seed_slot, layout
         self.name = f"ddpg-seed-{learner.seeds[seed_slot]}"
-        if learner.act_dim != 3 or learner.squash not in ("driving", "planner"):
+        if learner.act_dim != 3 or learner.squash not in DRIVING_SQUASHES:
             raise ConfigError(
                 f"{self.name}: trained for {learner.act_dim} actions ({learner.squash} squash), "
                 "not the driving action [steer, throttle, brake]"

@@ -320,10 +320,10 @@ def evaluate(
         scenario, reward=reward_cfg, **fields
     )  # validates before any policy runs
     flat, groups = expand_policies(policies)
-    for name in flat:
-        make_policy(name)
+    built = {name: make_policy(name) for name in flat}  # every name fails before any runs
     outcomes = {
-        name: run_policy(name, scenario, episodes, seed, reward_cfg, **fields) for name in flat
+        name: run_policy(policy, scenario, episodes, seed, reward_cfg, **fields)
+        for name, policy in built.items()
     }
     results = {name: summarize(out) for name, out in outcomes.items()}
     return {

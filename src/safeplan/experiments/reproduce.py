@@ -49,7 +49,7 @@ from safeplan.experiments.locks import folder_lock
 from safeplan.experiments.pool import process_pool
 from safeplan.experiments.timings import record_invocation
 from safeplan.seeds import ENV_SEED_STRIDE, EVAL_SEED, MAX_TRAINING_SEEDS
-from safeplan.sim.params import check_range
+from safeplan.sim.params import check_choice, check_range
 
 BASELINES = (
     "no-op", "constant", "full-stop", "staged-braking", "rss-shield:staged-braking",
@@ -93,10 +93,7 @@ class Protocol:
             raise ConfigError("--ddpg td3: the grid is the paper's DDPG; td3 is not a setting here")
         preset(self.preset, **self.ddpg)
         reward_config(self.reward)
-        if self.sharing not in SHARING_MODES:
-            raise ConfigError(
-                f"sharing: must be one of {', '.join(SHARING_MODES)}, got {self.sharing!r}"
-            )
+        check_choice("reproduce", "sharing", self.sharing, SHARING_MODES)
 
     @staticmethod
     def quick(**overrides) -> Protocol:

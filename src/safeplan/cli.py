@@ -228,8 +228,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
     from safeplan.experiments.reproduce import Protocol, report_only, reproduce
 
+    log = lambda text: print(text, file=sys.stderr, flush=True)  # noqa: E731
     if args.report_only:
-        log = lambda text: print(text, file=sys.stderr, flush=True)  # noqa: E731
         report_only(Path(args.out), log=log)
         print(f"report: {Path(args.out) / 'report.md'}")
         return 0
@@ -247,7 +247,6 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     overrides["ddpg"] = parse_fields(args.ddpg, "--ddpg")
     overrides["reward"] = parse_fields(args.reward, "--reward")
     protocol = Protocol.quick(**overrides) if args.quick else Protocol(**overrides)
-    log = lambda text: print(text, file=sys.stderr, flush=True)  # noqa: E731
     result = reproduce(Path(args.out), protocol, args.workers, args.backend, args.address,
                        gifs=not args.no_gifs, log=log)  # fmt: skip
     for claim in result["claims"]:

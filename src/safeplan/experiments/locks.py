@@ -40,5 +40,9 @@ def exclusive(lock_file: Path, what: str) -> Iterator[None]:
 
 
 def folder_lock(folder: Path, option: str = "--out") -> contextmanager:
-    """The lock of an output folder (``FOLDER/.lock``)."""
-    return exclusive(Path(folder) / LOCK_NAME, f"{option} {folder}")
+    """The lock of an output folder (``FOLDER/.lock``); a file in the folder's place is
+    a one-line error."""
+    folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise ConfigError(f"{option} {folder}: is a file, not a folder")
+    return exclusive(folder / LOCK_NAME, f"{option} {folder}")

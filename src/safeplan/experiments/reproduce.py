@@ -473,8 +473,6 @@ def reproduce(
         raise ConfigError("--address: only with --backend ray (a local pool has no address)")
     if address is not None:
         check_cluster_address(address)
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"--out {out}: is a file, not a folder")
     with folder_lock(out):
         return _reproduce_locked(out, protocol, workers, backend, address, gifs, log)
 

@@ -210,8 +210,6 @@ def run_training(
     returns the seed folders. With ``spec.workers > 1`` the seeds are split over that
     many processes (:func:`run_split`)."""
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"--out {out}: is a file, not a folder")
     if resume and not (out / "train.json").is_file():
         load_spec(out)  # the one-line "no run here" error, before a lock file is made
     with folder_lock(out, "--resume" if resume else "--out"):

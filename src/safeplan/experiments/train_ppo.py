@@ -109,8 +109,6 @@ def run_ppo_training(
     ``resume``, continue the one ``OUT/train.json`` describes from its last checkpoint
     (a finished group is left as it is); returns the seed folders."""
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"--out {out}: is a file, not a folder")
     if resume:
         load_ppo_spec(out)  # "no run here" before a lock file is made
     elif spec is None:

@@ -363,6 +363,7 @@ def test_a_ray_address_is_checked_in_bounded_time_and_ray_client_urls_are_refuse
 
 def test_a_split_run_killed_before_every_share_started_still_resumes(tmp_path):
     """Only part_0 of a 2-worker run may exist when it is killed: that is its own layout."""
+    from safeplan.errors import ConfigError
     from safeplan.experiments.train import TrainSpec, check_layout_matches
 
     out = tmp_path / "run"
@@ -370,5 +371,5 @@ def test_a_split_run_killed_before_every_share_started_still_resumes(tmp_path):
     spec = TrainSpec(seeds=(0, 1), workers=2)
     check_layout_matches(out, spec)  # fine
     (out / "parts" / "part_2").mkdir()
-    with pytest.raises(Exception, match="workers=2"):
+    with pytest.raises(ConfigError, match="workers=2"):
         check_layout_matches(out, spec)

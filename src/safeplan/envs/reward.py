@@ -48,7 +48,7 @@ MODES = ("cooperative", "competitive", "selfish")
 class RewardConfig:
     """Weights (per step) and thresholds of the reward terms.
 
-    The weights obey the ordering rule of :func:`ordering_margin` (derived in
+    The weights obey the ordering rule of :func:`episode_bounds` (derived in
     docs/decisions.md, "The reward's order matches safety"): an AV episode with a
     collision or off the road earns less than any collision-free, on-road episode of
     the same scenario, and a collision costs at least as much as leaving the road.

@@ -8,6 +8,9 @@ into ``--out/NAME``; a finished run folder is reused), then evaluated.
 
     python benchmarks/planner_ablation.py [--seeds 0-4] [--episodes 500] [--eval-episodes 1000]
 
+``--train-only NAME,...`` trains those rows and stops (to train rows side by side in
+several processes; a later run without it reuses them).
+
 Writes benchmarks/results/planner_ablation.json.
 """
 
@@ -50,7 +53,22 @@ CONFIGURATIONS = (
      "planner-head", {"action_head": "planner", "noise_sigma_steer": 0.005, "gamma": 0.998}),
     ("planner-head-decay", "exploration decays linearly to a tenth over a seed's first 250 episodes",
      "planner-head", {"action_head": "planner", "noise_sigma_steer": 0.005, "noise_decay_episodes": 250}),
+    ("paper-head-shield", "the safety layer (RSS, speed limit, lateral gap and road edge) in training and deployment",
+     "paper-head", {"shield": "rss"}),
+    ("planner-shield", "the safety layer (RSS, speed limit, lateral gap and road edge) in training and deployment",
+     "planner-head", {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss"}),
+    ("planner-shield-obs", "the planner's observation: gaps, closing speeds and TTC lane by lane (planner-v1)",
+     "planner-shield", {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss",
+                        "observation": "planner-v1"}),
+    ("planner-shield-penalty", "each AV step the safety layer intervenes costs the learner 0.05 of reward",
+     "planner-shield", {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss", "shield_penalty": 0.05}),
+    ("planner-shield-decay", "exploration decays linearly to a tenth over a seed's first 250 episodes",
+     "planner-shield", {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss",
+                        "noise_decay_episodes": 250}),
 )  # fmt: skip
+# the rules every row is read against: the strong rule reference, and the same driver
+# under this project's full safety layer
+REFERENCES = (STRONG_RULE, "safety:idm-mobil@desired_speed_kmh=120")
 
 
 def train(name: str, overrides: dict, args, out: Path) -> Path:
@@ -73,19 +91,31 @@ def main() -> None:
     parser.add_argument("--n-avs", type=int, default=1)
     parser.add_argument("--eval-episodes", type=int, default=1000)
     parser.add_argument("--out", default="runs/planner_ablation", help="run folders")
+    parser.add_argument("--train-only", help="comma-separated rows to train, then stop")
     args = parser.parse_args()
     out = Path(args.out)
     start = time.perf_counter()
+    if args.train_only:
+        chosen = args.train_only.split(",")
+        known = [name for name, *_ in CONFIGURATIONS]
+        unknown = sorted(set(chosen) - set(known))
+        if unknown:
+            parser.error(f"unknown row {unknown[0]!r}; valid: {', '.join(known)}")
+        for name, _, _, overrides in CONFIGURATIONS:
+            if name in chosen:
+                train(name, overrides, args, out)
+        return
     folders = {name: train(name, overrides, args, out) for name, _, _, overrides in CONFIGURATIONS}
-    result = evaluate([*map(str, folders.values()), STRONG_RULE], SCENARIO, args.eval_episodes,
+    result = evaluate([*map(str, folders.values()), *REFERENCES], SCENARIO, args.eval_episodes,
                       VALIDATION_SEED, n_avs=args.n_avs, n_cvs=N_CVS)  # fmt: skip
     rows = []
     for name, change, against, overrides in CONFIGURATIONS:
         group = result["groups"][str(folders[name])]
         rows.append({
             "name": name, "change": change, "against": against, "ddpg": overrides,
-            "pooled": {k: group["pooled"][k] for k in METRICS},
-            "across_seeds": {k: group["across_seeds"][k] for k in METRICS},
+            "pooled": {k: group["pooled"][k] for k in (*METRICS, "interventions") if k in group["pooled"]},
+            "across_seeds": {k: group["across_seeds"][k] for k in (*METRICS, "interventions")
+                             if k in group["across_seeds"]},
         })  # fmt: skip
     report = {
         "benchmark": "planner_ablation",
@@ -96,7 +126,7 @@ def main() -> None:
         "validation": {"scenario": SCENARIO, "n_avs": args.n_avs, "n_cvs": N_CVS,
                        "episodes": args.eval_episodes, "first_seed": VALIDATION_SEED},
         "rows": rows,
-        STRONG_RULE: {k: result["policies"][STRONG_RULE][k] for k in METRICS},
+        **{name: {k: result["policies"][name][k] for k in METRICS} for name in REFERENCES},
         "wall_s": round(time.perf_counter() - start, 1),
     }  # fmt: skip
     RESULTS.parent.mkdir(parents=True, exist_ok=True)

@@ -373,3 +373,97 @@ def test_a_split_run_killed_before_every_share_started_still_resumes(tmp_path):
     (out / "parts" / "part_2").mkdir()
     with pytest.raises(ConfigError, match="workers=2"):
         check_layout_matches(out, spec)
+
+
+# a fresh process (Ray reads its cluster mode when imported) starts the local cluster,
+# runs a task so a worker is up, and prints every listening socket of its process tree
+RAY_LISTENERS = r"""
+import os, socket, struct
+from safeplan.experiments.reproduce import start_local_ray
+
+def tree(root):
+    children = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                stat = open(f"/proc/{entry}/stat").read()
+            except OSError:
+                continue
+            parent = int(stat.rsplit(")", 1)[1].split()[1])
+            children.setdefault(parent, []).append(int(entry))
+    found, todo = set(), [root]
+    while todo:
+        pid = todo.pop()
+        found.add(pid)
+        todo += children.get(pid, [])
+    return found
+
+def socket_inodes(pids):
+    inodes = set()
+    for pid in pids:
+        try:
+            for fd in os.listdir(f"/proc/{pid}/fd"):
+                target = os.readlink(f"/proc/{pid}/fd/{fd}")
+                if target.startswith("socket:["):
+                    inodes.add(target[8:-1])
+        except OSError:
+            pass
+    return inodes
+
+def address(hex_ip):
+    raw = bytes.fromhex(hex_ip)
+    if len(raw) == 4:
+        return socket.inet_ntop(socket.AF_INET, raw[::-1])
+    words = struct.unpack("<4I", raw)
+    return socket.inet_ntop(socket.AF_INET6, struct.pack(">4I", *words))
+
+ray = start_local_ray(1)
+print(ray.get(ray.remote(lambda: "task ran").remote()))
+ours = socket_inodes(tree(os.getpid()))
+for table in ("/proc/net/tcp", "/proc/net/tcp6", "/proc/net/udp", "/proc/net/udp6"):
+    for line in open(table).read().splitlines()[1:]:
+        fields = line.split()
+        listening = fields[3] == "0A" or table.startswith("/proc/net/udp")
+        if listening and fields[9] in ours:
+            ip, port = fields[1].split(":")
+            print("listener", address(ip), int(port, 16))
+ray.shutdown()
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/net/tcp").exists(), reason="reads Linux's socket tables")
+def test_a_local_ray_cluster_listens_on_the_loopback_address_only():
+    pytest.importorskip("ray")
+    env = {k: v for k, v in os.environ.items() if k != "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"}
+    done = subprocess.run([sys.executable, "-c", RAY_LISTENERS], capture_output=True, text=True,
+                          timeout=300, env=env)  # fmt: skip
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "task ran" in done.stdout
+    listeners = [
+        line.split()[1] for line in done.stdout.splitlines() if line.startswith("listener")
+    ]
+    assert len(listeners) >= 4, done.stdout  # GCS, raylet, object manager, driver, worker...
+    assert set(listeners) <= {"127.0.0.1", "::ffff:127.0.0.1", "::1"}, done.stdout
+
+
+def test_a_ray_imported_in_cluster_mode_is_refused_for_a_local_cluster(monkeypatch):
+    from safeplan.errors import ConfigError
+    from safeplan.experiments import reproduce
+
+    class FakeRay:  # a Ray whose node IP is the machine's address, as on import without it
+        shut = False
+
+        def init(self, **_kwargs):
+            pass
+
+        def nodes(self):
+            return [{"NodeManagerAddress": "192.0.2.2"}]
+
+        def shutdown(self):
+            FakeRay.shut = True
+
+    monkeypatch.setattr(reproduce, "import_ray", FakeRay)
+    with pytest.raises(ConfigError, match=r"would listen on 192\.0\.2\.2, not 127\.0\.0\.1 only"):
+        reproduce.start_local_ray(1)
+    assert FakeRay.shut

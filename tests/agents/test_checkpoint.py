@@ -105,3 +105,22 @@ def test_a_version_2_file_loads_as_the_driving_actor_it_holds(tmp_path):
     assert (old.act_dim, old.squash) == (3, "driving")
     obs = np.zeros((1, 2, 78), dtype=np.float32)
     np.testing.assert_array_equal(old.act(obs), learner.act(obs))
+
+
+def test_an_observation_this_safeplan_does_not_build_is_refused_in_one_line(tmp_path):
+    import json
+
+    path = save_learner(
+        SeedBatchedDDPG(preset("default", hidden=(8, 8)), 78, seeds=[0]), tmp_path / "c.pt"
+    )
+    payload = torch.load(path, weights_only=True)
+    meta = json.loads(payload["meta"])
+    assert meta["config"]["observation"] == "paper"
+    meta["config"]["observation"] = "planner-v0"
+    torch.save({**payload, "meta": json.dumps(meta)}, path)
+    with pytest.raises(CheckpointError, match=r"observation 'planner-v0'.*retrain it") as err:
+        load_learner(path)
+    assert "\n" not in str(err.value)
+    del meta["config"]["observation"]  # written before the field: the paper's observation
+    torch.save({**payload, "meta": json.dumps(meta)}, path)
+    assert load_learner(path).config.observation == "paper"

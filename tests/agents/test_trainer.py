@@ -16,10 +16,17 @@ from safeplan.experiments.train import load_checkpoint, save_checkpoint
 TINY = dict(hidden=(32, 32), batch_size=16, warmup_steps=20, buffer_size=2_000)
 
 
-def tiny_trainer(sharing="shared", td3=False, seeds=(0, 1), env_steps=90, **kw) -> Trainer:
+# the planner's pieces: safety layer, lane-resolved observation, followers' experience
+PLANNER = dict(action_head="planner", shield="rss", shield_penalty=0.05,
+               observation="planner-v1", learn_from_followers=True)  # fmt: skip
+
+
+def tiny_trainer(
+    sharing="shared", td3=False, seeds=(0, 1), env_steps=90, ddpg=None, **kw
+) -> Trainer:
     env = EnvConfig.make("sudden-slowdown", n_avs=2, n_cvs=2)
     warmup = "uniform" if td3 else "policy"  # both warm-up kinds are covered
-    config = preset("default", td3=td3, warmup_actions=warmup, **TINY)
+    config = preset("default", td3=td3, warmup_actions=warmup, **TINY, **(ddpg or {}))
     return Trainer(env, list(seeds), config, envs_per_seed=2, sharing=sharing,
                    share_every_steps=kw.pop("share_every_steps", 5), env_steps=env_steps, **kw)  # fmt: skip
 
@@ -32,15 +39,17 @@ def weights(trainer: Trainer) -> list[torch.Tensor]:
     return out
 
 
-@pytest.mark.parametrize(("sharing", "td3"), [("shared", True), ("independent", False),
-                                              ("leader-follower", False)])  # fmt: skip
-def test_resumed_run_equals_uninterrupted(tmp_path, sharing, td3):
-    whole = tiny_trainer(sharing, td3)
+@pytest.mark.parametrize(("sharing", "td3", "ddpg"), [
+    ("shared", True, None), ("independent", False, None), ("leader-follower", False, None),
+    ("leader-follower", False, PLANNER),
+])  # fmt: skip
+def test_resumed_run_equals_uninterrupted(tmp_path, sharing, td3, ddpg):
+    whole = tiny_trainer(sharing, td3, ddpg=ddpg)
     whole.run()
-    first = tiny_trainer(sharing, td3)
+    first = tiny_trainer(sharing, td3, ddpg=ddpg)
     first.run(stop_after_steps=47)  # mid-episode, after learning started
     folder = save_checkpoint(first, tmp_path, wall_s=1.0)
-    resumed = tiny_trainer(sharing, td3)
+    resumed = tiny_trainer(sharing, td3, ddpg=ddpg)
     assert load_checkpoint(resumed, folder) == 1.0
     resumed.run()
     assert resumed.step_count == whole.step_count
@@ -77,6 +86,16 @@ def test_leader_follower_stores_only_the_leaders_transitions():
     shared = tiny_trainer("shared", env_steps=60)
     shared.run()
     assert shared.replay.size.sum() > trainer.replay.size.sum()  # sharing stores every AV
+
+
+def test_learning_from_followers_stores_every_avs_transitions_in_the_leaders_buffer():
+    trainer = tiny_trainer("leader-follower", env_steps=30, ddpg={"learn_from_followers": True})
+    for _ in range(30):
+        before = trainer.replay.size.sum()
+        driving = trainer.env.core.active.sum()
+        trainer.step()
+        assert trainer.replay.size.sum() - before == driving
+    assert set(trainer.replay.agent[0, : trainer.replay.size[0]]) == {0, 1}
 
 
 def test_followers_receive_the_leaders_actor_only_in_range_and_when_due():

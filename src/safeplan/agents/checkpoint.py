@@ -19,6 +19,7 @@ from pathlib import Path
 import torch
 
 from safeplan.agents.ddpg import DDPGConfig, SeedBatchedDDPG
+from safeplan.envs.observation import OBSERVATIONS
 from safeplan.errors import ConfigError
 
 FORMAT = "safeplan-ddpg"
@@ -117,6 +118,17 @@ def check_declared_size(
         )
 
 
+def check_observation(path: Path, config: dict) -> None:
+    """A checkpoint's actor reads one observation; this safeplan builds OBSERVATIONS
+    (a checkpoint from before the field existed read the paper's)."""
+    observation = config.get("observation", "paper")
+    if observation not in OBSERVATIONS:
+        raise CheckpointError(
+            f"checkpoint {path}: trained on observation {str(observation)[:40]!r}, this safeplan "
+            f"builds {', '.join(OBSERVATIONS)}; retrain it"
+        )
+
+
 def load_learner_with_layout(path: str | Path) -> tuple[SeedBatchedDDPG, str]:
     path = Path(path)
     if not path.is_file():
@@ -136,6 +148,7 @@ def load_learner_with_layout(path: str | Path) -> tuple[SeedBatchedDDPG, str]:
         )
     try:
         meta = json.loads(payload["meta"])
+        check_observation(path, meta["config"])
         config = DDPGConfig(
             **{k: tuple(v) if k == "hidden" else v for k, v in meta["config"].items()}
         )

@@ -22,10 +22,12 @@ import torch
 
 from safeplan.agents.cpu import flushed_denormals
 from safeplan.agents.networks import DRIVING_SQUASHES, Actor, Critic, action_bounds
+from safeplan.envs.observation import OBSERVATIONS
 from safeplan.errors import ConfigError
 from safeplan.sim.params import check_choice, check_range, whole
 
-NOISE_FLOOR = 0.1  # decayed exploration keeps a tenth of its scale
+NOISE_FLOOR = 0.1
+SHIELDS = ("none", "rss")  # decayed exploration keeps a tenth of its scale
 
 
 @dataclass(frozen=True)
@@ -58,6 +60,17 @@ class DDPGConfig:
     # tanh steer over +-45 deg, sigmoid throttle and brake) or "planner" (steer over
     # +-3 deg, one signed acceleration onto throttle and brake; networks.py)
     action_head: str = "driving"
+    # the safety layer between the actor and the car, in training and deployment:
+    # "none" or "rss" (agents/safety.py); the buffer stores the action the car executed,
+    # and each AV step it intervenes costs the learner ``shield_penalty`` of reward
+    shield: str = "none"
+    shield_penalty: float = 0.0
+    # leader-follower: the leader's learner also trains on its followers' transitions,
+    # each with the follower's own reward (the paper stores the leader's alone)
+    learn_from_followers: bool = False
+    # what the actor and critic take in: "paper" (the env's observation) or
+    # "planner-v1" (with the lane-resolved block of envs.observation.lane_features)
+    observation: str = "paper"
     policy_delay: int = 2
     target_noise: float = 0.2
     target_noise_clip: float = 0.5
@@ -88,6 +101,9 @@ class DDPGConfig:
             "ddpg", "gradient_steps_per_env_step", self.gradient_steps_per_env_step, 0.0, 64.0
         )
         check_choice("ddpg", "action_head", self.action_head, DRIVING_SQUASHES)
+        check_choice("ddpg", "shield", self.shield, SHIELDS)
+        check_choice("ddpg", "observation", self.observation, OBSERVATIONS)
+        check_range("ddpg", "shield_penalty", self.shield_penalty, 0.0, 1e3)
         if self.noise not in ("ou", "gaussian"):
             raise ConfigError(f"ddpg.noise: must be ou or gaussian, got {self.noise!r}")
         check_range("ddpg", "noise_sigma", self.noise_sigma, 0.0, 10.0)
@@ -116,8 +132,11 @@ class DDPGConfig:
         for width in widths:
             check_range("ddpg", "hidden", width, 1, 16_384)
         object.__setattr__(self, "hidden", widths)
-        if not isinstance(self.td3, bool):
-            raise ConfigError(f"ddpg.td3: must be true or false, got {self.td3!r}")
+        for name in ("td3", "learn_from_followers"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(
+                    f"ddpg.{name}: must be true or false, got {getattr(self, name)!r}"
+                )
 
 
 PRESETS = {

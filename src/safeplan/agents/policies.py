@@ -10,6 +10,9 @@ brake].
   :mod:`safeplan.agents.rule_based`.
 - ``rss-shield`` (over ``constant``) or ``rss-shield:NAME``: the RSS shield over any
   named policy.
+- ``safety:NAME``: the full safety layer of :mod:`safeplan.agents.safety` (RSS,
+  speed limit, lateral gap and road edge) over any named policy or run folder; a run
+  trained with ``shield=rss`` is deployed with it.
 - ``rss-idm-mobil-120``: the strong rule reference, RSS-shielded IDM + MOBIL with a
   desired speed of 120 km/h (``rss-shield:idm-mobil@desired_speed_kmh=120``).
 
@@ -32,7 +35,8 @@ from safeplan.agents.policy import (
     longitudinal_action,
 )
 from safeplan.agents.rule_based import IDMMobil, RSSShield, StagedBraking
-from safeplan.envs.observation import SPEED_SCALE_MPS
+from safeplan.agents.safety import ShieldedPolicy
+from safeplan.envs.observation import SPEED_SCALE_MPS, lane_features
 from safeplan.errors import ConfigError
 from safeplan.sim.params import VehicleParams
 
@@ -101,6 +105,8 @@ class LearnedPolicy(Policy):
 
         self.learner, self.slot, self.layout = learner, seed_slot, layout
         self.name = f"ddpg-seed-{learner.seeds[seed_slot]}"
+        self.observation = learner.config.observation
+        self.needs_view = self.observation != "paper"  # the lane block comes from the view
         if learner.act_dim != 3 or learner.squash not in DRIVING_SQUASHES:
             raise ConfigError(
                 f"{self.name}: trained for {learner.act_dim} actions ({learner.squash} squash), "
@@ -108,6 +114,12 @@ class LearnedPolicy(Policy):
             )
 
     def act(self, obs: np.ndarray, view=None) -> np.ndarray:
+        if self.observation != "paper":
+            if view is None:
+                raise ValueError(
+                    f"{self.name}: the {self.observation} observation needs the sensor view"
+                )
+            obs = np.concatenate([obs, lane_features(view)], axis=-1)
         if obs.shape[-1] != self.learner.obs_dim:
             raise ConfigError(
                 f"{self.name}: observations have {obs.shape[-1]} floats, the policy was "
@@ -198,6 +210,8 @@ def make_policy(name: str) -> Policy:
 
     if len(name) > MAX_NAME_CHARS:
         raise ConfigError(f"policy name of {len(name)} characters: at most {MAX_NAME_CHARS}")
+    if name == "safety:" or name == "safety":
+        raise ConfigError("policy 'safety:NAME' needs the policy it wraps, e.g. safety:idm-mobil")
     if name in ALIASES:
         policy = make_policy(ALIASES[name])
         policy.name = name
@@ -206,6 +220,8 @@ def make_policy(name: str) -> Policy:
     if name == "rss-shield" or name.startswith("rss-shield:"):
         base = name.partition(":")[2] or "constant"
         return RSSShield(make_policy(base))
+    if name.startswith("safety:"):
+        return ShieldedPolicy(make_policy(name.partition(":")[2]))
     base, parameters = parse_rule_parameters(name)
     if base in registry:
         policy = registry[base](**parameters)
@@ -221,8 +237,11 @@ def make_policy(name: str) -> Policy:
         if checkpoint_format(file) == "safeplan-ppo":
             return Long2018Policy.from_file(file)
         learner, layout = load_learner_with_layout(file)
-        return LearnedPolicy(learner, 0, layout)
+        policy = LearnedPolicy(learner, 0, layout)
+        if learner.config.shield == "rss":  # deployed as it was trained
+            return ShieldedPolicy(policy, name=f"{policy.name}+safety")
+        return policy
     raise ConfigError(
-        f"unknown policy {name!r}; valid: {', '.join(POLICY_NAMES)} (or rss-shield:NAME, "
+        f"unknown policy {name!r}; valid: {', '.join(POLICY_NAMES)} (or rss-shield:NAME, safety:NAME, "
         "NAME@FIELD=VALUE, a run folder or a .pt checkpoint)"
     )

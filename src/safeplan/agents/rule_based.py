@@ -9,9 +9,9 @@ from __future__ import annotations
 import numpy as np
 
 from safeplan.agents.policy import Policy, lane_keeping_steer, longitudinal_action
+from safeplan.agents.safety import rss_proper_response
 from safeplan.envs.sensors import SensorView
 from safeplan.sim.dynamics import idm_accel
-from safeplan.sim.metrics import rss_safe_distance
 from safeplan.sim.params import GRAVITY_MPS2, IDMParams, RSSParams, VehicleParams
 
 # Stages of the staged-braking planner (the paper's Figure 1)
@@ -216,10 +216,11 @@ class RSSShield(Policy):
     to the vehicle ahead is violated, the longitudinal command is replaced by the RSS
     proper response: throttle released, braking at least ``a_brake_min``, and harder
     (up to full braking) when that is what it takes to restore the distance within one
-    decision step."""
+    decision step. ``last_intervened`` (E, A): where the last ``act`` responded.
+    :class:`~safeplan.agents.safety.SafetyLayer` adds a speed and a lateral check."""
 
     needs_view = True
-    margin = 1.5  # the distance is convex in speed: a linear estimate of the speed cut is short
+    last_intervened: np.ndarray | None = None
 
     def __init__(
         self,
@@ -237,26 +238,8 @@ class RSSShield(Policy):
     def reset(self, obs, env_mask=None, view: SensorView | None = None) -> None:
         self.base.reset(obs, env_mask, view=view)
 
-    def restoring_decel(self, view: SensorView) -> np.ndarray:
-        """Deceleration [m/s^2] that brings the gap back to the RSS distance in one step
-        (linearized in the rear speed, with a margin), at least a_brake_min."""
-        rss, dt = self.rss, self.dt_s
-        v_r, v_f = np.maximum(view.vx_mps, 0.0), np.maximum(view.leader_speed_mps, 0.0)
-        d_min = rss_safe_distance(v_r, v_f, rss)
-        slope = (
-            rss.response_time_s
-            + (v_r + rss.response_time_s * rss.accel_max_mps2) / rss.brake_min_mps2
-        )
-        shortfall = d_min - view.gap_m - (v_f - v_r) * dt  # what the step must win back [m]
-        speed_cut = self.margin * np.maximum(shortfall, 0.0) / (slope + 0.5 * dt)
-        return np.maximum(speed_cut / dt, rss.brake_min_mps2)
-
     def act(self, obs: np.ndarray, view: SensorView | None = None) -> np.ndarray:
         assert view is not None, "rss-shield needs the sensor view"
-        action = np.array(self.base.act(obs, view=view), dtype=np.float64)
-        grip = self.vehicle.friction_mu * GRAVITY_MPS2
-        brake = np.minimum(self.restoring_decel(view) / grip, 1.0)
-        unsafe = view.rss_violation
-        action[..., 1] = np.where(unsafe, 0.0, action[..., 1])
-        action[..., 2] = np.where(unsafe, np.maximum(action[..., 2], brake), action[..., 2])
-        return action
+        action = self.base.act(obs, view=view)
+        self.last_intervened = view.rss_violation.copy()
+        return rss_proper_response(action, view, self.rss, self.vehicle, self.dt_s)

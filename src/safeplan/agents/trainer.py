@@ -16,7 +16,8 @@ Sharing modes (how the AVs of one seed relate to its learners, "slots"):
   ``AGENT_SEED_STRIDE * seed + a``), each with its own buffer and noise.
 - ``leader-follower`` (the paper, III-B): in each env copy the AV in front at the
   episode's start leads. Only the leader learns (its transitions alone enter the
-  buffer, its actions alone carry exploration noise). Every ``share_every_steps``
+  buffer, its actions alone carry exploration noise; with ``learn_from_followers``
+  the followers' transitions enter the buffer too, each with its own reward). Every ``share_every_steps``
   decision steps of an episode (step 0 included) it sends its actor parameters to
   the followers within V2V range (80 m); followers act with the last parameters
   they received, deterministically, and never learn. Each follower of each env copy
@@ -52,7 +53,9 @@ from safeplan.agents.ddpg import DDPGConfig, SeedBatchedDDPG
 from safeplan.agents.networks import Actor
 from safeplan.agents.noise import GaussianNoise, OUNoise
 from safeplan.agents.replay import SeedReplay
+from safeplan.agents.safety import CHECKS, SafetyLayer
 from safeplan.envs import BatchedEmergencyEnv, EnvConfig
+from safeplan.envs.observation import lane_features, learner_obs_dim
 from safeplan.errors import ConfigError
 from safeplan.seeds import AGENT_SEED_STRIDE, ENV_SEED_STRIDE
 from safeplan.sim.params import check_range, whole
@@ -248,17 +251,17 @@ class Trainer:
             neighbours=env_config.neighbours, reward=env_config.reward, params=env_config.params,
             **dict(env_config.fields),
         )  # fmt: skip
-        self.obs, _ = self.env.reset(
-            seed=[ENV_SEED_STRIDE * s + k for s in seeds for k in range(m)]
-        )
+        obs, _ = self.env.reset(seed=[ENV_SEED_STRIDE * s + k for s in seeds for k in range(m)])
+        self.obs = self._observed(obs)
         n_avs = self.env.n_avs
         self.layout = SlotLayout(sharing, n_seeds, m, n_avs)
         lay = self.layout
+        obs_dim = learner_obs_dim(env_config.neighbours, config.observation)
         self.learner = SeedBatchedDDPG(
-            config, env_config.obs_dim, lay.learner_seeds(seeds), squash=config.action_head
+            config, obs_dim, lay.learner_seeds(seeds), squash=config.action_head
         )
         self.live = np.arange(lay.n_slots)  # the learner's rows: slots still training
-        self.replay = SeedReplay(lay.n_slots, config.buffer_size, env_config.obs_dim)
+        self.replay = SeedReplay(lay.n_slots, config.buffer_size, obs_dim)
         self.action_shape = (lay.n_slots, n_seeds * m * n_avs // lay.n_slots, 3)
         noise_cls = OUNoise if config.noise == "ou" else GaussianNoise
         self.noise = noise_cls(self.action_shape, self.learner.noise_rngs, sigma=config.noise_scale)
@@ -270,6 +273,13 @@ class Trainer:
             self.followers.choose_leaders(self._av_x(), np.arange(n_seeds * m))
         self.records: list[list[dict]] = [[] for _ in seeds]
         self.episode_return = np.zeros((n_seeds * m, n_avs))
+        self.safety = None
+        if config.shield == "rss":
+            params = env_config.params
+            self.safety = SafetyLayer(vehicle=params.vehicle, dt_s=params.dt_s)
+        # per AV of each copy's episode: decision steps driven, and those each check fired
+        self.av_steps = np.zeros((n_seeds * m, n_avs))
+        self.shield_fired = {name: np.zeros((n_seeds * m, n_avs)) for name in CHECKS}
         self.term_sums: dict[str, np.ndarray] = {}
         self.seed_done = [False] * n_seeds
         self.grad_credit = 0.0
@@ -343,13 +353,15 @@ class Trainer:
         active = self.env.active  # (E, A) AVs in the episode before this step
         if self.followers is not None:
             self.followers.broadcast(self.learner, self.env.avs_in_range(), self.learner_row())
-        action = self._actions()
+        action, intervened = self._shielded(self._actions())
         next_obs, reward, terminated, _truncated, info = self.env.step(action)
+        next_obs = self._observed(next_obs)
         restarted = info["autoreset"]
         stored = active & ~restarted[:, None]
-        if self.followers is not None:
-            stored &= self.followers.is_leader()  # followers do not learn
-        self._store(action, reward, next_obs, terminated, stored)
+        if self.followers is not None and not self.config.learn_from_followers:
+            stored &= self.followers.is_leader()  # the paper: followers' steps are not learned
+        learned_reward = reward - self.config.shield_penalty * intervened
+        self._store(action, learned_reward, next_obs, terminated, stored)
         in_episode = active & ~restarted[:, None]  # every AV's reward counts, leaders' or not
         self.episode_return += reward * in_episode
         for name, value in info["reward_terms"].items():
@@ -362,10 +374,12 @@ class Trainer:
             if self.seed_done[slot]:
                 continue  # a retired seed's copies: past its budget, nothing is kept
             record = episode_record(e, self.episode_return, self.term_sums, info, self.step_count)
+            if self.safety is not None:
+                record.update(self._shield_rates(e))
             self.records[slot].append(record)
             finished.append((slot, record))
         self.episode_return[done_env] = 0.0
-        for total in self.term_sums.values():
+        for total in (*self.term_sums.values(), self.av_steps, *self.shield_fired.values()):
             total[done_env] = 0.0
         restart_noise = lay.to_slots(np.repeat(done_env[:, None], lay.n_avs, axis=1))
         self.noise.reset(restart_noise[self.live])
@@ -374,6 +388,33 @@ class Trainer:
             self.followers.choose_leaders(self._av_x(), restarted)
         self.obs = next_obs
         return finished
+
+    def _observed(self, env_obs: np.ndarray) -> np.ndarray:
+        """What the learner takes in: the env's observation, and with the planner's
+        observation its lane-resolved block (of the state the env is now in)."""
+        if self.config.observation == "paper":
+            return env_obs
+        return np.concatenate([env_obs, lane_features(self.env.sensor_view())], axis=-1)
+
+    def _shielded(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(the action the car executes, (E, A) whether the safety layer changed it);
+        counts the interventions of the AVs still driving."""
+        if self.safety is None:
+            return action, np.zeros(action.shape[:-1], dtype=bool)
+        safe, fired = self.safety.filter(action, self.env.sensor_view())
+        driving = self.env.active
+        self.av_steps += driving
+        for name, hit in fired.items():
+            self.shield_fired[name] += hit & driving
+        return safe, np.logical_or.reduce(list(fired.values()))
+
+    def _shield_rates(self, e: int) -> dict[str, float]:
+        """Env copy ``e``'s episode: the share of its AVs' decision steps each check
+        changed the action in."""
+        steps = max(float(self.av_steps[e].sum()), 1.0)
+        return {
+            f"shield_{name}": float(hit[e].sum()) / steps for name, hit in self.shield_fired.items()
+        }
 
     def _actions(self) -> np.ndarray:
         """(E, A, 3): uniform during the warm-up, then actor + noise (leader-follower:
@@ -451,6 +492,10 @@ class Trainer:
             arrays["noise.x"] = self.noise.x
         for name, total in self.term_sums.items():
             arrays[f"term.{name}"] = total
+        if self.safety is not None:
+            arrays["shield.av_steps"] = self.av_steps
+            for name, hit in self.shield_fired.items():
+                arrays[f"shield.{name}"] = hit
         tensors: dict[str, Any] = {
             name: getattr(self.learner, name).state_dict()
             for name in (
@@ -482,7 +527,7 @@ class Trainer:
     def restore(self, arrays: dict[str, np.ndarray], meta: dict[str, Any], tensors: dict) -> None:
         """Continue from a ``snapshot`` of a trainer built with the same arguments."""
         env_arrays = {k[4:]: v for k, v in arrays.items() if k.startswith("env.")}
-        self.obs = self.env.restore(env_arrays, meta["env"])
+        self.obs = self._observed(self.env.restore(env_arrays, meta["env"]))
         used = int(np.asarray(arrays["replay.size"]).max())
         for name in ("obs", "next_obs", "action", "reward", "terminal", "agent"):
             target = getattr(self.replay, name)
@@ -498,6 +543,10 @@ class Trainer:
         if isinstance(self.noise, OUNoise):
             self.noise.x = np.array(arrays["noise.x"], dtype=np.float64)
         self.term_sums = {k[5:]: np.array(v) for k, v in arrays.items() if k.startswith("term.")}
+        if self.safety is not None:
+            self.av_steps = np.array(arrays["shield.av_steps"], dtype=np.float64)
+            for name in CHECKS:
+                self.shield_fired[name] = np.array(arrays[f"shield.{name}"], dtype=np.float64)
         for name in ("actor", "critic", "actor_target", "critic_target", "actor_opt", "critic_opt"):
             getattr(self.learner, name).load_state_dict(tensors[name])
         self.learner.set_random_state(meta["learner_random"])

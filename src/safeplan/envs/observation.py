@@ -25,6 +25,17 @@ empty slot is all zeros:
   heading      the other's heading / pi
   accel        the other's acceleration / ACCEL_SCALE
   crashed      1 if it has crashed (a wreck is an obstacle)
+
+The planner's observation (``OBSERVATIONS``: "planner-v1") appends, per AV, what its
+sensors see lane by lane (:func:`lane_features`, from :mod:`safeplan.envs.sensors`):
+for the own lane, then the left and the right one, 7 each,
+  exists             1 if the road has the lane
+  gap_ahead          bumper gap to the vehicle ahead / SENSOR_RANGE (1: none seen)
+  closing_ahead      own speed minus its speed / SPEED_SCALE
+  inv_ttc_ahead      closing speed / gap [1/s], 0 when opening, at most INV_TTC_MAX
+  gap_behind, closing_behind, inv_ttc_behind   the same for the vehicle behind
+and ``rss_violation`` (1 where the RSS distance to the leader is violated): 22 floats.
+The own lane's vehicle ahead is the simulator's leader.
 """
 
 from __future__ import annotations
@@ -34,6 +45,7 @@ import math
 import numpy as np
 from numba import njit
 
+from safeplan.envs.sensors import SENSOR_RANGE_M, SensorView
 from safeplan.envs.spaces import OBS_BOUND
 from safeplan.sim import SimParams, SimState
 from safeplan.sim.road import half_extent_y_one, lane_index_one
@@ -53,6 +65,52 @@ assert (len(EGO_FIELDS), len(NEIGHBOUR_FIELDS)) == (EGO_SIZE, NEIGHBOUR_SIZE)  #
 
 def obs_dim(neighbours: int) -> int:
     return len(EGO_FIELDS) + neighbours * len(NEIGHBOUR_FIELDS)
+
+
+# what a learner observes: the env's observation ("paper", the paper's), or that with
+# the lane-resolved block of lane_features appended; checkpoints record which
+OBSERVATIONS = ("paper", "planner-v1")
+LANE_FIELDS = ("exists", "gap_ahead", "closing_ahead", "inv_ttc_ahead", "gap_behind",
+               "closing_behind", "inv_ttc_behind")  # fmt: skip
+LANE_FEATURES_SIZE = 3 * len(LANE_FIELDS) + 1
+INV_TTC_MAX_PER_S = 5.0  # a TTC of 0.2 s or less reads as the same emergency
+
+
+def learner_obs_dim(neighbours: int, observation: str) -> int:
+    """Floats per AV that a learner with ``observation`` takes in."""
+    return obs_dim(neighbours) + (LANE_FEATURES_SIZE if observation == "planner-v1" else 0)
+
+
+def _inverse_ttc(gap_m: np.ndarray, closing_mps: np.ndarray) -> np.ndarray:
+    rate = np.maximum(closing_mps, 0.0) / np.maximum(gap_m, 0.1)
+    return np.minimum(rate, INV_TTC_MAX_PER_S)
+
+
+def lane_features(view: SensorView) -> np.ndarray:
+    """(E, A, LANE_FEATURES_SIZE) float32: the planner's lane-resolved block."""
+    own = view.own_lane
+    lanes = [  # (exists, gap ahead, its speed, gap behind, its speed, seen behind)
+        (np.ones_like(view.has_leader), view.gap_m, view.leader_speed_mps,
+         own.gap_behind_m, own.speed_behind_mps, own.has_behind),
+        *((lane.exists, lane.gap_ahead_m, lane.speed_ahead_mps, lane.gap_behind_m,
+           lane.speed_behind_mps, lane.has_behind) for lane in (view.left, view.right)),
+    ]  # fmt: skip
+    columns = []
+    for exists, gap_ahead, speed_ahead, gap_behind, speed_behind, seen_behind in lanes:
+        closing_ahead = view.vx_mps - speed_ahead
+        closing_behind = np.where(seen_behind, speed_behind - view.vx_mps, 0.0)
+        columns += [
+            exists.astype(np.float64),
+            np.where(exists, gap_ahead / SENSOR_RANGE_M, 0.0),
+            np.where(exists, closing_ahead / SPEED_SCALE_MPS, 0.0),
+            np.where(exists, _inverse_ttc(gap_ahead, closing_ahead), 0.0),
+            np.where(exists, gap_behind / SENSOR_RANGE_M, 0.0),
+            np.where(exists, closing_behind / SPEED_SCALE_MPS, 0.0),
+            np.where(exists, _inverse_ttc(gap_behind, closing_behind), 0.0),
+        ]
+    columns.append(view.rss_violation.astype(np.float64))
+    block = np.stack(columns, axis=-1)
+    return np.clip(block, -OBS_BOUND, OBS_BOUND).astype(np.float32)
 
 
 def observe(

@@ -51,6 +51,7 @@ class SensorView:
     left: LaneView
     right: LaneView
     lane_width_m: float
+    n_lanes: int
 
 
 def sense(state: SimState, params: SimParams) -> SensorView:
@@ -78,6 +79,7 @@ def sense(state: SimState, params: SimParams) -> SensorView:
         left=_lane_view(state, params, av, lane + 1),
         right=_lane_view(state, params, av, lane - 1),
         lane_width_m=road.lane_width_m,
+        n_lanes=road.n_lanes,
     )
 
 

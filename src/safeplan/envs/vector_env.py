@@ -17,6 +17,7 @@ from gymnasium.vector.utils import batch_space
 from safeplan.envs.core import EmergencyCore, EnvConfig
 from safeplan.envs.render import render_frame
 from safeplan.envs.reward import RewardConfig
+from safeplan.envs.sensors import SensorView, sense
 from safeplan.envs.spaces import action_space, checked_action, observation_space
 from safeplan.errors import ConfigError
 from safeplan.sim import SimParams
@@ -136,6 +137,10 @@ class BatchedEmergencyEnv:
         """(E, A) x of each AV along the road [m] (who leads, for leader-follower)."""
         core = self._started()
         return core.state.x_m[:, core.av_slice].copy()
+
+    def sensor_view(self) -> SensorView:
+        """What each AV's sensors tell a planner or a safety layer, (E, A) arrays."""
+        return sense(self._started().state, self.config.params)
 
     def avs_in_range(self) -> np.ndarray:
         """(E, A, A) bool: distinct AV pairs within V2V range of each other."""

@@ -78,6 +78,8 @@ class Outcomes:
     arrival_s: np.ndarray  # inf where not arrived
     off_road: np.ndarray  # (E, A) bool: ended by leaving the road
     own_return: np.ndarray  # (E, A)
+    # (E, A) share of driving steps a safety layer changed the action in; None: no layer
+    interventions: np.ndarray | None = None
 
     @property
     def arrived(self) -> np.ndarray:
@@ -90,8 +92,10 @@ class Outcomes:
     @staticmethod
     def pooled(runs: list[Outcomes]) -> Outcomes:
         """Several runs on the same episodes as one: their columns side by side."""
+        columns = lambda name: [getattr(r, name) for r in runs]  # noqa: E731
         return Outcomes(**{
-            f.name: np.concatenate([getattr(r, f.name) for r in runs], axis=1)
+            f.name: None if any(c is None for c in columns(f.name))
+            else np.concatenate(columns(f.name), axis=1)
             for f in fields(Outcomes)
         })  # fmt: skip
 
@@ -111,11 +115,16 @@ def run_policy(
     shape = (episodes, core.n_avs)
     off_road = np.zeros(shape, dtype=bool)
     jerk_sum, driving_steps, own_return = np.zeros(shape), np.zeros(shape), np.zeros(shape)
+    intervened_steps = np.zeros(shape)
     info: dict = {}
     while not core.episode_over.all():
         view = sense(core.state, config.params) if policy.needs_view else None
         active = core.active.copy()
-        obs, reward_now, terminated, _, info = core.step(policy.act(obs, view=view))
+        action = policy.act(obs, view=view)
+        intervened = getattr(policy, "last_intervened", None)  # a safety layer says where
+        if intervened is not None:
+            intervened_steps += intervened & active
+        obs, reward_now, terminated, _, info = core.step(action)
         own_return += reward_now - info["reward_terms"]["shared"]
         jerk_sum += np.where(active, info["jerk"], 0.0)
         driving_steps += active
@@ -132,6 +141,9 @@ def run_policy(
         arrival_s=info["time_of_arrival"].copy(),
         off_road=off_road,
         own_return=own_return,
+        interventions=None
+        if getattr(policy, "last_intervened", None) is None
+        else intervened_steps / np.maximum(driving_steps, 1.0),
     )
 
 
@@ -262,14 +274,17 @@ def summarize(out: Outcomes) -> dict[str, dict[str, float]]:
             "arrived": int(arrived.sum()),
         },
         "own_return": as_dict(clustered_mean(out.own_return)),
-    }
+        **({} if out.interventions is None
+           else {"interventions": as_dict(clustered_mean(out.interventions))}),
+    }  # fmt: skip
 
 
 def across_seeds(per_seed: list[dict[str, dict[str, float]]]) -> dict[str, dict[str, float]]:
     """Each metric's mean over seeds with a 95% t interval across seeds (a seed whose
     metric has no value, e.g. no arrival, is left out of that metric)."""
     summary = {}
-    for key in METRICS:
+    shielded = all("interventions" in m for m in per_seed)
+    for key in (*METRICS, "interventions") if shielded else METRICS:
         values = np.array([m[key]["value"] for m in per_seed], dtype=np.float64)
         values = values[np.isfinite(values)]
         mean, low, high = mean_ci(values) if values.size else (math.nan,) * 3
@@ -360,6 +375,15 @@ COLUMNS = (
     ("time_of_arrival", "arrival s", "{:.1f}"),
     ("own_return", "return", "{:.1f}"),
 )
+# shown when a row has a safety layer: the share of its driving steps the layer changed
+INTERVENTIONS_COLUMN = ("interventions", "shield", "{:.3f}")
+
+
+def table_columns(rows: list[tuple[str, dict]]) -> tuple[tuple[str, str, str], ...]:
+    """COLUMNS, and the interventions column when any row has a safety layer."""
+    if any("interventions" in metrics for _, metrics in rows):
+        return (*COLUMNS, INTERVENTIONS_COLUMN)
+    return COLUMNS
 
 
 def format_cell(metric: dict[str, float], fmt: str) -> str:
@@ -390,8 +414,9 @@ def table_rows(
     return rows
 
 
-def row_cells(metrics: dict) -> list[str]:
-    cells = [format_cell(metrics[key], fmt) for key, _, fmt in COLUMNS]
+def row_cells(metrics: dict, columns=COLUMNS) -> list[str]:
+    no_value = {"value": None, "low": None, "high": None}
+    cells = [format_cell(metrics.get(key, no_value), fmt) for key, _, fmt in columns]
     p5 = metrics["min_ttc"].get("p5")
     if p5 is not None and math.isfinite(p5):
         cells[[k for k, _, _ in COLUMNS].index("min_ttc")] += f" p5 {p5:.2f}"
@@ -405,18 +430,22 @@ INTERVALS_NOTE = (
 
 
 def format_text(result: dict[str, Any]) -> str:
-    header = ["policy", *(title for _, title, _ in COLUMNS)]
-    rows = [[title, *row_cells(m)] for title, m in table_rows(result)]
+    table = table_rows(result)
+    columns = table_columns(table)
+    header = ["policy", *(title for _, title, _ in columns)]
+    rows = [[title, *row_cells(m, columns)] for title, m in table]
     last = result["seed"] + result["episodes"] - 1
     title = f"{result['scenario']}: {result['episodes']} episodes, seeds {result['seed']}..{last}; {INTERVALS_NOTE}"
     return title + "\n" + aligned(header, rows, left_columns=len(header))
 
 
 def markdown_table(result: dict[str, Any], names: dict[str, str] | None = None) -> list[str]:
-    header = ["policy", *(title for _, title, _ in COLUMNS)]
+    table = table_rows(result, names)
+    columns = table_columns(table)
+    header = ["policy", *(title for _, title, _ in columns)]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    for title, metrics in table_rows(result, names):
-        lines.append("| " + " | ".join([title, *row_cells(metrics)]) + " |")
+    for title, metrics in table:
+        lines.append("| " + " | ".join([title, *row_cells(metrics, columns)]) + " |")
     return lines
 
 

@@ -431,21 +431,58 @@ def check_cluster_address(address: str) -> None:
         ) from None
 
 
-def run_ray(tasks: list[Task], out: Path, workers: int, address: str | None, status,
-            needs: dict[str, set[str]] | None = None) -> None:  # fmt: skip
-    """Each task a Ray task (retried on worker failure), started once the tasks it
-    ``needs`` have finished; Ray places them by their CPU. ``out`` must be a path every
-    node sees (a shared file system) when the cluster has several machines."""
+def import_ray():
     try:
         import ray
     except ImportError:
         raise ConfigError(
             "--backend ray needs Ray: pip install 'safeplan[ray]' (or pip install 'ray>=2.9')"
         ) from None
-    if address is None:  # a local cluster sized for this machine
+    return ray
+
+
+# Ray binds its servers (GCS, raylet, object manager, every worker's gRPC server) to
+# the node's IP, and to every interface unless that IP is the loopback one. With its
+# multi-machine mode off (this variable "0", read when ray is imported) the node IP of
+# a local cluster is 127.0.0.1; Ray has no authentication, so nothing else may reach it.
+RAY_CLUSTER_MODE_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
+LOOPBACK = "127.0.0.1"
+
+
+def start_local_ray(workers: int):
+    """A Ray cluster of ``workers`` CPUs on this machine whose processes all listen on
+    127.0.0.1 only; refused (one line) when Ray would listen on another address."""
+    before = os.environ.get(RAY_CLUSTER_MODE_ENV)
+    os.environ[RAY_CLUSTER_MODE_ENV] = "0"
+    try:
+        ray = import_ray()
         ray.init(num_cpus=workers, object_store_memory=RAY_OBJECT_STORE_BYTES,
                  include_dashboard=False, log_to_driver=False)  # fmt: skip
+    finally:
+        if before is None:
+            os.environ.pop(RAY_CLUSTER_MODE_ENV, None)
+        else:
+            os.environ[RAY_CLUSTER_MODE_ENV] = before
+    addresses = {node["NodeManagerAddress"] for node in ray.nodes()}
+    if addresses != {LOOPBACK}:
+        ray.shutdown()
+        raise ConfigError(
+            f"--backend ray: the local Ray cluster would listen on {', '.join(sorted(addresses))}, "
+            f"not {LOOPBACK} only (Ray was imported before safeplan set {RAY_CLUSTER_MODE_ENV}=0; "
+            "run safeplan in a fresh process)"
+        )
+    return ray
+
+
+def run_ray(tasks: list[Task], out: Path, workers: int, address: str | None, status,
+            needs: dict[str, set[str]] | None = None) -> None:  # fmt: skip
+    """Each task a Ray task (retried on worker failure), started once the tasks it
+    ``needs`` have finished; Ray places them by their CPU. ``out`` must be a path every
+    node sees (a shared file system) when the cluster has several machines."""
+    if address is None:  # a local cluster sized for this machine
+        ray = start_local_ray(workers)
     else:
+        ray = import_ray()
         ray.init(address=address, log_to_driver=False)
     try:
         remote = ray.remote(num_cpus=1, max_retries=3)(run_task)

@@ -582,6 +582,8 @@ class RunLogger:
             "arrived",
         ):
             writer.add_scalar(f"safety/{name}", float(row[name]), step)
+        for name in (k for k in row if k.startswith("shield_")):  # a run with a safety layer
+            writer.add_scalar(f"shield/{name.removeprefix('shield_')}", float(row[name]), step)
 
     def close(self) -> None:
         self.bar.close()

@@ -2,8 +2,10 @@
 (``ovm_accel_one``, ``idm_accel_one``) called per vehicle by the compiled sub-step
 (:mod:`safeplan.sim.motion_kernels`); the array functions below broadcast the same
 functions over arrays (for the rule-based baselines and the tests), so each formula
-is written once. The kinematic bicycle of the AVs, the motion at constant
-acceleration and the lane-change profile are in the compiled sub-step."""
+is written once. The AVs' yaw rate (``bicycle_yaw_rate_one``) is here too, for the
+sub-step and the safety layer's look-ahead; the rest of the kinematic bicycle, the
+motion at constant acceleration and the lane-change profile are in the compiled
+sub-step."""
 
 from __future__ import annotations
 
@@ -17,6 +19,25 @@ from safeplan.sim.params import IDMParams, OVMParams
 # the models' constants as the float64 arrays the scalar functions read
 OVM_SENSITIVITY, OVM_V_SCALE, OVM_CURVATURE, OVM_OFFSET, OVM_TANH_OFFSET, OVM_V_INF = range(6)
 IDM_MAX_ACCEL, IDM_DELTA, IDM_MIN_GAP, IDM_TIME_HEADWAY, IDM_TWO_SQRT_AB = range(5)
+MIN_SPEED_FOR_YAW_MPS = 1.0  # below this the yaw-rate bound uses this speed
+
+
+@njit(cache=True, inline="always")
+def bicycle_yaw_rate_one(
+    speed_mps: float, tan_steer: float, wheelbase_m: float, mu_g: float
+) -> float:
+    """Kinematic bicycle yaw rate ``v tan(delta) / L`` [rad/s], bounded so that the
+    lateral acceleration ``v * yaw_rate`` stays within ``mu g`` (bound computed at
+    ``max(v, MIN_SPEED_FOR_YAW_MPS)``; Rajamani, *Vehicle Dynamics and Control*, 2.2)."""
+    raw = speed_mps * tan_steer / wheelbase_m
+    bound = mu_g / max(speed_mps, MIN_SPEED_FOR_YAW_MPS)
+    return min(max(raw, -bound), bound)
+
+
+@vectorize(["float64(float64, float64, float64, float64)"], cache=True)
+def bicycle_yaw_rate(speed_mps, tan_steer, wheelbase_m, mu_g):
+    """:func:`bicycle_yaw_rate_one` over arrays."""
+    return bicycle_yaw_rate_one(speed_mps, tan_steer, wheelbase_m, mu_g)
 
 
 def ovm_constants(ovm: OVMParams) -> np.ndarray:

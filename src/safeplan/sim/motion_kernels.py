@@ -14,14 +14,13 @@ import math
 import numpy as np
 from numba import njit
 
-from safeplan.sim.dynamics import idm_accel_one, ovm_accel_one
+from safeplan.sim.dynamics import bicycle_yaw_rate_one, idm_accel_one, ovm_accel_one
 from safeplan.sim.manoeuvres import LC_MIN_SPEED_MPS
 from safeplan.sim.state import NEVER_S, NO_VEHICLE
 from safeplan.sim.surroundings_kernels import FREE_ROAD_GAP_M
 
 CF_OVM, CF_IDM = 0, 1  # car-following models
 PI_SQUARED = math.pi**2
-MIN_SPEED_FOR_YAW_MPS = 1.0  # below this the yaw-rate bound uses this speed
 
 
 @njit(cache=True)
@@ -186,10 +185,9 @@ def _move_one(
     stopping at zero speed, never reversing (exact for piecewise-constant
     acceleration: ``v^2 / 2|a|`` when it stops within the sub-step).
 
-    AVs: kinematic bicycle, yaw rate ``v tan(delta) / L`` bounded so that the lateral
-    acceleration ``v * yaw_rate`` stays within ``mu g`` (bound computed at
-    ``max(v, MIN_SPEED_FOR_YAW_MPS)``; Rajamani, *Vehicle Dynamics and
-    Control*, 2.2), integrated at the midpoint heading."""
+    AVs: kinematic bicycle at the bounded yaw rate of
+    :func:`~safeplan.sim.dynamics.bicycle_yaw_rate_one`, integrated at the midpoint
+    heading."""
     free_cv = not is_av[e, v] and not crashed[e, v]
     base = vx[e, v] if free_cv else speed[e, v]
     new = base + a * h
@@ -214,9 +212,9 @@ def _move_one(
     lateral_accel[e, v] = 0.0
     if is_av_column:
         alive = not crashed[e, v] and present
-        raw = new_speed * tan_steer / wheelbase[e, v]
-        bound = mu_g / max(new_speed, MIN_SPEED_FOR_YAW_MPS)
-        turn = min(max(raw, -bound), bound) * (1.0 if alive else 0.0)
+        turn = bicycle_yaw_rate_one(new_speed, tan_steer, wheelbase[e, v], mu_g) * (
+            1.0 if alive else 0.0
+        )
         mid = heading[e, v] + 0.5 * turn * h
         new_heading = heading[e, v] + turn * h
         x[e, v] = x_old + distance * math.cos(mid)

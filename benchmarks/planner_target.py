@@ -1,0 +1,195 @@
+"""The learned planner against the strong rule reference, on held-out episodes: the
+target of the planner.
+
+On ``mixed`` with 2 CVs, with 1 and with 2 AVs, the ``planner`` preset is trained on
+10 seeds x 500 episodes (the paper's budget), and the same configuration without its
+safety layer beside it. Both are evaluated on held-out episodes (seeds 100000+) beside
+``rss-idm-mobil-120``, every seed on the same episodes. The target, each part tested
+as a paired difference per episode (learned AV-episodes of all seeds minus the
+rule's, an episode one cluster, 95% t interval over episodes):
+
+- collisions: the upper bound of (learned - rule) is at most 0.005;
+- success: the lower bound of (learned - rule) is above 0;
+- arrival time (episodes where both arrive) and jerk: the upper bound is below 0;
+- training failures (collision or off-road) per 50-episode block fall from the first
+  block to the last, in every configuration: the upper bound of (last - first), a t
+  interval across seeds, is below 0.
+
+    python benchmarks/planner_target.py [--seeds 0-9] [--episodes 500] [--eval-episodes 2000]
+
+Writes benchmarks/results/planner_target.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import math
+import os
+import time
+from pathlib import Path
+
+for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(var, "1")
+
+import numpy as np  # noqa: E402
+
+from safeplan.agents.cpu import machine_description  # noqa: E402
+from safeplan.agents.policies import STRONG_RULE, make_policy  # noqa: E402
+from safeplan.experiments import jsonio  # noqa: E402
+from safeplan.experiments.evaluate import (  # noqa: E402
+    Outcomes,
+    clustered_mean,
+    mean_ci,
+    run_policy,
+    seed_folders,
+    summarize,
+)
+from safeplan.experiments.report import blocks, failures, read_progress  # noqa: E402
+from safeplan.experiments.train import TrainSpec, parse_seeds, run_training  # noqa: E402
+from safeplan.seeds import EVAL_SEED  # noqa: E402
+
+RESULTS = Path(__file__).parent / "results" / "planner_target.json"
+SCENARIO, N_CVS, BLOCK = "mixed", 2, 50
+COLLISION_MARGIN = 0.005
+# (name, preset overrides): the recommended configuration, and it without its safety layer
+CONFIGURATIONS = (("planner", {}), ("planner-no-safety-layer", {"shield": "none"}))
+SUMMARY = ("success_rate", "collision_rate", "off_road_rate", "arrival_rate", "time_of_arrival",
+           "jerk", "interventions")  # fmt: skip
+
+
+def train(name: str, overrides: dict, n_avs: int, args, out: Path) -> Path:
+    spec = TrainSpec(
+        scenario=SCENARIO, mode="cooperative", n_avs=n_avs, episodes=args.episodes,
+        seeds=tuple(parse_seeds(args.seeds)), sharing="leader-follower",
+        fields={"n_cvs": N_CVS}, preset="planner", ddpg=dict(overrides),
+    )  # fmt: skip
+    folder = out / f"{name}_{n_avs}av"
+    run_training(folder, spec, resume=(folder / "train.json").is_file())
+    return folder
+
+
+def per_episode(values: np.ndarray) -> np.ndarray:
+    """(E,) mean of each episode's entries (E, k)."""
+    return np.asarray(values, dtype=np.float64).mean(axis=1)
+
+
+def paired(learned: np.ndarray, rule: np.ndarray, mask: np.ndarray | None = None) -> dict:
+    """Mean of the per-episode difference (learned - rule) with its 95% interval."""
+    difference = learned - rule
+    if mask is not None:
+        difference = difference[mask]
+    value, low, high = clustered_mean(difference) if difference.size else (math.nan,) * 3
+    return {"value": value, "low": low, "high": high, "episodes": int(difference.size)}
+
+
+def target_tests(learned: Outcomes, rule: Outcomes) -> dict:
+    success = lambda o: o.arrived & ~o.failed  # noqa: E731
+    both_arrive = learned.arrived.any(axis=1) & rule.arrived.any(axis=1)
+
+    def arrival_time(o: Outcomes) -> np.ndarray:
+        times = np.where(o.arrived, o.arrival_s, np.nan)
+        with np.errstate(invalid="ignore"):
+            return np.nanmean(np.where(o.arrived.any(axis=1)[:, None], times, 0.0), axis=1)
+
+    tests = {
+        "collision": paired(per_episode(learned.collided), per_episode(rule.collided)),
+        "success": paired(per_episode(success(learned)), per_episode(success(rule))),
+        "arrival_time_s": paired(arrival_time(learned), arrival_time(rule), both_arrive),
+        "jerk": paired(per_episode(learned.jerk), per_episode(rule.jerk)),
+    }
+    tests["collision"]["holds"] = bool(tests["collision"]["high"] <= COLLISION_MARGIN)
+    tests["success"]["holds"] = bool(tests["success"]["low"] > 0.0)
+    for key in ("arrival_time_s", "jerk"):
+        tests[key]["holds"] = bool(tests[key]["high"] < 0.0)
+    return tests
+
+
+def failures_fall(folder: Path, seeds: list[int], n_avs: int) -> dict:
+    """(last - first) 50-episode block's failures per AV-episode, across seeds."""
+    change = []
+    for seed in seeds:
+        per_block = blocks(
+            read_progress(folder / f"seed_{seed}"), BLOCK, value=lambda r: failures(r, n_avs)
+        )
+        change.append((per_block[-1] - per_block[0]) / (BLOCK * n_avs))
+    value, low, high = mean_ci(np.array(change))
+    return {
+        "value": value,
+        "low": low,
+        "high": high,
+        "seeds": len(change),
+        "holds": bool(high < 0.0),
+    }
+
+
+def evaluate_group(folder: Path, episodes: int, n_avs: int) -> Outcomes:
+    runs = [run_policy(make_policy(str(seed)), SCENARIO, episodes, EVAL_SEED, n_avs=n_avs, n_cvs=N_CVS)
+            for seed in seed_folders(str(folder))]  # fmt: skip
+    return Outcomes.pooled(runs)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", default="0-9")
+    parser.add_argument("--episodes", type=int, default=500)
+    parser.add_argument("--eval-episodes", type=int, default=2000)
+    parser.add_argument("--n-avs", default="1,2", help="AV counts, comma-separated")
+    parser.add_argument("--out", default="runs/planner_target", help="run folders")
+    parser.add_argument("--train-only", action="store_true", help="train, then stop")
+    args = parser.parse_args()
+    out, seeds = Path(args.out), parse_seeds(args.seeds)
+    start = time.perf_counter()
+    counts = [int(n) for n in args.n_avs.split(",")]
+    folders = {
+        (name, n): train(name, overrides, n, args, out)
+        for n in counts
+        for name, overrides in CONFIGURATIONS
+    }
+    if args.train_only:
+        return
+    rows = []
+    for n in counts:
+        rule = run_policy(
+            STRONG_RULE, SCENARIO, args.eval_episodes, EVAL_SEED, n_avs=n, n_cvs=N_CVS
+        )
+        row = {"n_avs": n, STRONG_RULE: {k: v for k, v in summarize(rule).items() if k in SUMMARY}}
+        for name, _ in CONFIGURATIONS:
+            learned = evaluate_group(folders[name, n], args.eval_episodes, n)
+            row[name] = {
+                "held_out": {k: v for k, v in summarize(learned).items() if k in SUMMARY},
+                "against_rule": target_tests(learned, rule),
+                "training_failures_fall": failures_fall(folders[name, n], seeds, n),
+            }
+        rows.append(row)
+    met = all(
+        test["holds"] for row in rows for test in row["planner"]["against_rule"].values()
+    ) and all(
+        row[name]["training_failures_fall"]["holds"] for row in rows for name, _ in CONFIGURATIONS
+    )
+    report = {
+        "benchmark": "planner_target",
+        "date": datetime.date.today().isoformat(),
+        "machine": machine_description(),
+        "command": f"python benchmarks/planner_target.py --seeds {args.seeds} --episodes {args.episodes} "
+                   f"--eval-episodes {args.eval_episodes} --n-avs {args.n_avs}",
+        "held_out": {"scenario": SCENARIO, "n_cvs": N_CVS, "episodes": args.eval_episodes, "first_seed": EVAL_SEED},
+        "collision_margin": COLLISION_MARGIN,
+        "rows": rows,
+        "target_met": bool(met),
+        "wall_s": round(time.perf_counter() - start, 1),
+    }  # fmt: skip
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(jsonio.dumps(report, indent=2) + "\n")
+    for row in rows:
+        for name, _ in CONFIGURATIONS:
+            held = row[name]["held_out"]
+            tests = " ".join(f"{k} {v['value']:+.3f} [{v['low']:+.3f}, {v['high']:+.3f}] {'ok' if v['holds'] else 'NO'}"
+                             for k, v in row[name]["against_rule"].items())  # fmt: skip
+            print(f"{row['n_avs']} AV {name:24s} success {held['success_rate']['value']:.3f} "
+                  f"collision {held['collision_rate']['value']:.3f} | vs rule: {tests}")  # fmt: skip
+    print(f"target met: {met}; wrote {RESULTS}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,155 @@
+"""The safety layer: each check fires where it should and leaves the action alone
+elsewhere; in training the buffer stores the executed action; a run trained with it
+is deployed with it."""
+
+import numpy as np
+import pytest
+
+from safeplan.agents.ddpg import preset
+from safeplan.agents.policies import make_policy
+from safeplan.agents.rule_based import RSSShield
+from safeplan.agents.safety import SafetyLayer, SafetyParams, ShieldedPolicy
+from safeplan.agents.trainer import Trainer
+from safeplan.envs import EnvConfig
+from safeplan.envs.sensors import NO_GAP_M, LaneView, SensorView
+from safeplan.errors import ConfigError
+from safeplan.sim.scenarios import KMH
+
+ONE = (1, 1)  # one env copy, one AV
+
+
+def free_lane(exists=True, **fields) -> LaneView:
+    lane = dict(exists=exists, gap_ahead_m=NO_GAP_M, speed_ahead_mps=30.0, gap_behind_m=NO_GAP_M,
+                speed_behind_mps=0.0, has_behind=False)  # fmt: skip
+    lane.update(fields)
+    return LaneView(**{k: np.full(ONE, v) for k, v in lane.items()})
+
+
+def view(
+    lane=1, offset_m=0.0, heading_deg=0.0, speed_mps=30.0, left=None, right=None, **fields
+) -> SensorView:
+    base = dict(speed_mps=speed_mps, vx_mps=speed_mps, lane=lane, lateral_offset_m=offset_m,
+                heading_rad=np.radians(heading_deg), gap_m=NO_GAP_M, leader_speed_mps=speed_mps,
+                has_leader=False, ttc_s=np.inf, rss_violation=False, cw_received=False)  # fmt: skip
+    base.update(fields)
+    arrays = {k: np.full(ONE, v) for k, v in base.items()}
+    return SensorView(**arrays, own_lane=free_lane(), left=left or free_lane(lane < 3),
+                      right=right or free_lane(lane > 0), lane_width_m=3.75, n_lanes=4)  # fmt: skip
+
+
+DRIVE = np.array([[[0.01, 0.5, 0.0]]])  # a little left, half throttle
+
+
+def test_a_safe_action_passes_unchanged():
+    safe, fired = SafetyLayer().filter(DRIVE, view())
+    np.testing.assert_array_equal(safe, DRIVE)
+    assert not any(hit.any() for hit in fired.values())
+
+
+def test_the_longitudinal_check_is_the_rss_shields_proper_response():
+    unsafe = view(has_leader=True, gap_m=10.0, leader_speed_mps=20.0, rss_violation=True)
+    safe, fired = SafetyLayer().filter(DRIVE, unsafe)
+    shield = RSSShield(make_policy("no-op"))
+    shield.base.act = lambda obs, view=None: DRIVE.copy()
+    np.testing.assert_array_equal(safe[..., 1:], shield.act(np.zeros((1, 1, 4)), unsafe)[..., 1:])
+    assert fired["longitudinal"].all() and safe[0, 0, 1] == 0.0 and safe[0, 0, 2] > 0.0
+
+
+def test_above_the_speed_limit_the_throttle_is_released_and_the_car_brakes():
+    fast = view(speed_mps=130 * KMH)
+    safe, fired = SafetyLayer().filter(DRIVE, fast)
+    assert fired["speed"].all() and safe[0, 0, 1] == 0.0 and safe[0, 0, 2] > 0.0
+    _, fired = SafetyLayer().filter(DRIVE, view(speed_mps=119 * KMH))
+    assert not fired["speed"].any()
+
+
+@pytest.mark.parametrize(("lane", "heading_deg"), [(3, 3.0), (0, -3.0)])
+def test_heading_off_the_road_steers_back_into_the_lane(lane, heading_deg):
+    drifting = view(lane=lane, offset_m=np.sign(heading_deg) * 0.5, heading_deg=heading_deg)
+    safe, fired = SafetyLayer().filter(DRIVE, drifting)
+    assert fired["lateral"].all()
+    assert np.sign(safe[0, 0, 0]) == -np.sign(heading_deg)  # back toward the lane centre
+
+
+def test_a_lane_change_into_a_closing_gap_is_refused_and_into_a_free_one_allowed():
+    changing = dict(lane=1, offset_m=0.8, heading_deg=2.0)
+    closing = free_lane(has_behind=True, gap_behind_m=20.0, speed_behind_mps=40.0)  # TTC 2 s
+    safe, fired = SafetyLayer().filter(DRIVE, view(**changing, left=closing))
+    assert fired["lateral"].all() and safe[0, 0, 0] < 0.0
+    _, fired = SafetyLayer().filter(DRIVE, view(**changing))
+    assert not fired["lateral"].any()
+    far_enough = free_lane(has_behind=True, gap_behind_m=40.0, speed_behind_mps=40.0)  # TTC 4 s
+    _, fired = SafetyLayer().filter(DRIVE, view(**changing, left=far_enough))
+    assert not fired["lateral"].any()
+
+
+def test_bad_safety_parameters_are_refused():
+    with pytest.raises(ConfigError, match=r"safety\.min_ttc_s"):
+        SafetyParams(min_ttc_s=-1.0)
+    with pytest.raises(ConfigError, match=r"ddpg\.shield"):
+        preset("default", shield="rss-shield")
+    with pytest.raises(ConfigError, match="safety:NAME"):
+        make_policy("safety:")
+
+
+def shielded_trainer(**ddpg) -> Trainer:
+    env = EnvConfig.make("sudden-slowdown", n_avs=2, n_cvs=2)
+    config = preset("default", hidden=(16, 16), batch_size=8, warmup_steps=5, buffer_size=500,
+                    shield="rss", **ddpg)  # fmt: skip
+    return Trainer(env, [0], config, envs_per_seed=2, env_steps=40)
+
+
+def test_in_training_the_buffer_stores_the_action_the_car_executed():
+    trainer = shielded_trainer()
+    hard_left = np.zeros((2, 2, 3))
+    hard_left[..., 0] = 1.0  # 45 deg of wheel: within a few steps the box heads off the lane
+    trainer._actions = lambda: hard_left.copy()
+    for _ in range(10):
+        trainer.step()
+    stored = trainer.replay.action[0, : trainer.replay.size[0]]
+    replaced = stored[:, 0] != 1.0
+    assert len(stored) == 40 and replaced.any()
+    assert replaced.sum() == trainer.shield_fired["lateral"].sum()  # one stored row per AV step
+
+
+def test_a_shielded_run_logs_its_interventions_and_is_deployed_with_its_layer(tmp_path):
+    from safeplan.experiments.evaluate import evaluate, format_text
+    from safeplan.experiments.train import TrainSpec, run_training
+
+    spec = TrainSpec(scenario="sudden-slowdown", n_avs=1, episodes=2, seeds=(0,),
+                     ddpg={"shield": "rss", "hidden": (16, 16), "warmup_steps": 5})  # fmt: skip
+    run_training(tmp_path / "run", spec)
+    header = (tmp_path / "run" / "seed_0" / "progress.csv").read_text().splitlines()[0]
+    assert "shield_longitudinal" in header and "shield_lateral" in header
+    policy = make_policy(str(tmp_path / "run" / "seed_0"))
+    assert isinstance(policy, ShieldedPolicy) and policy.name.endswith("+safety")
+    result = evaluate([str(tmp_path / "run"), "idm-mobil"], "sudden-slowdown", 20, 50000, n_avs=1)
+    group = result["groups"][str(tmp_path / "run")]
+    assert 0.0 <= group["pooled"]["interventions"]["value"] <= 1.0
+    assert "interventions" not in result["policies"]["idm-mobil"]
+    assert " shield " in format_text(result).splitlines()[1] + " "
+
+
+def test_the_planner_observation_reads_gaps_and_closing_speeds_lane_by_lane():
+    from safeplan.envs.observation import LANE_FEATURES_SIZE, LANE_FIELDS, lane_features
+
+    ahead = dict(has_leader=True, gap_m=20.0, leader_speed_mps=20.0)  # closing at 10 m/s
+    block = lane_features(view(lane=3, **ahead))[0, 0]
+    assert block.shape == (LANE_FEATURES_SIZE,)
+    own, left, right = (block[i * len(LANE_FIELDS) : (i + 1) * len(LANE_FIELDS)] for i in range(3))
+    assert own[0] == 1.0 and own[1] == pytest.approx(0.1) and own[3] == pytest.approx(0.5)
+    assert not left.any()  # lane 3 of 4 has no lane to its left
+    assert right[0] == 1.0 and right[1] == pytest.approx(1.0) and right[3] == 0.0  # free
+
+
+def test_a_planner_observation_policy_is_given_the_sensor_view(tmp_path):
+    from safeplan.experiments.evaluate import run_policy
+    from safeplan.experiments.train import TrainSpec, run_training
+
+    spec = TrainSpec(scenario="sudden-slowdown", n_avs=1, episodes=1, seeds=(0,),
+                     ddpg={"observation": "planner-v1", "hidden": (16, 16), "warmup_steps": 5})  # fmt: skip
+    run_training(tmp_path / "run", spec)
+    policy = make_policy(str(tmp_path / "run" / "seed_0"))
+    assert policy.needs_view and policy.learner.obs_dim == 78 + 22
+    out = run_policy(policy, "sudden-slowdown", 5, 50000, n_avs=1)
+    assert out.collided.shape == (5, 1)

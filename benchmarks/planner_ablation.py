@@ -8,8 +8,10 @@ into ``--out/NAME``; a finished run folder is reused), then evaluated.
 
     python benchmarks/planner_ablation.py [--seeds 0-4] [--episodes 500] [--eval-episodes 1000]
 
-``--train-only NAME,...`` trains those rows and stops (to train rows side by side in
-several processes; a later run without it reuses them).
+``--rows NAME,...`` takes only those rows; ``--train-only`` trains and stops (to train
+rows side by side in several processes; a later run reuses the finished folders).
+With ``--n-avs 2`` the result goes to planner_ablation_2av.json and the rows about
+followers apply.
 
 Writes benchmarks/results/planner_ablation.json.
 """
@@ -65,7 +67,11 @@ CONFIGURATIONS = (
     ("planner-shield-decay", "exploration decays linearly to a tenth over a seed's first 250 episodes",
      "planner-shield", {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss",
                         "noise_decay_episodes": 250}),
+    ("planner-shield-followers", "the leader also learns from its followers' transitions, each with its own reward",
+     "planner-shield", {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss",
+                        "learn_from_followers": True}),
 )  # fmt: skip
+NEEDS_FOLLOWERS = {"planner-shield-followers"}  # rows that mean something with 2 AVs or more
 # the rules every row is read against: the strong rule reference, and the same driver
 # under this project's full safety layer
 REFERENCES = (STRONG_RULE, "safety:idm-mobil@desired_speed_kmh=120")
@@ -78,7 +84,7 @@ def train(name: str, overrides: dict, args, out: Path) -> Path:
         seeds=tuple(parse_seeds(args.seeds)), sharing="leader-follower",
         fields={"n_cvs": N_CVS}, td3=bool(ddpg.pop("td3", False)), ddpg=ddpg,
     )  # fmt: skip
-    folder = out / name
+    folder = out / (name if args.n_avs == 1 else f"{name}_{args.n_avs}av")
     resume = (folder / "train.json").is_file()
     run_training(folder, spec, resume=resume)
     return folder
@@ -91,25 +97,25 @@ def main() -> None:
     parser.add_argument("--n-avs", type=int, default=1)
     parser.add_argument("--eval-episodes", type=int, default=1000)
     parser.add_argument("--out", default="runs/planner_ablation", help="run folders")
-    parser.add_argument("--train-only", help="comma-separated rows to train, then stop")
+    parser.add_argument("--rows", help="comma-separated rows (default: every row that applies)")
+    parser.add_argument("--train-only", action="store_true", help="train the rows, then stop")
     args = parser.parse_args()
     out = Path(args.out)
     start = time.perf_counter()
+    known = [name for name, *_ in CONFIGURATIONS]
+    applies = [name for name in known if args.n_avs > 1 or name not in NEEDS_FOLLOWERS]
+    chosen = args.rows.split(",") if args.rows else applies
+    unknown = sorted(set(chosen) - set(applies))
+    if unknown:
+        parser.error(f"row {unknown[0]!r} does not apply here; valid: {', '.join(applies)}")
+    configurations = [row for row in CONFIGURATIONS if row[0] in chosen]
+    folders = {name: train(name, overrides, args, out) for name, _, _, overrides in configurations}
     if args.train_only:
-        chosen = args.train_only.split(",")
-        known = [name for name, *_ in CONFIGURATIONS]
-        unknown = sorted(set(chosen) - set(known))
-        if unknown:
-            parser.error(f"unknown row {unknown[0]!r}; valid: {', '.join(known)}")
-        for name, _, _, overrides in CONFIGURATIONS:
-            if name in chosen:
-                train(name, overrides, args, out)
         return
-    folders = {name: train(name, overrides, args, out) for name, _, _, overrides in CONFIGURATIONS}
     result = evaluate([*map(str, folders.values()), *REFERENCES], SCENARIO, args.eval_episodes,
                       VALIDATION_SEED, n_avs=args.n_avs, n_cvs=N_CVS)  # fmt: skip
     rows = []
-    for name, change, against, overrides in CONFIGURATIONS:
+    for name, change, against, overrides in configurations:
         group = result["groups"][str(folders[name])]
         rows.append({
             "name": name, "change": change, "against": against, "ddpg": overrides,
@@ -122,21 +128,25 @@ def main() -> None:
         "date": datetime.date.today().isoformat(),
         "machine": machine_description(),
         "command": f"python benchmarks/planner_ablation.py --seeds {args.seeds} --episodes {args.episodes} "
-                   f"--n-avs {args.n_avs} --eval-episodes {args.eval_episodes}",
+                   f"--n-avs {args.n_avs} --eval-episodes {args.eval_episodes}"
+                   + (f" --rows {args.rows}" if args.rows else ""),
         "validation": {"scenario": SCENARIO, "n_avs": args.n_avs, "n_cvs": N_CVS,
                        "episodes": args.eval_episodes, "first_seed": VALIDATION_SEED},
         "rows": rows,
         **{name: {k: result["policies"][name][k] for k in METRICS} for name in REFERENCES},
         "wall_s": round(time.perf_counter() - start, 1),
     }  # fmt: skip
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(jsonio.dumps(report, indent=2) + "\n")
+    results = (
+        RESULTS if args.n_avs == 1 else RESULTS.with_name(f"planner_ablation_{args.n_avs}av.json")
+    )
+    results.parent.mkdir(parents=True, exist_ok=True)
+    results.write_text(jsonio.dumps(report, indent=2) + "\n")
     for row in rows:
         pooled = row["pooled"]
         print(f"{row['name']:14s} success {pooled['success_rate']['value']:.3f} collision "
               f"{pooled['collision_rate']['value']:.3f} off-road {pooled['off_road_rate']['value']:.3f} "
               f"arrival {pooled['arrival_rate']['value']:.3f}")  # fmt: skip
-    print(f"wrote {RESULTS}")
+    print(f"wrote {results}")
 
 
 if __name__ == "__main__":

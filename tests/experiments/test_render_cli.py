@@ -4,6 +4,7 @@ import subprocess
 import sys
 
 import imageio.v3 as iio
+import numpy as np
 import pytest
 
 
@@ -32,3 +33,15 @@ def test_render_refuses_a_bad_output_name_before_any_work(tmp_path):
         done.stderr.strip() == "safeplan: error: --out: give a .gif or .mp4 file name, got 'x.png'"
     )
     assert not list(tmp_path.iterdir())
+
+
+def test_a_shielded_policys_frames_mark_where_the_safety_layer_acted():
+    from safeplan.envs.render import SAFETY
+    from safeplan.experiments.render import episode_frames
+
+    def marked(frames) -> int:
+        return sum(int(np.all(frame == SAFETY, axis=-1).sum() > 0) for frame in frames)
+
+    shielded = episode_frames("sudden-slowdown", "safety:constant", 100000, n_avs=1)
+    assert marked(shielded) > 0  # the legend, and the labels of the steps it acted on
+    assert marked(episode_frames("sudden-slowdown", "constant", 100000, n_avs=1)) == 0

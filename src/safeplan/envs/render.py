@@ -7,7 +7,8 @@ A frame, top to bottom:
   AV still driving to 90 m ahead of it). AVs are green and labelled with their id and
   speed, CVs blue; a braking car shows red brake lights; a car broadcasting a
   collision warning (CW) has a yellow ring, an AV receiving one a yellow outline; a
-  crashed car is red, marked with an orange cross and its delta-v;
+  crashed car is red, marked with an orange cross and its delta-v; where a safety
+  layer changed an AV's action on this step, its label is magenta and says "safety";
 - an inset of the whole road, each car a dot, the camera's window outlined.
 
 Drawn with Pillow; a frame is (FRAME_H, FRAME_W, 3) uint8.
@@ -44,6 +45,7 @@ WARNING = (250, 210, 50)
 FINISH = (250, 250, 250)
 TEXT = (245, 245, 245)
 PANEL = (28, 28, 32)
+SAFETY = (240, 110, 230)
 
 
 @functools.cache
@@ -72,8 +74,11 @@ class _Camera:
         return HEADER_H + ROAD_MARGIN_PX + (self.road_width_m - np.asarray(y_m)) * PX_PER_M
 
 
-def render_frame(state: SimState, params: SimParams, env: int = 0) -> np.ndarray:
-    """(H, W, 3) uint8 frame of env copy ``env``."""
+def render_frame(
+    state: SimState, params: SimParams, env: int = 0, intervened: np.ndarray | None = None
+) -> np.ndarray:
+    """(H, W, 3) uint8 frame of env copy ``env``; ``intervened`` (A,) bool: the AVs
+    whose action a safety layer changed (None: the policy has no safety layer)."""
     road = params.road
     image = Image.new("RGB", (FRAME_W, frame_height(params)), GRASS)
     draw = ImageDraw.Draw(image)
@@ -84,9 +89,11 @@ def render_frame(state: SimState, params: SimParams, env: int = 0) -> np.ndarray
         _draw_vehicle(draw, state, env, v, camera)
     crashed = present[state.crashed[env, present]]
     stagger = {v: k % 3 for k, v in enumerate(crashed[np.argsort(state.x_m[env, crashed])])}
+    first_av = state.num_vehicles - state.n_avs  # AVs fill the last slots
     for v in present:  # labels and marks over every car; neighbouring wrecks' labels staggered
-        _draw_marks(draw, state, env, v, camera, stagger.get(v, 0))
-    _draw_header(draw, float(state.time_s[env]))
+        safety = intervened is not None and v >= first_av and bool(intervened[v - first_av])
+        _draw_marks(draw, state, env, v, camera, stagger.get(v, 0), safety)
+    _draw_header(draw, float(state.time_s[env]), with_safety=intervened is not None)
     _draw_inset(draw, state, env, params, camera)
     return np.asarray(image)
 
@@ -154,9 +161,12 @@ def _draw_brake_lights(draw, state: SimState, env: int, v: int, camera: _Camera)
         draw.rectangle([c - 3, r - 3, c + 3, r + 3], fill=BRAKE_LIGHT)
 
 
-def _draw_marks(draw, state: SimState, env: int, v: int, camera: _Camera, stagger: int) -> None:
+def _draw_marks(
+    draw, state: SimState, env: int, v: int, camera: _Camera, stagger: int, safety: bool = False
+) -> None:
     """The CW ring of a sender that still drives, a wreck's impact cross and delta-v
-    (``stagger`` rows lower), an AV's id and speed."""
+    (``stagger`` rows lower), an AV's id and speed (and "safety" where the safety layer
+    changed its action)."""
     c, r = float(camera.col(state.x_m[env, v])), float(camera.row(state.y_m[env, v]))
     if state.cw_sender[env, v] and not state.crashed[env, v]:
         radius = 0.5 * state.length_m[env, v] * PX_PER_M + 8
@@ -171,17 +181,20 @@ def _draw_marks(draw, state: SimState, env: int, v: int, camera: _Camera, stagge
     if state.is_av[env, v]:
         k = int(v - (state.num_vehicles - state.n_avs))  # AVs fill the last slots
         speed_kmh = 3.6 * float(state.speed_mps[env, v])
-        draw.text((c - 32, r - 30 - 14 * stagger), f"AV{k} {speed_kmh:.0f} km/h", fill=TEXT, font=_font(13),
+        label = f"AV{k} {speed_kmh:.0f} km/h" + (" safety" if safety else "")
+        draw.text((c - 32, r - 30 - 14 * stagger), label, fill=SAFETY if safety else TEXT, font=_font(13),
                   stroke_width=2, stroke_fill=PANEL)  # fmt: skip
 
 
-def _draw_header(draw: ImageDraw.ImageDraw, time_s: float) -> None:
+def _draw_header(draw: ImageDraw.ImageDraw, time_s: float, with_safety: bool = False) -> None:
     draw.rectangle([0, 0, FRAME_W, HEADER_H], fill=PANEL)
     draw.text((10, 5), f"t = {time_s:5.1f} s", fill=TEXT, font=_font(15))
     x = 170
-    for colour, name in ((AV_COLOUR, "AV"), (CV_COLOUR, "CV"), (CRASHED, "crashed"),
-                         (BRAKE_LIGHT, "braking"), (WARNING, "collision warning"),
-                         (IMPACT, "impact (delta-v)")):  # fmt: skip
+    legend = [(AV_COLOUR, "AV"), (CV_COLOUR, "CV"), (CRASHED, "crashed"), (BRAKE_LIGHT, "braking"),
+              (WARNING, "collision warning"), (IMPACT, "impact (delta-v)")]  # fmt: skip
+    if with_safety:
+        legend.append((SAFETY, "safety layer acted"))
+    for colour, name in legend:
         draw.rectangle([x, 8, x + 12, 20], fill=colour)
         draw.text((x + 17, 6), name, fill=TEXT, font=_font(13))
         x += 30 + int(draw.textlength(name, font=_font(13)))

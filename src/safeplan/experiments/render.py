@@ -27,7 +27,9 @@ def episode_frames(scenario: str, policy_name: str, seed: int, **fields) -> list
     while not core.episode_over[0]:
         view = sense(core.state, config.params) if policy.needs_view else None
         obs, *_ = core.step(policy.act(obs, view=view))
-        frames.append(render_frame(core.state, config.params))
+        intervened = getattr(policy, "last_intervened", None)  # a safety layer says where
+        shown = None if intervened is None else intervened[0]
+        frames.append(render_frame(core.state, config.params, intervened=shown))
     return frames
 
 

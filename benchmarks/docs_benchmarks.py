@@ -101,11 +101,41 @@ def planner_ablation(d: dict) -> list[str]:
     for r in d["rows"]:
         p = r["pooled"]
         against = f" (against {r['against']})" if r["against"] else ""
+        shield = (
+            f", safety layer acted on {f(p['interventions']['value'], 3)} of AV steps"
+            if "interventions" in p
+            else ""
+        )
         lines.append(f"- `{r['name']}`{against}: success {cell(p['success_rate'])}, collision "
-                     f"{cell(p['collision_rate'])}, off-road {cell(p['off_road_rate'])}; {r['change']}")  # fmt: skip
-    strong = d["rss-idm-mobil-120"]
-    lines.append(f"- strong rule reference `rss-idm-mobil-120`: success {cell(strong['success_rate'])}, "
-                 f"collision {cell(strong['collision_rate'])}")  # fmt: skip
+                     f"{cell(p['collision_rate'])}, off-road {cell(p['off_road_rate'])}, arrival "
+                     f"{cell(p['arrival_rate'])}{shield}; {r['change']}")  # fmt: skip
+    for name in (k for k in d if k.startswith(("rss-", "safety:"))):
+        rule = d[name]
+        lines.append(f"- reference `{name}`: success {cell(rule['success_rate'])}, "
+                     f"collision {cell(rule['collision_rate'])}, arrival {cell(rule['arrival_rate'])}")  # fmt: skip
+    return lines
+
+
+def planner_target(d: dict) -> list[str]:
+    h = d["held_out"]
+    lines = [f"- held out: {h['episodes']} episodes of `{h['scenario']}` from seed {h['first_seed']}, "
+             f"{h['n_cvs']} CVs; differences are learned minus `rss-idm-mobil-120`, paired per episode, "
+             f"95% intervals; target met: **{d['target_met']}**"]  # fmt: skip
+    cell = lambda m: f"{f(m['value'], 3)} [{f(m['low'], 3)}, {f(m['high'], 3)}]"  # noqa: E731
+    for row in d["rows"]:
+        rule = row["rss-idm-mobil-120"]
+        lines.append(f"- {row['n_avs']} AV, `rss-idm-mobil-120`: success {cell(rule['success_rate'])}, "
+                     f"collision {cell(rule['collision_rate'])}")  # fmt: skip
+        for name in (k for k in row if k.startswith("planner")):
+            entry, tests = row[name], row[name]["against_rule"]
+            held = entry["held_out"]
+            verdict = ", ".join(f"{k} {f(t['value'], 3)} [{f(t['low'], 3)}, {f(t['high'], 3)}] "
+                                f"{'holds' if t['holds'] else 'fails'}" for k, t in tests.items())  # fmt: skip
+            fall = entry["training_failures_fall"]
+            lines.append(f"- {row['n_avs']} AV, `{name}`: success {cell(held['success_rate'])}, collision "
+                         f"{cell(held['collision_rate'])}, off-road {cell(held['off_road_rate'])}; against the "
+                         f"rule: {verdict}; training failures last - first block {cell(fall)} "
+                         f"{'falls' if fall['holds'] else 'does not fall'}")  # fmt: skip
     return lines
 
 
@@ -128,6 +158,7 @@ SUMMARIES = {
     "train_workers": ("Training on both cores", "python benchmarks/train_workers.py", "one process", train_workers),
     "feasibility": ("Is the task well posed?", "python benchmarks/feasibility.py", "no-op", feasibility),
     "planner_ablation": ("The planner's ablation", "python benchmarks/planner_ablation.py", "the strong rule reference", planner_ablation),
+    "planner_target": ("The planner against the strong rule", "python benchmarks/planner_target.py", "rss-idm-mobil-120", planner_target),
     "learning_curve": ("Learning curves of the presets", "python benchmarks/learning_curve.py", "no-op", learning_curve),
 }  # fmt: skip
 

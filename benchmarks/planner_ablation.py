@@ -64,6 +64,12 @@ CONFIGURATIONS = (
                         "observation": "planner-v1"}),
     ("planner-shield-penalty", "each AV step the safety layer intervenes costs the learner 0.05 of reward",
      "planner-shield", {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss", "shield_penalty": 0.05}),
+    ("planner-shield-both", "where the layer acted, the buffer also keeps the actor's own action, charged the penalty "
+     "(Alshiekh et al. 2018)", "planner-shield-penalty",
+     {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss", "shield_penalty": 0.05,
+      "shield_store": "both"}),
+    ("lane-keeping-shield", "the planner head's steer added to a lane-keeping controller's: an untrained actor keeps "
+     "its lane", "planner-shield", {"action_head": "lane-keeping", "noise_sigma_steer": 0.005, "shield": "rss"}),
     ("planner-shield-decay", "exploration decays linearly to a tenth over a seed's first 250 episodes",
      "planner-shield", {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss",
                         "noise_decay_episodes": 250}),

@@ -109,10 +109,10 @@ def failures_fall(folder: Path, seeds: list[int], n_avs: int) -> dict:
     """(last - first) 50-episode block's failures per AV-episode, across seeds."""
     change = []
     for seed in seeds:
-        per_block = blocks(
-            read_progress(folder / f"seed_{seed}"), BLOCK, value=lambda r: failures(r, n_avs)
-        )
-        change.append((per_block[-1] - per_block[0]) / (BLOCK * n_avs))
+        rows = read_progress(folder / f"seed_{seed}")
+        block = max(1, min(BLOCK, len(rows) // 2))  # a short run: two blocks
+        per_block = blocks(rows, block, value=lambda r: failures(r, n_avs))
+        change.append((per_block[-1] - per_block[0]) / (block * n_avs))
     value, low, high = mean_ci(np.array(change))
     return {
         "value": value,

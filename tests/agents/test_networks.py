@@ -46,7 +46,7 @@ def test_critic_backward_matches_autograd(n_q):
     _assert_close(_grads(critic), auto)
 
 
-@pytest.mark.parametrize("squash", ["driving", "planner", "symmetric"])
+@pytest.mark.parametrize("squash", ["driving", "planner", "lane-keeping", "symmetric"])
 def test_actor_loss_gradient_through_the_critic_matches_autograd(squash):
     actor = Actor(_generators(), OBS, hidden=(16, 12), act_dim=ACT, squash=squash)
     critic = Critic(_generators(), OBS, ACT, hidden=(16, 12), n_q=2)
@@ -86,3 +86,25 @@ def test_an_update_flushes_denormals_inside_and_restores_the_setting():
         assert tiny.item() == 0.0
     assert not denormals_flushed()
     assert (torch.tensor([1e-39]) * 1.0).item() != 0.0
+
+
+def test_the_lane_keeping_head_steers_as_the_controller_before_it_has_learned():
+    import math
+
+    from safeplan.agents.policy import EGO_INDEX, lane_keeping_steer
+    from safeplan.sim.params import VehicleParams
+
+    actor = Actor(_generators(), 14, hidden=(8, 8), squash="lane-keeping")
+    with torch.no_grad():
+        actor.out.weight.zero_()
+        actor.out.bias.zero_()
+    obs = torch.zeros(SEEDS, 4, 14)
+    obs[..., EGO_INDEX["lat_offset"]] = torch.tensor([0.5, -0.5, 0.0, 1.0])  # half lane widths
+    obs[..., EGO_INDEX["heading"]] = 0.01  # of pi
+    action = actor(obs)
+    offset_m = obs[..., EGO_INDEX["lat_offset"]] * 3.75 / 2
+    want = lane_keeping_steer(offset_m, obs[..., EGO_INDEX["heading"]] * math.pi, VehicleParams())
+    torch.testing.assert_close(action[..., 0], want)
+    assert (action[:, [0, 2, 3], 0] < 0).all()  # left of the centre or heading left: right
+    assert (action[:, 1, 0] > 0).all()  # right of it by more than the heading says: left
+    assert torch.count_nonzero(action[..., 1:]) == 0  # no pedals

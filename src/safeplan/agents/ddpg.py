@@ -65,6 +65,12 @@ class DDPGConfig:
     # and each AV step it intervenes costs the learner ``shield_penalty`` of reward
     shield: str = "none"
     shield_penalty: float = 0.0
+    # what the buffer learns from where the layer acted: "executed" (the action the car
+    # executed, its reward less the penalty) or "both" (that action with its reward, and
+    # the actor's own action with the reward less the penalty: Alshiekh et al., AAAI
+    # 2018, "Safe reinforcement learning via shielding", which keeps the critic from
+    # never seeing the actions the actor proposes)
+    shield_store: str = "executed"
     # leader-follower: the leader's learner also trains on its followers' transitions,
     # each with the follower's own reward (the paper stores the leader's alone)
     learn_from_followers: bool = False
@@ -102,6 +108,7 @@ class DDPGConfig:
         )
         check_choice("ddpg", "action_head", self.action_head, DRIVING_SQUASHES)
         check_choice("ddpg", "shield", self.shield, SHIELDS)
+        check_choice("ddpg", "shield_store", self.shield_store, ("executed", "both"))
         check_choice("ddpg", "observation", self.observation, OBSERVATIONS)
         check_range("ddpg", "shield_penalty", self.shield_penalty, 0.0, 1e3)
         if self.noise not in ("ou", "gaussian"):
@@ -144,6 +151,9 @@ PRESETS = {
     "paper": DDPGConfig(actor_lr=1e-6, critic_lr=1e-6, batch_size=32),
     # tuned to learn here: the common DDPG settings (actor 1e-4, critic 1e-3, tau 0.005)
     "default": DDPGConfig(),
+    # the learned planner (docs/training.md, "The planner's pieces"): each piece kept
+    # for what it measured in benchmarks/planner_ablation.py
+    "planner": DDPGConfig(action_head="planner", noise_sigma_steer=0.005, shield="rss"),
 }
 
 
@@ -297,7 +307,7 @@ class SeedBatchedDDPG:
             # in units of each output's own range (the planner's steer spans +-3 deg, not 45)
             span = 0.5 * (self.action_high - self.action_low)
             noise = (cfg.target_noise * noise).clamp(-cfg.target_noise_clip, cfg.target_noise_clip)
-            if self.squash == "planner":
+            if self.squash in ("planner", "lane-keeping"):
                 noise = noise * span
             next_action = torch.maximum(
                 torch.minimum(next_action + noise, self.action_high), self.action_low

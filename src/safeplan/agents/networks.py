@@ -28,16 +28,30 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from safeplan.agents.policy import EGO_INDEX, lane_keeping_steer
+from safeplan.sim.params import VehicleParams
 from safeplan.sim.step import ACTION_HIGH, ACTION_LOW
 
 FINAL_INIT = 3e-3
-DRIVING_SQUASHES = ("driving", "planner")  # heads onto the env's [steer, throttle, brake]
+# heads onto the env's [steer, throttle, brake]
+DRIVING_SQUASHES = ("driving", "planner", "lane-keeping")
 SQUASHES = (*DRIVING_SQUASHES, "symmetric")
 # the planner head's steering range: +-3 deg of wheel (the paper's +-45 deg box scaled by
 # 1/15). At 30 m/s, 1.4 deg already reaches the mu g yaw-rate bound, so +-45 deg leaves
 # nearly all of the actor's output range past it; 3 deg keeps lane changes possible at
 # 10 m/s (docs/decisions.md)
 PLANNER_STEER_FRACTION = 3.0 / 45.0
+# "lane-keeping": the planner head's steer added to the lane-keeping controller's
+# (agents.policy.lane_keeping_steer, read from the observation's offset and heading),
+# so that an untrained actor keeps its lane and what is learned is where to leave it
+LANE_HALF_WIDTH_M = 3.75 / 2  # the observation's lat_offset is in half lane widths
+
+
+def lane_keeping_from_obs(obs: torch.Tensor) -> torch.Tensor:
+    """(..., 1) the lane-keeping controller's steer for each observation."""
+    offset_m = obs[..., EGO_INDEX["lat_offset"] : EGO_INDEX["lat_offset"] + 1] * LANE_HALF_WIDTH_M
+    heading_rad = obs[..., EGO_INDEX["heading"] : EGO_INDEX["heading"] + 1] * math.pi
+    return lane_keeping_steer(offset_m, heading_rad, VehicleParams())
 
 
 def action_bounds(squash: str, act_dim: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -45,7 +59,7 @@ def action_bounds(squash: str, act_dim: int) -> tuple[torch.Tensor, torch.Tensor
     if squash in DRIVING_SQUASHES:
         low = torch.tensor(ACTION_LOW, dtype=torch.float32)
         high = torch.tensor(ACTION_HIGH, dtype=torch.float32)
-        if squash == "planner":
+        if squash == "planner":  # (lane-keeping's steer spans the box: the controller's part)
             low[0], high[0] = -PLANNER_STEER_FRACTION, PLANNER_STEER_FRACTION
         return low, high
     return -torch.ones(act_dim), torch.ones(act_dim)
@@ -123,24 +137,33 @@ class Actor(nn.Module):
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return self.forward_cached(obs).out
 
-    def _squash(self, z: torch.Tensor) -> torch.Tensor:
+    def _squash(self, z: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
         if self.squash == "symmetric":
             return torch.tanh(z)
+        if self.squash == "lane-keeping":
+            planner = self._squash_planner(z)
+            return torch.cat(
+                [planner[..., :1] + lane_keeping_from_obs(obs), planner[..., 1:]], dim=-1
+            )
         if self.squash == "planner":
-            # a physically scaled steer and one signed acceleration onto throttle / brake:
-            # an untrained actor (z near 0) drives straight and coasts (the third output
-            # is unused)
-            t = torch.tanh(z[..., :2])
-            steer = PLANNER_STEER_FRACTION * t[..., :1]
-            return torch.cat([steer, torch.relu(t[..., 1:2]), torch.relu(-t[..., 1:2])], dim=-1)
+            return self._squash_planner(z)
         return torch.cat([torch.tanh(z[..., :1]), torch.sigmoid(z[..., 1:])], dim=-1)
+
+    @staticmethod
+    def _squash_planner(z: torch.Tensor) -> torch.Tensor:
+        """A physically scaled steer and one signed acceleration onto throttle / brake:
+        an untrained actor (z near 0) drives straight and coasts (the third output is
+        unused)."""
+        t = torch.tanh(z[..., :2])
+        steer = PLANNER_STEER_FRACTION * t[..., :1]
+        return torch.cat([steer, torch.relu(t[..., 1:2]), torch.relu(-t[..., 1:2])], dim=-1)
 
     def forward_cached(self, obs: torch.Tensor) -> _Pass:
         """The forward pass with what ``backward`` needs (tracked by autograd unless
         called under ``torch.no_grad``, as the DDPG update does)."""
         h1 = torch.relu(self.l1(obs))
         h2 = torch.relu(self.l2(h1))
-        return _Pass(obs, h1, h2, self._squash(self.out(h2)))
+        return _Pass(obs, h1, h2, self._squash(self.out(h2), obs))
 
     @torch.no_grad()
     def backward(self, cache: _Pass, d_action: torch.Tensor) -> None:
@@ -148,8 +171,11 @@ class Actor(nn.Module):
         a = cache.out
         if self.squash == "symmetric":
             d_z = d_action * (1 - a * a)
-        elif self.squash == "planner":
-            steer_t = a[..., :1] / PLANNER_STEER_FRACTION  # tanh(z0)
+        elif self.squash in ("planner", "lane-keeping"):
+            steer = a[..., :1]
+            if self.squash == "lane-keeping":  # the controller's part has no weights
+                steer = steer - lane_keeping_from_obs(cache.x0)
+            steer_t = steer / PLANNER_STEER_FRACTION  # tanh(z0)
             accel_t = a[..., 1:2] - a[..., 2:3]  # tanh(z1): throttle - brake
             d_accel = torch.where(accel_t > 0, d_action[..., 1:2], -d_action[..., 2:3])
             d_z = torch.cat([

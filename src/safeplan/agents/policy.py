@@ -4,6 +4,8 @@ throttle and brake. Registry and named policies: :mod:`safeplan.agents.policies`
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from safeplan.envs.observation import EGO_FIELDS
@@ -18,9 +20,10 @@ SPEED_GAIN_PER_S = 1.0  # cruise control: accel command per m/s of speed error
 def lane_keeping_steer(
     offset_m: np.ndarray, heading_rad: np.ndarray, vehicle: VehicleParams
 ) -> np.ndarray:
-    """Steer command in [-1, 1] bringing the car back to its target line (offset 0)."""
+    """Steer command in [-1, 1] bringing the car back to its target line (offset 0);
+    NumPy arrays or torch tensors (the lane-keeping actor head's controller part)."""
     angle = -OFFSET_GAIN_RAD_PER_M * offset_m - HEADING_GAIN * heading_rad
-    return np.clip(angle / np.radians(vehicle.max_steer_deg), -1.0, 1.0)
+    return (angle / math.radians(vehicle.max_steer_deg)).clip(-1.0, 1.0)
 
 
 def longitudinal_action(accel_mps2: np.ndarray, vehicle: VehicleParams) -> np.ndarray:

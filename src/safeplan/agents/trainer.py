@@ -353,15 +353,21 @@ class Trainer:
         active = self.env.active  # (E, A) AVs in the episode before this step
         if self.followers is not None:
             self.followers.broadcast(self.learner, self.env.avs_in_range(), self.learner_row())
-        action, intervened = self._shielded(self._actions())
+        proposed = self._actions()
+        action, intervened = self._shielded(proposed)
         next_obs, reward, terminated, _truncated, info = self.env.step(action)
         next_obs = self._observed(next_obs)
         restarted = info["autoreset"]
         stored = active & ~restarted[:, None]
         if self.followers is not None and not self.config.learn_from_followers:
             stored &= self.followers.is_leader()  # the paper: followers' steps are not learned
-        learned_reward = reward - self.config.shield_penalty * intervened
-        self._store(action, learned_reward, next_obs, terminated, stored)
+        penalty = self.config.shield_penalty * intervened
+        if self.config.shield_store == "both":  # the executed action earned the reward;
+            # the proposed one, where the layer replaced it, pays the penalty
+            self._store(action, reward, next_obs, terminated, stored)
+            self._store(proposed, reward - penalty, next_obs, terminated, stored & intervened)
+        else:
+            self._store(action, reward - penalty, next_obs, terminated, stored)
         in_episode = active & ~restarted[:, None]  # every AV's reward counts, leaders' or not
         self.episode_return += reward * in_episode
         for name, value in info["reward_terms"].items():

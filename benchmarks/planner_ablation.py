@@ -55,8 +55,6 @@ CONFIGURATIONS = (
      "planner-head", {"action_head": "planner", "noise_sigma_steer": 0.005, "gamma": 0.998}),
     ("planner-head-decay", "exploration decays linearly to a tenth over a seed's first 250 episodes",
      "planner-head", {"action_head": "planner", "noise_sigma_steer": 0.005, "noise_decay_episodes": 250}),
-    ("paper-head-shield", "the safety layer (RSS, speed limit, lateral gap and road edge) in training and deployment",
-     "paper-head", {"shield": "rss"}),
     ("planner-shield", "the safety layer (RSS, speed limit, lateral gap and road edge) in training and deployment",
      "planner-head", {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss"}),
     ("planner-shield-obs", "the planner's observation: gaps, closing speeds and TTC lane by lane (planner-v1)",
@@ -68,11 +66,9 @@ CONFIGURATIONS = (
      "(Alshiekh et al. 2018)", "planner-shield-penalty",
      {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss", "shield_penalty": 0.05,
       "shield_store": "both"}),
-    ("lane-keeping-shield", "the planner head's steer added to a lane-keeping controller's: an untrained actor keeps "
-     "its lane", "planner-shield", {"action_head": "lane-keeping", "noise_sigma_steer": 0.005, "shield": "rss"}),
-    ("planner-shield-decay", "exploration decays linearly to a tenth over a seed's first 250 episodes",
-     "planner-shield", {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss",
-                        "noise_decay_episodes": 250}),
+    ("lane-keeping-both", "the actor sets a target line up to 1.5 lanes either side and a lane-keeping controller "
+     "steers to it (the default steering noise, 0.05)", "planner-shield-both",
+     {"action_head": "lane-keeping", "shield": "rss", "shield_penalty": 0.05, "shield_store": "both"}),
     ("planner-shield-followers", "the leader also learns from its followers' transitions, each with its own reward",
      "planner-shield", {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss",
                         "learn_from_followers": True}),

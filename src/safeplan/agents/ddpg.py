@@ -57,8 +57,10 @@ class DDPGConfig:
     warmup_actions: str = "policy"
     td3: bool = False  # twin critics, delayed actor, target smoothing
     # the actor's head on the env's [steer, throttle, brake]: "driving" (the paper's:
-    # tanh steer over +-45 deg, sigmoid throttle and brake) or "planner" (steer over
-    # +-3 deg, one signed acceleration onto throttle and brake; networks.py)
+    # tanh steer over +-45 deg, sigmoid throttle and brake), "planner" (steer over
+    # +-3 deg, one signed acceleration onto throttle and brake) or "lane-keeping" (the
+    # lane-keeping controller toward a target line up to 1.5 lanes either side, and the
+    # planner's acceleration); networks.py
     action_head: str = "driving"
     # the safety layer between the actor and the car, in training and deployment:
     # "none" or "rss" (agents/safety.py); the buffer stores the action the car executed,

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from safeplan.agents.policy import EGO_INDEX, lane_keeping_steer
+from safeplan.agents.policy import EGO_INDEX, OFFSET_GAIN_RAD_PER_M, lane_keeping_steer
 from safeplan.sim.params import VehicleParams
 from safeplan.sim.step import ACTION_HIGH, ACTION_LOW
 
@@ -41,15 +41,28 @@ SQUASHES = (*DRIVING_SQUASHES, "symmetric")
 # nearly all of the actor's output range past it; 3 deg keeps lane changes possible at
 # 10 m/s (docs/decisions.md)
 PLANNER_STEER_FRACTION = 3.0 / 45.0
-# "lane-keeping": the planner head's steer added to the lane-keeping controller's
-# (agents.policy.lane_keeping_steer, read from the observation's offset and heading),
-# so that an untrained actor keeps its lane and what is learned is where to leave it
-LANE_HALF_WIDTH_M = 3.75 / 2  # the observation's lat_offset is in half lane widths
+# "lane-keeping": the lane-keeping controller (agents.policy.lane_keeping_steer, read
+# from the observation's offset and heading) steering toward a target line the actor
+# sets, up to LANE_TARGET_LANES lanes either side of the lane centre: tanh(z0) = 1 is
+# the controller's steer for an offset of that many lanes, and the controller settles
+# the car on the target line. An untrained actor (z0 near 0) keeps its lane; a lane
+# change is one output held for a few seconds (the plain planner head's +-3 deg, held,
+# settles about 1 m off the centre under lane keeping)
+LANE_WIDTH_M = 3.75  # the observation's lat_offset is in half lane widths
+LANE_TARGET_LANES = 1.5
+LANE_TARGET_STEER = (
+    OFFSET_GAIN_RAD_PER_M
+    * LANE_TARGET_LANES
+    * LANE_WIDTH_M
+    / math.radians(VehicleParams().max_steer_deg)
+)  # steer per unit of tanh(z0): the controller's gain times the target offset
 
 
 def lane_keeping_from_obs(obs: torch.Tensor) -> torch.Tensor:
     """(..., 1) the lane-keeping controller's steer for each observation."""
-    offset_m = obs[..., EGO_INDEX["lat_offset"] : EGO_INDEX["lat_offset"] + 1] * LANE_HALF_WIDTH_M
+    offset_m = obs[..., EGO_INDEX["lat_offset"] : EGO_INDEX["lat_offset"] + 1] * (
+        0.5 * LANE_WIDTH_M
+    )
     heading_rad = obs[..., EGO_INDEX["heading"] : EGO_INDEX["heading"] + 1] * math.pi
     return lane_keeping_steer(offset_m, heading_rad, VehicleParams())
 
@@ -105,6 +118,9 @@ class _Pass:
     x1: torch.Tensor
     x2: torch.Tensor
     out: torch.Tensor
+    # the lane-keeping head's tanh(z0): its steer less the controller's part would lose
+    # it to rounding where tanh saturates
+    steer_tanh: torch.Tensor | None = None
 
 
 def _relu_backward(d: torch.Tensor, activation: torch.Tensor) -> torch.Tensor:
@@ -142,9 +158,8 @@ class Actor(nn.Module):
             return torch.tanh(z)
         if self.squash == "lane-keeping":
             planner = self._squash_planner(z)
-            return torch.cat(
-                [planner[..., :1] + lane_keeping_from_obs(obs), planner[..., 1:]], dim=-1
-            )
+            target = (LANE_TARGET_STEER / PLANNER_STEER_FRACTION) * planner[..., :1]  # of tanh(z0)
+            return torch.cat([target + lane_keeping_from_obs(obs), planner[..., 1:]], dim=-1)
         if self.squash == "planner":
             return self._squash_planner(z)
         return torch.cat([torch.tanh(z[..., :1]), torch.sigmoid(z[..., 1:])], dim=-1)
@@ -163,7 +178,9 @@ class Actor(nn.Module):
         called under ``torch.no_grad``, as the DDPG update does)."""
         h1 = torch.relu(self.l1(obs))
         h2 = torch.relu(self.l2(h1))
-        return _Pass(obs, h1, h2, self._squash(self.out(h2), obs))
+        z = self.out(h2)
+        steer_tanh = torch.tanh(z[..., :1]) if self.squash == "lane-keeping" else None
+        return _Pass(obs, h1, h2, self._squash(z, obs), steer_tanh)
 
     @torch.no_grad()
     def backward(self, cache: _Pass, d_action: torch.Tensor) -> None:
@@ -172,14 +189,13 @@ class Actor(nn.Module):
         if self.squash == "symmetric":
             d_z = d_action * (1 - a * a)
         elif self.squash in ("planner", "lane-keeping"):
-            steer = a[..., :1]
-            if self.squash == "lane-keeping":  # the controller's part has no weights
-                steer = steer - lane_keeping_from_obs(cache.x0)
-            steer_t = steer / PLANNER_STEER_FRACTION  # tanh(z0)
+            scale = PLANNER_STEER_FRACTION if self.squash == "planner" else LANE_TARGET_STEER
+            # tanh(z0) (the lane-keeping head's controller part has no weights)
+            steer_t = a[..., :1] / scale if cache.steer_tanh is None else cache.steer_tanh
             accel_t = a[..., 1:2] - a[..., 2:3]  # tanh(z1): throttle - brake
             d_accel = torch.where(accel_t > 0, d_action[..., 1:2], -d_action[..., 2:3])
             d_z = torch.cat([
-                d_action[..., :1] * PLANNER_STEER_FRACTION * (1 - steer_t * steer_t),
+                d_action[..., :1] * scale * (1 - steer_t * steer_t),
                 d_accel * (1 - accel_t * accel_t),
                 torch.zeros_like(a[..., 2:3]),
             ], dim=-1)  # fmt: skip

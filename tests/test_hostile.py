@@ -433,10 +433,12 @@ ray.shutdown()
 
 @pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/net/tcp").exists(), reason="reads Linux's socket tables")
-def test_a_local_ray_cluster_listens_on_the_loopback_address_only():
+@pytest.mark.parametrize("imported_first", [False, True], ids=["fresh", "ray-imported-first"])
+def test_a_local_ray_cluster_listens_on_the_loopback_address_only(imported_first):
     pytest.importorskip("ray")
     env = {k: v for k, v in os.environ.items() if k != "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"}
-    done = subprocess.run([sys.executable, "-c", RAY_LISTENERS], capture_output=True, text=True,
+    script = ("import ray\n" if imported_first else "") + RAY_LISTENERS
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
                           timeout=300, env=env)  # fmt: skip
     assert done.returncode == 0, done.stderr[-2000:]
     assert "task ran" in done.stdout
@@ -447,11 +449,11 @@ def test_a_local_ray_cluster_listens_on_the_loopback_address_only():
     assert set(listeners) <= {"127.0.0.1", "::ffff:127.0.0.1", "::1"}, done.stdout
 
 
-def test_a_ray_imported_in_cluster_mode_is_refused_for_a_local_cluster(monkeypatch):
+def test_a_local_cluster_on_another_address_is_shut_down_and_refused(monkeypatch):
     from safeplan.errors import ConfigError
     from safeplan.experiments import reproduce
 
-    class FakeRay:  # a Ray whose node IP is the machine's address, as on import without it
+    class FakeRay:  # a Ray that puts its node on the machine's address whatever it is told
         shut = False
 
         def init(self, **_kwargs):

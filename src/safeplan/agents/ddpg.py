@@ -155,7 +155,13 @@ PRESETS = {
     "default": DDPGConfig(),
     # the learned planner (docs/training.md, "The planner's pieces"): each piece kept
     # for what it measured in benchmarks/planner_ablation.py
-    "planner": DDPGConfig(action_head="planner", noise_sigma_steer=0.005, shield="rss"),
+    "planner": DDPGConfig(
+        action_head="planner",
+        noise_sigma_steer=0.005,
+        shield="rss",
+        shield_penalty=0.05,
+        shield_store="both",
+    ),
 }
 
 

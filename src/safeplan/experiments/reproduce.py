@@ -37,6 +37,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import sys
 import time
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, wait
@@ -453,9 +454,13 @@ def start_local_ray(workers: int):
     """A Ray cluster of ``workers`` CPUs on this machine whose processes all listen on
     127.0.0.1 only; refused (one line) when Ray would listen on another address."""
     before = os.environ.get(RAY_CLUSTER_MODE_ENV)
-    os.environ[RAY_CLUSTER_MODE_ENV] = "0"
+    os.environ[RAY_CLUSTER_MODE_ENV] = "0"  # for an import to come, and Ray's processes
+    constants = sys.modules.get("ray._private.ray_constants")  # Ray imported already:
+    mode = getattr(constants, "ENABLE_RAY_CLUSTER", None)  # the switch it read then
     try:
         ray = import_ray()
+        if constants is not None:
+            constants.ENABLE_RAY_CLUSTER = False
         ray.init(num_cpus=workers, object_store_memory=RAY_OBJECT_STORE_BYTES,
                  include_dashboard=False, log_to_driver=False)  # fmt: skip
     finally:
@@ -463,13 +468,14 @@ def start_local_ray(workers: int):
             os.environ.pop(RAY_CLUSTER_MODE_ENV, None)
         else:
             os.environ[RAY_CLUSTER_MODE_ENV] = before
+        if constants is not None and mode is not None:
+            constants.ENABLE_RAY_CLUSTER = mode
     addresses = {node["NodeManagerAddress"] for node in ray.nodes()}
     if addresses != {LOOPBACK}:
         ray.shutdown()
         raise ConfigError(
             f"--backend ray: the local Ray cluster would listen on {', '.join(sorted(addresses))}, "
-            f"not {LOOPBACK} only (Ray was imported before safeplan set {RAY_CLUSTER_MODE_ENV}=0; "
-            "run safeplan in a fresh process)"
+            f"not {LOOPBACK} only (this Ray chooses its address another way; use --backend local)"
         )
     return ray
 

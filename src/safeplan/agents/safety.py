@@ -12,9 +12,9 @@ Checks, each on every AV and decision step:
   throttle is released and the car brakes back toward it. The model car has no drag
   and no top speed, so nothing else stops an actor that has learned full throttle.
 - ``lateral``: where the car's box, projected ``lateral_horizon_s`` ahead along the
-  heading the commanded steer gives after one step, leaves the road or enters an adjacent lane whose gap is not acceptable,
-  the steering is replaced by lane keeping toward the centre of the lane the car is
-  in. A gap is acceptable when the vehicle ahead in that lane is at least
+  heading the commanded steer gives after one step, leaves the road or enters an
+  adjacent lane whose gap is not acceptable, the steering is replaced by lane keeping
+  toward the centre of the lane the car is in. A gap is acceptable when the vehicle ahead in that lane is at least
   ``min_gap_m`` away and not closer than ``min_ttc_s`` in time to collision, and so
   is the vehicle behind (the gap-acceptance form of MOBIL's safety criterion, in
   time rather than in imposed deceleration, since the sensor view gives speeds and
@@ -143,9 +143,8 @@ class SafetyLayer:
         yaw_rate = bicycle_yaw_rate(view.speed_mps, tan_steer, car.wheelbase_m, car.max_brake_mps2)
         heading = view.heading_rad + yaw_rate * self.dt_s
         lateral_mps = view.speed_mps * np.sin(heading)  # left positive
-        projected = (
-            view.lateral_offset_m + p.lateral_horizon_s * lateral_mps
-        )  # from the lane centre
+        # from the centre of the own lane, left positive [m]
+        projected = view.lateral_offset_m + p.lateral_horizon_s * lateral_mps
         lanes_left = view.n_lanes - 1 - view.lane
         left_edge = (lanes_left + 0.5) * w - p.edge_margin_m
         right_edge = -(view.lane + 0.5) * w + p.edge_margin_m

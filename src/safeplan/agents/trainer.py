@@ -17,11 +17,12 @@ Sharing modes (how the AVs of one seed relate to its learners, "slots"):
 - ``leader-follower`` (the paper, III-B): in each env copy the AV in front at the
   episode's start leads. Only the leader learns (its transitions alone enter the
   buffer, its actions alone carry exploration noise; with ``learn_from_followers``
-  the followers' transitions enter the buffer too, each with its own reward). Every ``share_every_steps``
-  decision steps of an episode (step 0 included) it sends its actor parameters to
-  the followers within V2V range (80 m); followers act with the last parameters
-  they received, deterministically, and never learn. Each follower of each env copy
-  holds its own copy of the parameters, since copies differ in who was in range.
+  the followers' transitions enter the buffer too, each with its own reward). Every
+  ``share_every_steps`` decision steps of an episode (step 0 included) it sends its
+  actor parameters to the followers within V2V range (80 m); followers act with the
+  last parameters they received, deterministically, and have no learner of their
+  own. Each follower of each env copy holds its own copy of the parameters, since
+  copies differ in who was in range.
 
 Retiring seeds. With an episode budget, a seed that has finished its episodes leaves
 the learner: its rows of the stacked networks, optimizer moments, noise and random

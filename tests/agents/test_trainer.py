@@ -222,3 +222,13 @@ def test_a_damaged_or_foreign_checkpoint_is_refused(tmp_path):
     (folder / "trainer.json").write_text(json.dumps({**meta, "format": "other"}))
     with pytest.raises(CheckpointError, match="not a safeplan trainer"):
         load_checkpoint(tiny_trainer(env_steps=25), folder)
+
+
+@pytest.mark.parametrize("head", ["planner", "lane-keeping"])
+def test_followers_drive_with_the_leaders_action_head(head):
+    trainer = tiny_trainer("leader-follower", ddpg={"action_head": head})
+    obs = trainer.obs  # every AV holds the leader's initial actor
+    theirs = trainer.followers.act(obs)
+    ours = trainer.learner.act(trainer.layout.to_slots(obs))
+    np.testing.assert_allclose(theirs, trainer.layout.from_slots(ours), rtol=1e-6, atol=1e-7)
+    assert np.abs(theirs[..., 0]).max() < 0.5  # not the paper's +-45 deg tanh

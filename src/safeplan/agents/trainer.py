@@ -153,7 +153,9 @@ class Followers:
         self.layout, self.every = layout, share_every_steps
         n_rows = layout.n_seeds * layout.m * layout.n_avs
         gens = [torch.Generator().manual_seed(0) for _ in range(n_rows)]  # overwritten below
-        self.actor = Actor(gens, learner.obs_dim, learner.config.hidden).requires_grad_(False)
+        self.actor = Actor(
+            gens, learner.obs_dim, learner.config.hidden, learner.act_dim, learner.squash
+        ).requires_grad_(False)  # the leader's network: its head too
         self.leader = np.zeros(layout.n_seeds * layout.m, dtype=np.int64)  # AV index per copy
         self.episode_step = np.zeros(layout.n_seeds * layout.m, dtype=np.int64)
         everyone = np.ones((layout.n_seeds * layout.m, layout.n_avs), dtype=bool)

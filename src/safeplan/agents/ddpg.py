@@ -26,8 +26,8 @@ from safeplan.envs.observation import OBSERVATIONS
 from safeplan.errors import ConfigError
 from safeplan.sim.params import check_choice, check_range, whole
 
-NOISE_FLOOR = 0.1
-SHIELDS = ("none", "rss")  # decayed exploration keeps a tenth of its scale
+NOISE_FLOOR = 0.1  # decayed exploration keeps a tenth of its scale
+SHIELDS = ("none", "rss")
 
 
 @dataclass(frozen=True)

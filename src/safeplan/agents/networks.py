@@ -49,12 +49,13 @@ PLANNER_STEER_FRACTION = 3.0 / 45.0
 # change is one output held for a few seconds (the plain planner head's +-3 deg, held,
 # settles about 1 m off the centre under lane keeping)
 LANE_WIDTH_M = 3.75  # the observation's lat_offset is in half lane widths
+DEFAULT_VEHICLE = VehicleParams()  # the steering range the head's controller assumes
 LANE_TARGET_LANES = 1.5
 LANE_TARGET_STEER = (
     OFFSET_GAIN_RAD_PER_M
     * LANE_TARGET_LANES
     * LANE_WIDTH_M
-    / math.radians(VehicleParams().max_steer_deg)
+    / math.radians(DEFAULT_VEHICLE.max_steer_deg)
 )  # steer per unit of tanh(z0): the controller's gain times the target offset
 
 
@@ -64,7 +65,7 @@ def lane_keeping_from_obs(obs: torch.Tensor) -> torch.Tensor:
         0.5 * LANE_WIDTH_M
     )
     heading_rad = obs[..., EGO_INDEX["heading"] : EGO_INDEX["heading"] + 1] * math.pi
-    return lane_keeping_steer(offset_m, heading_rad, VehicleParams())
+    return lane_keeping_steer(offset_m, heading_rad, DEFAULT_VEHICLE)
 
 
 def action_bounds(squash: str, act_dim: int) -> tuple[torch.Tensor, torch.Tensor]:

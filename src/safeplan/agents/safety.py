@@ -14,9 +14,9 @@ Checks, each on every AV and decision step:
 - ``lateral``: where the car's box, projected ``lateral_horizon_s`` ahead along the
   heading the commanded steer gives after one step, leaves the road or enters an
   adjacent lane whose gap is not acceptable, the steering is replaced by lane keeping
-  toward the centre of the lane the car is in. A gap is acceptable when the vehicle ahead in that lane is at least
-  ``min_gap_m`` away and not closer than ``min_ttc_s`` in time to collision, and so
-  is the vehicle behind (the gap-acceptance form of MOBIL's safety criterion, in
+  toward the centre of the lane the car is in. A gap is acceptable when the vehicle
+  ahead in that lane is at least ``min_gap_m`` away and not closer than ``min_ttc_s``
+  in time to collision, and so is the vehicle behind (the gap-acceptance form of MOBIL's safety criterion, in
   time rather than in imposed deceleration, since the sensor view gives speeds and
   gaps). RSS's longitudinal distance is not used sideways: at 30 m/s it asks for
   more than 130 m and would forbid every lane change in traffic.
@@ -32,7 +32,7 @@ from safeplan.agents.policy import SPEED_GAIN_PER_S, Policy, lane_keeping_steer
 from safeplan.envs.sensors import LaneView, SensorView
 from safeplan.sim.dynamics import bicycle_yaw_rate
 from safeplan.sim.metrics import rss_safe_distance
-from safeplan.sim.params import GRAVITY_MPS2, RSSParams, VehicleParams, check_range
+from safeplan.sim.params import RSSParams, VehicleParams, check_range
 from safeplan.sim.scenarios import KMH
 
 CHECKS = ("longitudinal", "speed", "lateral")
@@ -73,8 +73,7 @@ def rss_proper_response(
 ) -> np.ndarray:
     """``action`` (E, A, 3) with the RSS proper response where the distance is violated."""
     action = np.array(action, dtype=np.float64)
-    grip = vehicle.friction_mu * GRAVITY_MPS2
-    brake = np.minimum(rss_restoring_decel(view, rss, dt_s) / grip, 1.0)
+    brake = np.minimum(rss_restoring_decel(view, rss, dt_s) / vehicle.max_brake_mps2, 1.0)
     unsafe = view.rss_violation
     action[..., 1] = np.where(unsafe, 0.0, action[..., 1])
     action[..., 2] = np.where(unsafe, np.maximum(action[..., 2], brake), action[..., 2])
@@ -119,10 +118,10 @@ class SafetyLayer:
         """(safe action (E, A, 3), {check: (E, A) bool where it replaced the action})."""
         safe = rss_proper_response(action, view, self.rss, self.vehicle, self.dt_s)
         fired = {"longitudinal": view.rss_violation.copy()}
-        over = view.vx_mps > self.params.speed_limit_kmh * KMH
-        grip = self.vehicle.friction_mu * GRAVITY_MPS2
+        limit_mps = self.params.speed_limit_kmh * KMH
+        over = view.vx_mps > limit_mps
         slow_down = np.minimum(
-            SPEED_GAIN_PER_S * (view.vx_mps - self.params.speed_limit_kmh * KMH) / grip, 1.0
+            SPEED_GAIN_PER_S * (view.vx_mps - limit_mps) / self.vehicle.max_brake_mps2, 1.0
         )
         safe[..., 1] = np.where(over, 0.0, safe[..., 1])
         safe[..., 2] = np.where(over, np.maximum(safe[..., 2], slow_down), safe[..., 2])

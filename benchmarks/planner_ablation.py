@@ -70,8 +70,8 @@ CONFIGURATIONS = (
      "steers to it (the default steering noise, 0.05)", "planner-shield-both",
      {"action_head": "lane-keeping", "shield": "rss", "shield_penalty": 0.05, "shield_store": "both"}),
     ("planner-shield-followers", "the leader also learns from its followers' transitions, each with its own reward",
-     "planner-shield", {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss",
-                        "learn_from_followers": True}),
+     "planner-shield-both", {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss",
+                             "shield_penalty": 0.05, "shield_store": "both", "learn_from_followers": True}),
 )  # fmt: skip
 NEEDS_FOLLOWERS = {"planner-shield-followers"}  # rows that mean something with 2 AVs or more
 # the rules every row is read against: the strong rule reference, and the same driver

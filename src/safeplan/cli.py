@@ -303,6 +303,28 @@ def cmd_render(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_export(args: argparse.Namespace) -> int:
+    import shutil
+    from pathlib import Path
+
+    from safeplan.agents.checkpoint import export_actor
+    from safeplan.experiments.evaluate import seed_folders
+
+    run = Path(args.run)
+    seeds = seed_folders(str(run))
+    if seeds is None and not (run / "final.pt").is_file():
+        raise ConfigError(f"{run}: not a trained run folder (no final.pt, nor seed_K/final.pt)")
+    out = Path(args.out) if args.out else run
+    pairs = [(run, out)] if seeds is None else [(d, out / d.name) for d in seeds]
+    for source, target in pairs:
+        target.mkdir(parents=True, exist_ok=True)
+        written = export_actor(source / "final.pt", target / "actor.pt")
+        if (source / "config.json").is_file() and target != source:
+            shutil.copyfile(source / "config.json", target / "config.json")
+        print(f"wrote {written}")
+    return 0
+
+
 def add_field_overrides(parser: argparse.ArgumentParser) -> None:
     """The ``--set FIELD=VALUE`` option every scenario-running command takes."""
     parser.add_argument(
@@ -477,6 +499,18 @@ def build_parser() -> argparse.ArgumentParser:
     ren.add_argument("--out", default="episode.gif", help="output file (.gif or .mp4)")
     add_field_overrides(ren)
     ren.set_defaults(func=cmd_render)
+    exp = sub.add_parser(
+        "export",
+        help="write a trained DDPG run's actors alone (actor.pt), the form a policy ships in",
+        description="Write each seed's actor, without critic, targets or optimizer state, as "
+        "SEED_FOLDER/actor.pt: about an eighth of final.pt, and evaluated and rendered like it.",
+    )
+    exp.add_argument("run", help="a run folder (OUT, with seed_K/final.pt) or one seed folder")
+    exp.add_argument(
+        "--out", help="folder to write into, mirroring the seed folders, with each config.json "
+        "(default: beside each final.pt)",
+    )  # fmt: skip
+    exp.set_defaults(func=cmd_export)
     scen = sub.add_parser("scenarios", help="list the scenarios and their fields")
     scen.set_defaults(func=cmd_scenarios)
     return parser

@@ -6,7 +6,13 @@ import numpy as np
 import pytest
 import torch
 
-from safeplan.agents.checkpoint import CheckpointError, load_learner, save_learner
+from safeplan.agents.checkpoint import (
+    CheckpointError,
+    export_actor,
+    load_learner,
+    load_learner_with_layout,
+    save_learner,
+)
 from safeplan.agents.ddpg import SeedBatchedDDPG, preset
 
 OBS = 78
@@ -124,3 +130,18 @@ def test_an_observation_this_safeplan_does_not_build_is_refused_in_one_line(tmp_
     del meta["config"]["observation"]  # written before the field: the paper's observation
     torch.save({**payload, "meta": json.dumps(meta)}, path)
     assert load_learner(path).config.observation == "paper"
+
+
+def test_an_exported_actor_acts_as_the_checkpoint_and_is_refused_for_training(tmp_path):
+    learner = trained_learner()
+    checkpoint = save_learner(learner, tmp_path / "final.pt")
+    actor = export_actor(checkpoint, tmp_path / "actor.pt")
+    assert actor.stat().st_size < checkpoint.stat().st_size / 4  # no critic, targets, Adam
+    loaded, layout = load_learner_with_layout(actor, actor_only=True)
+    obs = np.random.default_rng(1).normal(size=(2, 10, OBS)).astype(np.float32)
+    assert np.array_equal(learner.act(obs), loaded.act(obs)) and layout == "shared"
+    with pytest.raises(CheckpointError, match=r"exported actor .* not trained further"):
+        load_learner(actor)
+    with pytest.raises(FileExistsError):  # an export never replaces a file
+        export_actor(checkpoint, actor)
+    assert not list(tmp_path.glob("*.tmp"))

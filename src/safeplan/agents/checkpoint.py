@@ -6,11 +6,15 @@ which refuses anything else a pickle could carry, so loading a file someone hand
 you runs none of its content. A ``format`` tag and a ``version`` say what it is.
 Any problem (missing, truncated, corrupt, foreign, pickled objects, newer version)
 raises :class:`CheckpointError` with one line naming the file and the problem.
+
+An exported actor (``save_actor``, ``safeplan export``) is the same kind of file with
+the actor alone: the policy to ship, which evaluates and renders but does not train.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import errno
 import itertools
 import json
 import os
@@ -25,7 +29,13 @@ from safeplan.errors import ConfigError
 FORMAT = "safeplan-ddpg"
 VERSION = 3  # 2: random streams and the policy layout; 3: action size and squash
 READABLE_VERSIONS = (2, 3)  # version 2 files all hold driving actors (3 actions)
+# an exported policy: the actor's weights and what builds it, no critic, targets,
+# optimizers or random streams (an eighth of a checkpoint's size); it acts, it cannot
+# resume training
+ACTOR_FORMAT = "safeplan-actor"
+ACTOR_VERSION = 1
 LAYOUTS = ("shared", "per-agent")  # one actor for every AV, or slot a acts for AV a
+TRAINING_PARTS = ("critic", "actor_target", "critic_target", "actor_opt", "critic_opt")
 
 
 class CheckpointError(ConfigError):
@@ -76,7 +86,6 @@ def save_tensors(payload, path: Path) -> None:
     """``torch.save``, with its failed writes as ``OSError``: torch reports a full disk as
     ``RuntimeError: [enforce fail at inline_container.cc...]``, which never says so. The
     partial file is removed."""
-    import errno
     import shutil
 
     try:
@@ -88,6 +97,44 @@ def save_tensors(payload, path: Path) -> None:
         free = shutil.disk_usage(Path(path).parent).free
         code = errno.ENOSPC if free < LOW_SPACE_BYTES else errno.EIO
         raise OSError(code, os.strerror(code), str(Path(path).parent)) from err
+
+
+def save_actor(learner: SeedBatchedDDPG, path: str | Path, layout: str = "shared") -> Path:
+    """Write ``learner``'s actor alone, as a policy to deploy (``ACTOR_FORMAT``). The file
+    must not exist yet: an export never replaces one."""
+    if layout not in LAYOUTS:
+        raise ConfigError(f"checkpoint layout: must be one of {', '.join(LAYOUTS)}, got {layout!r}")
+    path = Path(path)
+    if path.exists():
+        raise FileExistsError(errno.EEXIST, os.strerror(errno.EEXIST), str(path))
+    meta = {
+        "config": dataclasses.asdict(learner.config),
+        "seeds": learner.seeds,
+        "obs_dim": learner.obs_dim,
+        "act_dim": learner.act_dim,
+        "squash": learner.squash,
+        "layout": layout,
+    }
+    payload = {
+        "format": ACTOR_FORMAT,
+        "version": ACTOR_VERSION,
+        "meta": json.dumps(meta),
+        "actor": learner.actor.state_dict(),
+    }
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    save_tensors(payload, tmp)
+    try:
+        os.link(tmp, path)  # fails, rather than replaces, if the name was taken meanwhile
+    finally:
+        tmp.unlink()
+    return path
+
+
+def export_actor(checkpoint: str | Path, path: str | Path) -> Path:
+    """``checkpoint``'s actor (a learner checkpoint or an exported actor) written to
+    ``path`` as an exported actor."""
+    learner, layout = load_learner_with_layout(checkpoint, actor_only=True)
+    return save_actor(learner, path, layout)
 
 
 def load_learner(path: str | Path) -> SeedBatchedDDPG:
@@ -129,7 +176,12 @@ def check_observation(path: Path, config: dict) -> None:
         )
 
 
-def load_learner_with_layout(path: str | Path) -> tuple[SeedBatchedDDPG, str]:
+def load_learner_with_layout(
+    path: str | Path, actor_only: bool = False
+) -> tuple[SeedBatchedDDPG, str]:
+    """The learner in ``path`` and its layout. With ``actor_only`` an exported actor is
+    read too, and only the actor is loaded: the rest of the learner is freshly built,
+    for acting and never for training."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint {path}: no such file")
@@ -140,11 +192,18 @@ def load_learner_with_layout(path: str | Path) -> tuple[SeedBatchedDDPG, str]:
         raise CheckpointError(
             f"checkpoint {path}: not a readable tensors-only file ({reason[:120]})"
         ) from None
-    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+    formats = {FORMAT: READABLE_VERSIONS, ACTOR_FORMAT: (ACTOR_VERSION,)}
+    kind = payload.get("format") if isinstance(payload, dict) else None
+    if kind not in formats:
         raise CheckpointError(f"checkpoint {path}: not a safeplan learner checkpoint")
-    if payload.get("version") not in READABLE_VERSIONS:
+    if kind == ACTOR_FORMAT and not actor_only:
         raise CheckpointError(
-            f"checkpoint {path}: format version {payload.get('version')!r}, this safeplan reads {READABLE_VERSIONS}"
+            f"checkpoint {path}: an exported actor (no critic or optimizer state); it can "
+            "be evaluated and rendered, not trained further"
+        )
+    if payload.get("version") not in formats[kind]:
+        raise CheckpointError(
+            f"checkpoint {path}: format version {payload.get('version')!r}, this safeplan reads {formats[kind]}"
         )
     try:
         meta = json.loads(payload["meta"])
@@ -161,10 +220,12 @@ def load_learner_with_layout(path: str | Path) -> tuple[SeedBatchedDDPG, str]:
         learner = SeedBatchedDDPG(
             config, int(meta["obs_dim"]), seeds, int(meta["act_dim"]), meta["squash"]
         )
-        for name in ("actor", "critic", "actor_target", "critic_target", "actor_opt", "critic_opt"):
-            getattr(learner, name).load_state_dict(payload[name])
-        learner.updates = int(meta["updates"])
-        learner.set_random_state(meta["random_state"])
+        learner.actor.load_state_dict(payload["actor"])
+        if kind == FORMAT and not actor_only:
+            for name in TRAINING_PARTS:
+                getattr(learner, name).load_state_dict(payload[name])
+            learner.updates = int(meta["updates"])
+            learner.set_random_state(meta["random_state"])
         layout = meta["layout"]
         if layout not in LAYOUTS:
             raise ValueError(layout)

@@ -24,6 +24,7 @@ fields and their bounds).
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 
@@ -148,6 +149,17 @@ def _registry() -> dict:
     }
 
 
+# what a trained seed's folder acts from: the run's final checkpoint, or the actor
+# exported from it (``safeplan export``), the form in which trained policies ship
+WEIGHTS_FILES = ("final.pt", "actor.pt")
+
+
+def weights_file(folder: str | Path) -> Path | None:
+    """The file a seed folder's policy loads (``WEIGHTS_FILES``, first found), or None."""
+    found = [Path(folder) / name for name in WEIGHTS_FILES if (Path(folder) / name).is_file()]
+    return found[0] if found else None
+
+
 STRONG_RULE = "rss-idm-mobil-120"  # the strong rule reference every learner is read against
 ALIASES = {STRONG_RULE: "rss-shield:idm-mobil@desired_speed_kmh=120"}
 POLICY_NAMES = (
@@ -206,8 +218,6 @@ def make_policy(name: str) -> Policy:
     ``constant``) in the RSS safety shield; ``NAME@F=V,...`` sets a rule's parameters;
     a run folder (``OUT/seed_K``) or a checkpoint file loads a trained DDPG actor or
     long2018-ppo policy."""
-    from pathlib import Path
-
     if len(name) > MAX_NAME_CHARS:
         raise ConfigError(f"policy name of {len(name)} characters: at most {MAX_NAME_CHARS}")
     if name == "safety:" or name == "safety":
@@ -233,10 +243,10 @@ def make_policy(name: str) -> Policy:
         from safeplan.agents.checkpoint import load_learner_with_layout
         from safeplan.agents.long2018 import Long2018Policy, checkpoint_format
 
-        file = path / "final.pt" if path.is_dir() else path
+        file = (weights_file(path) or path / WEIGHTS_FILES[0]) if path.is_dir() else path
         if checkpoint_format(file) == "safeplan-ppo":
             return Long2018Policy.from_file(file)
-        learner, layout = load_learner_with_layout(file)
+        learner, layout = load_learner_with_layout(file, actor_only=True)
         policy = LearnedPolicy(learner, 0, layout)
         if learner.config.shield == "rss":  # deployed as it was trained
             return ShieldedPolicy(policy, name=f"{policy.name}+safety")

@@ -46,6 +46,7 @@ from typing import Any
 import numpy as np
 
 from safeplan.agents import make_policy
+from safeplan.agents.policies import weights_file
 from safeplan.envs import EmergencyCore, EnvConfig
 from safeplan.envs.reward import RewardConfig
 from safeplan.envs.sensors import sense
@@ -293,12 +294,12 @@ def across_seeds(per_seed: list[dict[str, dict[str, float]]]) -> dict[str, dict[
 
 
 def seed_folders(policy: str) -> list[Path] | None:
-    """The seed folders of a multi-seed run folder (``OUT/seed_K/final.pt``), in seed
-    order; None when ``policy`` is not one."""
+    """The seed folders of a multi-seed run folder (``OUT/seed_K/final.pt``, or the
+    exported ``actor.pt``), in seed order; None when ``policy`` is not one."""
     folder = Path(policy)
-    if not folder.is_dir() or (folder / "final.pt").is_file():
+    if not folder.is_dir() or weights_file(folder) is not None:
         return None
-    seeds = [d for d in folder.glob("seed_*") if (d / "final.pt").is_file()]
+    seeds = [d for d in folder.glob("seed_*") if weights_file(d) is not None]
     if not seeds:
         return None
     return sorted(

@@ -1,0 +1,32 @@
+"""The planner's trained actors ship in the repository: a fresh clone evaluates and
+renders them with no training."""
+
+import json
+from pathlib import Path
+
+from safeplan.cli import main
+
+SHIPPED = Path(__file__).resolve().parents[2] / "results" / "planner_target" / "runs"
+
+
+def test_the_shipped_planner_is_ten_exported_actors_of_the_preset():
+    for run in ("planner_1av",):
+        seeds = sorted((SHIPPED / run).glob("seed_*/actor.pt"))
+        assert len(seeds) == 10, run
+        for actor in seeds:
+            config = json.loads((actor.parent / "config.json").read_text())
+            assert config["preset"] == "planner" and config["ddpg"]["shield"] == "rss"
+
+
+def test_the_shipped_planner_evaluates_and_renders_from_the_repository(tmp_path, capsys):
+    run = SHIPPED / "planner_1av"
+    command = ["--scenario", "mixed", "--set", "n_cvs=2", "--set", "n_avs=1"]
+    assert main(["evaluate", "--policy", str(run), *command, "--episodes", "4", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    group = result["groups"][str(run)]
+    assert len(result["groups"][str(run)]["seeds"]) == 10
+    assert 0.0 <= group["pooled"]["success_rate"]["value"] <= 1.0
+    assert group["pooled"]["interventions"]["value"] > 0  # deployed with its safety layer
+    gif = tmp_path / "planner.gif"
+    assert main(["render", "--policy", str(run / "seed_1"), *command, "--out", str(gif)]) == 0
+    assert gif.stat().st_size > 10_000

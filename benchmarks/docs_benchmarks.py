@@ -136,6 +136,13 @@ def planner_target(d: dict) -> list[str]:
                          f"{cell(held['collision_rate'])}, off-road {cell(held['off_road_rate'])}; against the "
                          f"rule: {verdict}; training failures last - first block {cell(fall)} "
                          f"{'falls' if fall['holds'] else 'does not fall'}")  # fmt: skip
+        for scenario, entry in row.get("every_scenario", {}).items():
+            rule, planner = entry["rss-idm-mobil-120"], entry["planner"]
+            verdict = ", ".join(f"{k} {f(t['value'], 3)} {'holds' if t['holds'] else 'fails'}"
+                                for k, t in entry["against_rule"].items())  # fmt: skip
+            lines.append(f"- {row['n_avs']} AV, `planner` on `{scenario}`: success {cell(planner['success_rate'])} "
+                         f"(rule {f(rule['success_rate']['value'], 3)}), collision {cell(planner['collision_rate'])} "
+                         f"(rule {f(rule['collision_rate']['value'], 3)}); against the rule: {verdict}")  # fmt: skip
     return lines
 
 

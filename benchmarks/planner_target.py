@@ -15,6 +15,9 @@ rule's, an episode one cluster, 95% t interval over episodes):
   block to the last, in every configuration: the upper bound of (last - first), a t
   interval across seeds, is below 0.
 
+The planner trained on ``mixed`` is also read against the rule on each of the four
+scenarios' held-out episodes (``every_scenario``), with the same paired tests.
+
     python benchmarks/planner_target.py [--seeds 0-9] [--episodes 500] [--eval-episodes 2000]
 
 Writes benchmarks/results/planner_target.json.
@@ -48,6 +51,7 @@ from safeplan.experiments.evaluate import (  # noqa: E402
 from safeplan.experiments.report import blocks, failures, read_progress  # noqa: E402
 from safeplan.experiments.train import TrainSpec, parse_seeds, run_training  # noqa: E402
 from safeplan.seeds import EVAL_SEED  # noqa: E402
+from safeplan.sim import SCENARIO_NAMES  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results" / "planner_target.json"
 SCENARIO, N_CVS, BLOCK = "mixed", 2, 50
@@ -123,10 +127,25 @@ def failures_fall(folder: Path, seeds: list[int], n_avs: int) -> dict:
     }
 
 
-def evaluate_group(folder: Path, episodes: int, n_avs: int) -> Outcomes:
-    runs = [run_policy(make_policy(str(seed)), SCENARIO, episodes, EVAL_SEED, n_avs=n_avs, n_cvs=N_CVS)
+def evaluate_group(folder: Path, episodes: int, n_avs: int, scenario: str = SCENARIO) -> Outcomes:
+    runs = [run_policy(make_policy(str(seed)), scenario, episodes, EVAL_SEED, n_avs=n_avs, n_cvs=N_CVS)
             for seed in seed_folders(str(folder))]  # fmt: skip
     return Outcomes.pooled(runs)
+
+
+def every_scenario(folder: Path, episodes: int, n_avs: int) -> dict:
+    """The planner, trained on ``mixed``, and the strong rule on each scenario's held-out
+    episodes, with the paired tests of the target."""
+    table = {}
+    for scenario in SCENARIO_NAMES:
+        rule = run_policy(STRONG_RULE, scenario, episodes, EVAL_SEED, n_avs=n_avs, n_cvs=N_CVS)
+        learned = evaluate_group(folder, episodes, n_avs, scenario)
+        table[scenario] = {
+            STRONG_RULE: {k: v for k, v in summarize(rule).items() if k in SUMMARY},
+            "planner": {k: v for k, v in summarize(learned).items() if k in SUMMARY},
+            "against_rule": target_tests(learned, rule),
+        }
+    return table
 
 
 def main() -> None:
@@ -161,6 +180,7 @@ def main() -> None:
                 "against_rule": target_tests(learned, rule),
                 "training_failures_fall": failures_fall(folders[name, n], seeds, n),
             }
+        row["every_scenario"] = every_scenario(folders["planner", n], args.eval_episodes, n)
         rows.append(row)
     met = all(
         test["holds"] for row in rows for test in row["planner"]["against_rule"].values()

@@ -67,10 +67,12 @@ def test_a_second_train_on_the_same_folder_is_refused_and_a_killed_holder_blocks
 @pytest.mark.slow
 def test_a_second_reproduce_on_the_same_folder_is_refused(tmp_path):
     out = tmp_path / "grid"
-    first = start("reproduce", "--quick", "--no-ppo", "--no-gifs", "--out", str(out))
+    first = start(
+        "reproduce", "--quick", "--no-ppo", "--no-planner", "--no-gifs", "--out", str(out)
+    )
     try:
         wait_for_lock_holder(out / ".lock", first.pid)
-        line = one_line(cli("reproduce", "--quick", "--no-ppo", "--out", str(out)))
+        line = one_line(cli("reproduce", "--quick", "--no-ppo", "--no-planner", "--out", str(out)))
         assert f"PID {first.pid}" in line
     finally:
         assert first.poll() is None  # still running: it held the lock throughout
@@ -317,7 +319,9 @@ def test_reproduce_refuses_a_damaged_file_before_any_work(tmp_path, damage):
     (out / name).parent.mkdir(parents=True, exist_ok=True)
     (out / name).write_bytes(content)
     started = time.monotonic()
-    line = one_line(cli("reproduce", "--quick", "--no-ppo", "--no-gifs", "--out", str(out)))
+    line = one_line(
+        cli("reproduce", "--quick", "--no-ppo", "--no-planner", "--no-gifs", "--out", str(out))
+    )
     assert time.monotonic() - started < 60 and not (out / "runs" / "ddpg_cooperative_1av").exists()
     assert Path(name).name in line
 

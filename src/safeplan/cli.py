@@ -244,6 +244,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     }  # fmt: skip
     overrides["preset"] = args.preset
     overrides["ppo"] = not args.no_ppo
+    overrides["planner"] = not args.no_planner
     overrides["ddpg"] = parse_fields(args.ddpg, "--ddpg")
     overrides["reward"] = parse_fields(args.reward, "--reward")
     protocol = Protocol.quick(**overrides) if args.quick else Protocol(**overrides)
@@ -435,7 +436,7 @@ def build_parser() -> argparse.ArgumentParser:
         "reproduce",
         help="the paper's experiments: train the grid, evaluate, figures 5/6, claims, report",
         description="Train modes {cooperative, competitive} x AVs {1, 2} (10 seeds x 500 "
-        "episodes each, plus the long2018-ppo baseline), evaluate every final policy and the "
+        "episodes each, plus the long2018-ppo baseline and the learned planner), evaluate every final policy and the "
         "baselines on held-out episodes, and write figures, claims and a report. Rerunning "
         "resumes: finished runs are skipped.",
     )  # fmt: skip
@@ -457,6 +458,10 @@ def build_parser() -> argparse.ArgumentParser:
     add_ddpg_overrides(rp)
     add_reward_overrides(rp)
     rp.add_argument("--no-ppo", action="store_true", help="skip the long2018-ppo baseline")
+    rp.add_argument(
+        "--no-planner", action="store_true",
+        help="skip the learned planner's rows (--preset planner, cooperative)",
+    )  # fmt: skip
     rp.add_argument("--no-gifs", action="store_true", help="skip the episode GIFs")
     rp.set_defaults(func=cmd_reproduce)
     ev = sub.add_parser(

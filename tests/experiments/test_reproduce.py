@@ -18,13 +18,14 @@ from safeplan.experiments.reproduce import (
     Protocol,
     Task,
     grid,
+    load_protocol,
     reproduce,
     task_progress,
     work_units,
 )
 
 MICRO = dict(
-    seeds=2, episodes=4, eval_episodes=6, envs_per_seed=1, ppo=False,
+    seeds=2, episodes=4, eval_episodes=6, envs_per_seed=1, ppo=False, planner=False,
     ddpg={"hidden": [32, 32], "warmup_steps": 50, "batch_size": 16},
 )  # fmt: skip
 
@@ -185,33 +186,44 @@ def test_status_shows_a_ppo_groups_slowest_seed_and_its_finished_seeds(tmp_path)
 def test_grid_is_modes_by_avs_plus_ppo_and_evaluates_on_held_out_seeds():
     train, evaluate = grid(Protocol())
     names = [t.name for t in train]
-    assert names == ["ddpg_cooperative_1av", "ddpg_competitive_1av", "long2018-ppo_1av",
-                     "ddpg_cooperative_2av", "ddpg_competitive_2av", "long2018-ppo_2av"]  # fmt: skip
+    assert names == ["ddpg_cooperative_1av", "ddpg_competitive_1av", "planner_1av", "long2018-ppo_1av",
+                     "ddpg_cooperative_2av", "ddpg_competitive_2av", "planner_2av",
+                     "long2018-ppo_2av"]  # fmt: skip
     assert all(t.args["seeds"] == list(range(10)) and t.args["episodes"] == 500 for t in train)
     # one AV: competitive reads the cooperative runs; every other configuration its own
     assert [t.runs for t in train] == [names[0], names[0], *names[2:]]
+    # the planner: its preset, cooperative, the paper's sharing; the paper rows' preset
+    planners = [t for t in train if t.is_planner]
+    assert [t.name for t in planners] == ["planner_1av", "planner_2av"]
+    assert all(t.args["preset"] == "planner" and t.args["mode"] == "cooperative"
+               and t.args["ddpg"] == {} for t in planners)  # fmt: skip
+    assert all(
+        t.args["preset"] == "default" for t in train if t.kind == "ddpg" and not t.is_planner
+    )
     # training env copies are seeded 1000 * seed + copy: all below the held-out seeds
     assert all(e.args["seed"] > 1000 * 9 + 4 for e in evaluate)
     # each runs folder once (evaluate expands it to its seeds), then every baseline
     baselines = list(BASELINES)
     assert evaluate[0].args["policies"] == [
         "runs/ddpg_cooperative_1av",
+        "runs/planner_1av",
         "runs/long2018-ppo_1av",
         *baselines,
     ]
     assert evaluate[1].args["policies"] == [
-        "runs/ddpg_cooperative_2av", "runs/ddpg_competitive_2av", "runs/long2018-ppo_2av", *baselines,
+        "runs/ddpg_cooperative_2av", "runs/ddpg_competitive_2av", "runs/planner_2av",
+        "runs/long2018-ppo_2av", *baselines,
     ]  # fmt: skip
     assert STRONG_RULE in baselines and "full-stop" in baselines
     assert all(e.args["episodes"] >= 2000 for e in evaluate)  # 200 cannot tell 0 from 0.005
     assert all(t.args["sharing"] == "leader-follower" for t in train if t.kind == "ddpg")
 
 
-def test_work_units_run_more_avs_first_ddpg_first_one_per_group():
+def test_work_units_run_more_avs_first_the_planner_then_ddpg_first_one_per_group():
     units = work_units(grid(Protocol(seeds=3))[0])
     assert [u.key for u in units] == [
-        "ddpg_cooperative_2av", "ddpg_competitive_2av", "long2018-ppo_2av",
-        "ddpg_cooperative_1av", "long2018-ppo_1av",
+        "planner_2av", "ddpg_cooperative_2av", "ddpg_competitive_2av", "long2018-ppo_2av",
+        "planner_1av", "ddpg_cooperative_1av", "long2018-ppo_1av",
     ]  # fmt: skip
     assert all(u.args["seeds"] == [0, 1, 2] for u in units)
     assert all(isinstance(u, Task) and u.runs == u.name for u in units)
@@ -283,7 +295,7 @@ def test_killing_the_runner_mid_grid_loses_and_recomputes_nothing_finished(tmp_p
     from tests.experiments.processes import live_processes_in_group
 
     out = tmp_path / "grid"
-    args = [sys.executable, "-m", "safeplan.cli", "reproduce", "--quick", "--no-ppo", "--no-gifs",
+    args = [sys.executable, "-m", "safeplan.cli", "reproduce", "--quick", "--no-ppo", "--no-planner", "--no-gifs",
             "--seeds", "2", "--episodes", "4", "--eval-episodes", "4", "--envs-per-seed", "1",
             "--workers", "1", "--ddpg", "hidden=32,32", "--ddpg", "warmup_steps=50",
             "--ddpg", "batch_size=16", "--out", str(out)]  # fmt: skip
@@ -484,3 +496,24 @@ def test_the_committed_results_recompute_byte_for_byte(tmp_path):
     copy = tmp_path / "paper"
     shutil.copytree(committed, copy)
     assert_report_only_rebuilds(copy, committed)
+
+
+def test_the_planner_rows_train_beside_the_paper_rows_without_entering_the_claims(tmp_path):
+    out = tmp_path / "paper"
+    protocol = Protocol.quick(**{**MICRO, "planner": True, "n_avs": (1,), "episodes": 2})
+    reproduce(out, protocol, workers=1, log=quiet)
+    train = json.loads((out / "runs" / "planner_1av" / "train.json").read_text())
+    assert train["preset"] == "planner" and train["mode"] == "cooperative"
+    config = json.loads((out / "runs" / "planner_1av" / "seed_0" / "config.json").read_text())
+    assert config["ddpg"]["shield"] == "rss" and config["ddpg"]["hidden"] == [400, 300]
+    table = (out / "evaluation.md").read_text()
+    assert "planner (`--preset planner`, cooperative), 1 AV, pooled over 2 seeds" in table
+    assert "| shield |" in table  # the planner is deployed with its layer
+    claims = json.loads((out / "claims.json").read_text())
+    assert not any("planner" in c["claim"] for c in claims)
+    assert (out / "episode_planner.gif").stat().st_size > 0
+    assert "learned planner" in (out / "report.md").read_text()
+    old = json.loads((out / "protocol.json").read_text())
+    del old["planner"]  # a folder from before the planner's rows reads as having none
+    (out / "protocol.json").write_text(json.dumps(old))
+    assert not load_protocol(out).planner

@@ -53,6 +53,8 @@ def sharing_label(task) -> str:
 
 
 def label(task) -> str:
+    if task.is_planner:
+        return f"planner (`--preset planner`, {task.args['mode']}), {task.args['n_avs']} AV"
     if task.kind == "ddpg":
         return f"DDPG {task.args['mode']}, {task.args['n_avs']} AV ({sharing_label(task)})"
     return f"long2018-ppo, {task.args['n_avs']} AV"
@@ -78,9 +80,14 @@ def run_groups(train_tasks) -> list[tuple[Any, str]]:
 
 
 def runs_folder(train_tasks, mode: str, n_avs: int) -> str:
-    """The runs folder of the DDPG configuration (mode, AVs)."""
-    return next(t.runs for t in train_tasks if t.kind == "ddpg"
+    """The runs folder of the paper's DDPG configuration (mode, AVs)."""
+    return next(t.runs for t in paper_rows(train_tasks) if t.kind == "ddpg"
                 and t.args["mode"] == mode and t.args["n_avs"] == n_avs)  # fmt: skip
+
+
+def paper_rows(train_tasks) -> list:
+    """The configurations the paper's claims are about: all but the learned planner's."""
+    return [task for task in train_tasks if not task.is_planner]
 
 
 # -- statistics -------------------------------------------------------------------
@@ -160,15 +167,15 @@ def failures(row: dict[str, float], n_avs: int) -> float:
 def compute_claims(out: Path, protocol, train_tasks) -> list[dict[str, Any]]:
     """The paper's claims. Mode comparisons use the groups with several AVs only:
     with one AV the modes are one run, and pooling it would pad both sides."""
-    ddpg = {(t.args["mode"], t.args["n_avs"]): group_runs(out, t) for t in train_tasks
-            if t.kind == "ddpg"}  # fmt: skip
+    ddpg = {(t.args["mode"], t.args["n_avs"]): group_runs(out, t)
+            for t in paper_rows(train_tasks) if t.kind == "ddpg"}  # fmt: skip
     block = protocol.block
     both = [n for n in protocol.n_avs if n > 1
             and ("cooperative", n) in ddpg and ("competitive", n) in ddpg]  # fmt: skip
     claims = []
     for n in both:
         claims += _mode_claims(out, protocol, train_tasks, ddpg, n)
-    for task, title in run_groups(train_tasks):
+    for task, title in run_groups(paper_rows(train_tasks)):
         runs, n = group_runs(out, task), task.args["n_avs"]
         fail = [blocks(r, block, key=None, value=lambda row, n=n: failures(row, n)) for r in runs]
         coll = [blocks(r, block) for r in runs]
@@ -445,12 +452,23 @@ def write_gifs(out: Path, protocol, train_tasks, log) -> list[Path]:
 
     n = max(protocol.n_avs)
     paths = []
-    for mode in protocol.modes:
-        policy = out / "runs" / runs_folder(train_tasks, mode, n) / "seed_0"
+    for gif, runs in episode_gifs(protocol, train_tasks).items():
+        policy = out / "runs" / runs / "seed_0"
         frames = episode_frames(protocol.scenario, str(policy), EVAL_SEED, **protocol.fields(n))
-        paths += write_animation(frames, out / f"episode_{mode}.gif")
+        paths += write_animation(frames, out / gif)
         log(f"wrote {paths[-1]}")
     return paths
+
+
+def episode_gifs(protocol, train_tasks) -> dict[str, str]:
+    """{GIF name: the runs folder whose seed 0 drives it}: each mode's DDPG and the
+    planner, with the most AVs, on the first held-out episode."""
+    n = max(protocol.n_avs)
+    gifs = {f"episode_{mode}.gif": runs_folder(train_tasks, mode, n) for mode in protocol.modes}
+    for task in train_tasks:
+        if task.is_planner and task.args["n_avs"] == n:
+            gifs["episode_planner.gif"] = task.runs
+    return gifs
 
 
 def write_report(out: Path, protocol, train_tasks, gifs: bool, log=print) -> dict:
@@ -463,11 +481,7 @@ def write_report(out: Path, protocol, train_tasks, gifs: bool, log=print) -> dic
     gif_paths = (
         write_gifs(out, protocol, train_tasks, log)
         if gifs
-        else [
-            out / f"episode_{mode}.gif"
-            for mode in protocol.modes
-            if (out / f"episode_{mode}.gif").is_file()
-        ]
+        else [out / gif for gif in episode_gifs(protocol, train_tasks) if (out / gif).is_file()]
     )
     (out / "report.md").write_text(_report_text(out, protocol, train_tasks, claims, gif_paths))
     for path in (*figures, out / "claims.md", out / "evaluation.md", out / "report.md"):
@@ -531,6 +545,12 @@ def _report_text(out, protocol, train_tasks, claims, gif_paths) -> str:
                 else ""
             )
             + f"; parameter sharing `{protocol.sharing}`"
+            + (
+                "; beside them the learned planner (`--preset planner`, cooperative; not part "
+                "of the paper's claims)"
+                if protocol.planner
+                else ""
+            )
             + f"; {protocol.eval_episodes} held-out evaluation episodes. The paper: 10 seeds x 500 episodes.",
             "",
             "## How to read the outputs",

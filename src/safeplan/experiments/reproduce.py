@@ -56,6 +56,7 @@ BASELINES = (
     "no-op", "constant", "full-stop", "staged-braking", "rss-shield:staged-braking",
     "idm-mobil", "idm-mobil@desired_speed_kmh=120", "rss-idm-mobil-120",
 )  # fmt: skip
+PLANNER_PRESET = "planner"
 RAY_OBJECT_STORE_BYTES = 256 * 1024**2  # a local Ray on a small machine: the tasks pass paths
 STATUS_EVERY_S = 10.0
 
@@ -75,6 +76,9 @@ class Protocol:
     eval_episodes: int = 2000  # 200 cannot tell a collision rate of 0.000 from 0.005
     sharing: str = "leader-follower"  # the paper's parameter distribution
     ppo: bool = True
+    # the learned planner (--preset planner, cooperative, leader-follower) beside the
+    # paper's rows; the protocol's ddpg overrides are the paper rows' and not its
+    planner: bool = True
     ddpg: dict[str, Any] = field(default_factory=dict)  # overrides of the preset
     reward: dict[str, Any] = field(default_factory=dict)  # overrides of RewardConfig
 
@@ -125,6 +129,11 @@ class Task:
         return self.args.get("runs_of", self.name)
 
     @property
+    def is_planner(self) -> bool:
+        """The learned planner's configuration, not one of the paper's rows."""
+        return self.kind == "ddpg" and self.args.get("preset") == PLANNER_PRESET
+
+    @property
     def key(self) -> str:
         """The unit's name, unique in the grid (its time and status files)."""
         return self.name
@@ -135,18 +144,25 @@ def grid(protocol: Protocol) -> tuple[list[Task], list[Task]]:
     into what runs."""
     seeds = list(range(protocol.seeds))
     train: list[Task] = []
+
+    def ddpg_spec(mode: str, n: int, preset: str, ddpg: dict) -> dict:
+        return {
+            "scenario": protocol.scenario, "mode": mode, "n_avs": n,
+            "episodes": protocol.episodes, "seeds": seeds, "preset": preset,
+            "envs_per_seed": protocol.envs_per_seed, "sharing": protocol.sharing,
+            "fields": {"n_cvs": protocol.n_cvs}, "ddpg": dict(ddpg),
+            "reward": dict(protocol.reward),
+        }  # fmt: skip
+
     for n in protocol.n_avs:
         for mode in protocol.modes:
-            spec = {
-                "scenario": protocol.scenario, "mode": mode, "n_avs": n,
-                "episodes": protocol.episodes, "seeds": seeds, "preset": protocol.preset,
-                "envs_per_seed": protocol.envs_per_seed, "sharing": protocol.sharing,
-                "fields": {"n_cvs": protocol.n_cvs}, "ddpg": dict(protocol.ddpg),
-                "reward": dict(protocol.reward),
-            }  # fmt: skip
+            spec = ddpg_spec(mode, n, protocol.preset, protocol.ddpg)
             if n == 1 and mode != protocol.modes[0]:  # one AV: the modes coincide
                 spec["runs_of"] = f"ddpg_{protocol.modes[0]}_1av"
             train.append(Task("ddpg", f"ddpg_{mode}_{n}av", spec))
+        if protocol.planner:
+            planner = ddpg_spec("cooperative", n, PLANNER_PRESET, {})
+            train.append(Task("ddpg", f"planner_{n}av", planner))
         if protocol.ppo:
             train.append(Task("long2018-ppo", f"long2018-ppo_{n}av", {
                 "scenario": protocol.scenario, "mode": protocol.modes[0], "n_avs": n,
@@ -178,13 +194,14 @@ def grid(protocol: Protocol) -> tuple[list[Task], list[Task]]:
 def work_units(configurations: list[Task]) -> list[Task]:
     """What runs for the training configurations (a configuration reading another's
     runs runs nothing), in the order the pool starts them: more AVs first, and within
-    an AV count the DDPG groups before the PPO one (longest first). So the 2-AV
+    an AV count the planner (its shielded episodes run the full 45 s), then the DDPG
+    groups, then the PPO one (longest first). So the 2-AV
     training, the longest, is done first and its evaluation runs beside the 1-AV
     training's end. With DDPG first across AV counts, both PPO groups ran last, one
     after the other on one worker, and the other worker sat idle at the end
     (``benchmarks/grid_schedule.py``)."""
     units = [task for task in configurations if task.runs == task.name]
-    return sorted(units, key=lambda t: (-t.args["n_avs"], t.kind != "ddpg"))
+    return sorted(units, key=lambda t: (-t.args["n_avs"], not t.is_planner, t.kind != "ddpg"))
 
 
 def evaluation_needs(units: list[Task], evaluations: list[Task]) -> dict[str, set[str]]:
@@ -565,6 +582,7 @@ def load_protocol(out: Path) -> Protocol:
     try:
         data = json.loads(path.read_text())
         data = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+        data.setdefault("planner", False)  # a folder from before the planner's rows has none
         return Protocol(**data)
     except FileNotFoundError:
         raise ConfigError(f"{path}: not there; is {out} a reproduce results folder?") from None

@@ -156,14 +156,23 @@ def main() -> None:
     parser.add_argument("--n-avs", default="1,2", help="AV counts, comma-separated")
     parser.add_argument("--out", default="runs/planner_target", help="run folders")
     parser.add_argument("--train-only", action="store_true", help="train, then stop")
+    parser.add_argument(
+        "--configs", default=",".join(name for name, _ in CONFIGURATIONS),
+        help="with --train-only: the configurations to train (to train them side by side)",
+    )  # fmt: skip
     args = parser.parse_args()
     out, seeds = Path(args.out), parse_seeds(args.seeds)
     start = time.perf_counter()
     counts = [int(n) for n in args.n_avs.split(",")]
+    chosen = args.configs.split(",")
+    known = [name for name, _ in CONFIGURATIONS]
+    if not set(chosen) <= set(known) or (not args.train_only and chosen != known):
+        parser.error(f"--configs: a subset of {', '.join(known)}, with --train-only only")
     folders = {
         (name, n): train(name, overrides, n, args, out)
         for n in counts
         for name, overrides in CONFIGURATIONS
+        if name in chosen
     }
     if args.train_only:
         return

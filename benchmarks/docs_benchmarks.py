@@ -146,6 +146,25 @@ def planner_target(d: dict) -> list[str]:
     return lines
 
 
+def planner_jerk(d: dict) -> list[str]:
+    v = d["validation"]
+    lines = [f"- validation: {v['episodes']} episodes of `{v['scenario']}` from seed {v['first_seed']}, "
+             f"{v['n_avs']} AV, {v['n_cvs']} CVs, the {v['seeds']} shipped actors ({d['policies']}) pooled"]  # fmt: skip
+    for r in d["rows"]:
+        limit = (
+            "as deployed"
+            if r["rate_limit_mps3"] is None
+            else f"command rate-limited to {r['rate_limit_mps3']:g} m/s^3"
+        )
+        lines.append(f"- {limit}: jerk {f(r['jerk']['value'], 2)} m/s^3, success {f(r['success_rate']['value'], 3)}, "
+                     f"arrival {f(r['time_of_arrival']['value'])} s, safety layer acting on "
+                     f"{f(r['interventions']['value'], 3)} of AV steps")  # fmt: skip
+    rule = d["rss-idm-mobil-120"]
+    lines.append(f"- `rss-idm-mobil-120`: jerk {f(rule['jerk']['value'], 2)} m/s^3, success "
+                 f"{f(rule['success_rate']['value'], 3)}")  # fmt: skip
+    return lines
+
+
 def generic(d: dict) -> list[str]:
     """Top-level numbers of a file without a summary of its own."""
     lines = []
@@ -166,6 +185,7 @@ SUMMARIES = {
     "feasibility": ("Is the task well posed?", "python benchmarks/feasibility.py", "no-op", feasibility),
     "planner_ablation": ("The planner's ablation", "python benchmarks/planner_ablation.py", "the strong rule reference", planner_ablation),
     "planner_target": ("The planner against the strong rule", "python benchmarks/planner_target.py", "rss-idm-mobil-120", planner_target),
+    "planner_jerk": ("Where the planner's jerk comes from", "python benchmarks/planner_jerk.py", "rss-idm-mobil-120", planner_jerk),
     "learning_curve": ("Learning curves of the presets", "python benchmarks/learning_curve.py", "no-op", learning_curve),
 }  # fmt: skip
 

@@ -1,0 +1,118 @@
+"""Where the planner's jerk comes from: the shipped 1-AV planner actors on validation
+episodes (seeds 50000+, never the held-out ones), as deployed and with the actor's
+commanded acceleration rate-limited before the safety layer (which still brakes at
+once). A rate limit of J m/s^3 lets the command change by at most J * 0.1 s per step.
+
+If the limit cuts jerk, the jerk is the actor's: its command cycles between braking
+and full throttle at a high gain around its cruising speed. What is left under a
+tight limit comes from the safety layer's own interventions.
+
+    python benchmarks/planner_jerk.py [--episodes 300] [--limits 10,3]
+
+Writes benchmarks/results/planner_jerk.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import os
+import time
+from pathlib import Path
+
+for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(var, "1")
+
+import numpy as np  # noqa: E402
+
+from safeplan.agents.cpu import machine_description  # noqa: E402
+from safeplan.agents.policies import STRONG_RULE, make_policy  # noqa: E402
+from safeplan.agents.policy import Policy, longitudinal_action  # noqa: E402
+from safeplan.agents.safety import ShieldedPolicy  # noqa: E402
+from safeplan.experiments import jsonio  # noqa: E402
+from safeplan.experiments.evaluate import Outcomes, run_policy, seed_folders, summarize  # noqa: E402
+from safeplan.seeds import VALIDATION_SEED  # noqa: E402
+from safeplan.sim.params import VehicleParams  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED = ROOT / "results" / "planner_target" / "runs" / "planner_1av"
+RESULTS = Path(__file__).parent / "results" / "planner_jerk.json"
+SCENARIO, N_AVS, N_CVS, DT_S = "mixed", 1, 2, 0.1
+METRICS = ("success_rate", "collision_rate", "time_of_arrival", "jerk", "interventions")
+
+
+class RateLimited(Policy):
+    """``base`` with its commanded acceleration [m/s^2] changing by at most
+    ``limit_mps3 * DT_S`` per step; the steer passes unchanged."""
+
+    needs_view = True
+
+    def __init__(self, base: Policy, limit_mps3: float, vehicle: VehicleParams | None = None):
+        self.base, self.limit_mps3 = base, limit_mps3
+        self.vehicle = vehicle or VehicleParams()
+        self.name = f"{base.name}, rate-limited to {limit_mps3:g} m/s^3"
+        self.previous: np.ndarray | None = None  # (E, A) last command [m/s^2]; None: none yet
+
+    def reset(self, obs, env_mask=None, view=None) -> None:
+        self.base.reset(obs, env_mask, view=view)
+        if env_mask is None or self.previous is None:
+            self.previous = None
+        else:
+            self.previous[np.asarray(env_mask, dtype=bool)] = np.nan  # a new episode: free
+
+    def act(self, obs: np.ndarray, view=None) -> np.ndarray:
+        action = np.array(self.base.act(obs, view=view), dtype=np.float64)
+        accel = (
+            action[..., 1] * self.vehicle.max_accel_mps2
+            - action[..., 2] * self.vehicle.max_brake_mps2
+        )
+        if self.previous is not None:
+            step = self.limit_mps3 * DT_S
+            limited = np.clip(accel, self.previous - step, self.previous + step)
+            accel = np.where(np.isnan(self.previous), accel, limited)
+        self.previous = accel
+        action[..., 1:] = longitudinal_action(accel, self.vehicle)[..., 1:]
+        return action
+
+
+def variant(seed_folder: Path, limit_mps3: float | None) -> Policy:
+    deployed = make_policy(str(seed_folder))  # the learned actor under its safety layer
+    if limit_mps3 is None:
+        return deployed
+    return ShieldedPolicy(RateLimited(deployed.base, limit_mps3), deployed.layer)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, default=300)
+    parser.add_argument("--limits", default="10,3", help="rate limits [m/s^3], comma-separated")
+    args = parser.parse_args()
+    start = time.perf_counter()
+    seeds = seed_folders(str(SHIPPED))
+    rows = []
+    for limit in (None, *(float(x) for x in args.limits.split(","))):
+        runs = [run_policy(variant(folder, limit), SCENARIO, args.episodes, VALIDATION_SEED,
+                           n_avs=N_AVS, n_cvs=N_CVS) for folder in seeds]  # fmt: skip
+        summary = summarize(Outcomes.pooled(runs))
+        rows.append({"rate_limit_mps3": limit, **{k: summary[k] for k in METRICS}})
+        print(f"limit {limit}: " + ", ".join(f"{k} {summary[k]['value']:.3f}" for k in METRICS))
+    rule = summarize(run_policy(STRONG_RULE, SCENARIO, args.episodes, VALIDATION_SEED,
+                                n_avs=N_AVS, n_cvs=N_CVS))  # fmt: skip
+    report = {
+        "benchmark": "planner_jerk",
+        "date": datetime.date.today().isoformat(),
+        "machine": machine_description(),
+        "command": f"python benchmarks/planner_jerk.py --episodes {args.episodes} --limits {args.limits}",
+        "policies": str(SHIPPED.relative_to(ROOT)),
+        "validation": {"scenario": SCENARIO, "n_avs": N_AVS, "n_cvs": N_CVS,
+                       "episodes": args.episodes, "first_seed": VALIDATION_SEED, "seeds": len(seeds)},
+        "rows": rows,
+        STRONG_RULE: {k: rule[k] for k in METRICS if k in rule},
+        "wall_s": round(time.perf_counter() - start, 1),
+    }  # fmt: skip
+    RESULTS.write_text(jsonio.dumps(report, indent=2) + "\n")
+    print(f"wrote {RESULTS}")
+
+
+if __name__ == "__main__":
+    main()

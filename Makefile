@@ -17,7 +17,7 @@ setup: $(BIN)/safeplan ## make the venv and install safeplan with its test tools
 demo: setup ## the main job on its embedded default: the paper's experiments, reduced grid
 	$(BIN)/safeplan reproduce --quick --out results/quick
 
-test: setup ## lint, then the default test suite (slow tests excluded)
+test: setup ## lint, then every test, the slow ones included (what CI runs)
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/ruff format --check src tests benchmarks
 	# two processes, one per core; a file's tests stay together (module fixtures once)

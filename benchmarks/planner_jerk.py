@@ -35,7 +35,7 @@ from safeplan.seeds import VALIDATION_SEED  # noqa: E402
 from safeplan.sim.params import VehicleParams  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-SHIPPED = ROOT / "results" / "planner_target" / "runs" / "planner_1av"
+SHIPPED = ROOT / "results" / "paper" / "runs" / "planner_1av"
 RESULTS = Path(__file__).parent / "results" / "planner_jerk.json"
 SCENARIO, N_AVS, N_CVS, DT_S = "mixed", 1, 2, 0.1
 METRICS = ("success_rate", "collision_rate", "time_of_arrival", "jerk", "interventions")

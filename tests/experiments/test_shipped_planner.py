@@ -6,11 +6,11 @@ from pathlib import Path
 
 from safeplan.cli import main
 
-SHIPPED = Path(__file__).resolve().parents[2] / "results" / "planner_target" / "runs"
+SHIPPED = Path(__file__).resolve().parents[2] / "results" / "paper" / "runs"
 
 
 def test_the_shipped_planner_is_ten_exported_actors_of_the_preset():
-    for run in ("planner_1av",):
+    for run in ("planner_1av", "planner_2av"):
         seeds = sorted((SHIPPED / run).glob("seed_*/actor.pt"))
         assert len(seeds) == 10, run
         for actor in seeds:
@@ -19,8 +19,8 @@ def test_the_shipped_planner_is_ten_exported_actors_of_the_preset():
 
 
 def test_the_shipped_planner_evaluates_and_renders_from_the_repository(tmp_path, capsys):
-    run = SHIPPED / "planner_1av"
-    command = ["--scenario", "mixed", "--set", "n_cvs=2", "--set", "n_avs=1"]
+    run = SHIPPED / "planner_2av"
+    command = ["--scenario", "mixed", "--set", "n_cvs=2", "--set", "n_avs=2"]
     assert main(["evaluate", "--policy", str(run), *command, "--episodes", "4", "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
     group = result["groups"][str(run)]

@@ -69,6 +69,12 @@ CONFIGURATIONS = (
     ("lane-keeping-both", "the actor sets a target line up to 1.5 lanes either side and a lane-keeping controller "
      "steers to it (the default steering noise, 0.05)", "planner-shield-both",
      {"action_head": "lane-keeping", "shield": "rss", "shield_penalty": 0.05, "shield_store": "both"}),
+    ("planner-obs-both", "the planner's observation (planner-v1) in the preset: the lanes beside it, gaps and TTC",
+     "planner-shield-both", {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss",
+                             "shield_penalty": 0.05, "shield_store": "both", "observation": "planner-v1"}),
+    ("planner-comfort", "the preset learning from a comfort weight ten times the task's (w_comfort 0.02)",
+     "planner-shield-both", {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss",
+                             "shield_penalty": 0.05, "shield_store": "both", "reward": {"w_comfort": 0.02}}),
     ("planner-shield-followers", "the leader also learns from its followers' transitions, each with its own reward",
      "planner-shield-both", {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss",
                              "shield_penalty": 0.05, "shield_store": "both", "learn_from_followers": True}),
@@ -84,7 +90,8 @@ def train(name: str, overrides: dict, args, out: Path) -> Path:
     spec = TrainSpec(
         scenario=SCENARIO, mode="cooperative", n_avs=args.n_avs, episodes=args.episodes,
         seeds=tuple(parse_seeds(args.seeds)), sharing="leader-follower",
-        fields={"n_cvs": N_CVS}, td3=bool(ddpg.pop("td3", False)), ddpg=ddpg,
+        fields={"n_cvs": N_CVS}, td3=bool(ddpg.pop("td3", False)),
+        reward=dict(ddpg.pop("reward", {})), ddpg=ddpg,
     )  # fmt: skip
     folder = out / (name if args.n_avs == 1 else f"{name}_{args.n_avs}av")
     resume = (folder / "train.json").is_file()

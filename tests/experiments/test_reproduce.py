@@ -200,6 +200,9 @@ def test_grid_is_modes_by_avs_plus_ppo_and_evaluates_on_held_out_seeds():
     assert all(
         t.args["preset"] == "default" for t in train if t.kind == "ddpg" and not t.is_planner
     )
+    # the paper's rows on the planner's preset stay the paper's rows
+    paper_rows = [t for t in grid(Protocol(preset="planner"))[0] if t.kind == "ddpg"]
+    assert [t.name for t in paper_rows if not t.is_planner] == names[:2] + names[4:6]
     # training env copies are seeded 1000 * seed + copy: all below the held-out seeds
     assert all(e.args["seed"] > 1000 * 9 + 4 for e in evaluate)
     # each runs folder once (evaluate expands it to its seeds), then every baseline

@@ -56,7 +56,7 @@ BASELINES = (
     "no-op", "constant", "full-stop", "staged-braking", "rss-shield:staged-braking",
     "idm-mobil", "idm-mobil@desired_speed_kmh=120", "rss-idm-mobil-120",
 )  # fmt: skip
-PLANNER_PRESET = "planner"
+PLANNER_PRESET, PLANNER_RUNS = "planner", "planner_"  # the planner's preset, its runs' prefix
 RAY_OBJECT_STORE_BYTES = 256 * 1024**2  # a local Ray on a small machine: the tasks pass paths
 STATUS_EVERY_S = 10.0
 
@@ -130,8 +130,9 @@ class Task:
 
     @property
     def is_planner(self) -> bool:
-        """The learned planner's configuration, not one of the paper's rows."""
-        return self.kind == "ddpg" and self.args.get("preset") == PLANNER_PRESET
+        """The learned planner's configuration, not one of the paper's rows (which may
+        use the planner's preset too: ``reproduce --preset planner``)."""
+        return self.kind == "ddpg" and self.name.startswith(PLANNER_RUNS)
 
     @property
     def key(self) -> str:
@@ -162,7 +163,7 @@ def grid(protocol: Protocol) -> tuple[list[Task], list[Task]]:
             train.append(Task("ddpg", f"ddpg_{mode}_{n}av", spec))
         if protocol.planner:
             planner = ddpg_spec("cooperative", n, PLANNER_PRESET, {})
-            train.append(Task("ddpg", f"planner_{n}av", planner))
+            train.append(Task("ddpg", f"{PLANNER_RUNS}{n}av", planner))
         if protocol.ppo:
             train.append(Task("long2018-ppo", f"long2018-ppo_{n}av", {
                 "scenario": protocol.scenario, "mode": protocol.modes[0], "n_avs": n,

@@ -9,7 +9,7 @@ from safeplan.cli import main
 SHIPPED = Path(__file__).resolve().parents[2] / "results" / "paper" / "runs"
 
 
-def test_the_shipped_planner_is_ten_exported_actors_of_the_preset():
+def test_the_shipped_planner_is_ten_exported_actors_of_the_preset_per_av_count():
     for run in ("planner_1av", "planner_2av"):
         seeds = sorted((SHIPPED / run).glob("seed_*/actor.pt"))
         assert len(seeds) == 10, run
@@ -24,7 +24,7 @@ def test_the_shipped_planner_evaluates_and_renders_from_the_repository(tmp_path,
     assert main(["evaluate", "--policy", str(run), *command, "--episodes", "4", "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
     group = result["groups"][str(run)]
-    assert len(result["groups"][str(run)]["seeds"]) == 10
+    assert len(group["seeds"]) == 10
     assert 0.0 <= group["pooled"]["success_rate"]["value"] <= 1.0
     assert group["pooled"]["interventions"]["value"] > 0  # deployed with its safety layer
     gif = tmp_path / "planner.gif"

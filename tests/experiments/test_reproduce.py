@@ -510,7 +510,7 @@ def test_the_planner_rows_train_beside_the_paper_rows_without_entering_the_claim
     config = json.loads((out / "runs" / "planner_1av" / "seed_0" / "config.json").read_text())
     assert config["ddpg"]["shield"] == "rss" and config["ddpg"]["hidden"] == [400, 300]
     table = (out / "evaluation.md").read_text()
-    assert "planner (`--preset planner`, cooperative), 1 AV, pooled over 2 seeds" in table
+    assert "planner (--preset planner, cooperative), 1 AV, pooled over 2 seeds" in table
     assert "| shield |" in table  # the planner is deployed with its layer
     claims = json.loads((out / "claims.json").read_text())
     assert not any("planner" in c["claim"] for c in claims)

@@ -54,7 +54,7 @@ def sharing_label(task) -> str:
 
 def label(task) -> str:
     if task.is_planner:
-        return f"planner (`--preset planner`, {task.args['mode']}), {task.args['n_avs']} AV"
+        return f"planner (--preset planner, {task.args['mode']}), {task.args['n_avs']} AV"
     if task.kind == "ddpg":
         return f"DDPG {task.args['mode']}, {task.args['n_avs']} AV ({sharing_label(task)})"
     return f"long2018-ppo, {task.args['n_avs']} AV"

@@ -44,7 +44,8 @@ METRICS = (
     "time_of_arrival",
     "jerk",
 )
-# each row: (name, what it changes, the row it is compared against, DDPG overrides)
+# each row: (name, what it changes, the row it is compared against, DDPG overrides;
+# "td3" and "reward", the learner's reward weights, go to the training spec)
 CONFIGURATIONS = (
     ("paper-head", "the paper's actor head: tanh steer over +-45 deg, sigmoid throttle and brake", None, {}),
     ("planner-head", "steer over +-3 deg and one signed acceleration; steering noise scaled with it",

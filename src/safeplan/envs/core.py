@@ -144,18 +144,13 @@ class EmergencyCore:
             checked_av_action(actions, state)  # raises, naming the value
         self.sim.advance(applied)
         road = params.road
-        start = kernels.StepStart(was_active, crashed_before, applied, self.sim.done)
-        outcome = kernels.StepOutcome(
-            state.crashed, state.off_road, state.arrived, state.vx_mps, state.delta_v_mps,
-            state.ttc_s, state.headway_s, state.jerk_mps3, state.lateral_accel_mps2,
-            state.y_m, state.rss_violation,
-        )  # fmt: skip
-        record = kernels.AVRecord(
-            self.active, self.last_action, self.min_ttc_s, self.rss_violation_s
-        )
         terms, own, _, _, arrived_now, terminated, truncated = kernels.settle_step(
-            start, outcome, record, road.lane_width_m, road.n_lanes, params.dt_s,
-            self._reward_cfg,
+            was_active, crashed_before, applied, self.sim.done, state.crashed,
+            state.off_road, state.arrived, state.vx_mps, state.delta_v_mps, state.ttc_s,
+            state.headway_s, state.jerk_mps3, state.lateral_accel_mps2, state.y_m,
+            state.rss_violation, road.lane_width_m, road.n_lanes, params.dt_s,
+            self._reward_cfg, self.active, self.last_action, self.min_ttc_s,
+            self.rss_violation_s,
         )  # fmt: skip
         named_terms = dict(zip(REWARD_TERMS, terms, strict=True))
         if self.n_avs == 1:  # the modes coincide: nothing shared

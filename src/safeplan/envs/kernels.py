@@ -7,8 +7,6 @@ NumPy code they replaced, so the numbers are unchanged bit for bit.
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import numpy as np
 from numba import njit
 
@@ -52,56 +50,19 @@ def start_step(actions, active, crashed, low, high, stopped):
     return applied, crashed_before, NONE
 
 
-class StepStart(NamedTuple):
-    """Each AV before the step (E, A), what it applied (E, A, 3), and which copies ran
-    out of time (E,)."""
-
-    was_active: np.ndarray
-    crashed_before: np.ndarray
-    applied: np.ndarray
-    timed_out: np.ndarray
-
-
-class StepOutcome(NamedTuple):
-    """The simulator's state after the step (E, V), the AVs in the last A slots."""
-
-    crashed: np.ndarray
-    off_road: np.ndarray
-    arrived: np.ndarray
-    vx_mps: np.ndarray
-    delta_v_mps: np.ndarray
-    ttc_s: np.ndarray
-    headway_s: np.ndarray
-    jerk_mps3: np.ndarray
-    lateral_accel_mps2: np.ndarray
-    y_m: np.ndarray
-    rss_violation: np.ndarray
-
-
-class AVRecord(NamedTuple):
-    """The env's per-AV records (E, A), updated in place."""
-
-    active: np.ndarray
-    last_action: np.ndarray  # (E, A, 3)
-    min_ttc_s: np.ndarray
-    rss_violation_s: np.ndarray
-
-
 @njit(cache=True)
 def settle_step(
-    start: StepStart, outcome: StepOutcome, record: AVRecord,
-    lane_width_m: float, n_lanes: int, dt_s: float, reward_cfg,
+    was_active, crashed_before, applied, timed_out, crashed, off_road, arrived,
+    vx_mps, delta_v_mps, ttc_s, headway_s, jerk_mps3, lateral_accel_mps2, y_m,
+    rss_violation, lane_width_m, n_lanes, dt_s, reward_cfg,
+    active, last_action, min_ttc_s, rss_violation_s,
 ):  # fmt: skip
-    """After the simulator's step: per AV what ended its episode this step, the
-    updated ``record`` (in place), and its weighted reward terms (N_TERMS, E, A) and
-    own reward (their sum), zero once out of the episode. Returns (terms, own,
-    crashed_now, off_road_now, arrived_now, terminated, truncated)."""
-    was_active, crashed_before, applied, timed_out = start
-    (
-        crashed, off_road, arrived, vx_mps, delta_v_mps, ttc_s, headway_s, jerk_mps3,
-        lateral_accel_mps2, y_m, rss_violation,
-    ) = outcome  # fmt: skip
-    active, last_action, min_ttc_s, rss_violation_s = record
+    """After the simulator's step: per AV (arrays (E, A); state arrays (E, V), AVs in
+    the last A slots) what ended its episode this step, the updated ``active``,
+    ``last_action``, ``min_ttc_s`` and ``rss_violation_s`` (in place), and its weighted
+    reward terms (N_TERMS, E, A) and own reward (their sum), zero once out of the
+    episode. Returns (terms, own, crashed_now, off_road_now, arrived_now, terminated,
+    truncated)."""
     n_envs, n_avs = was_active.shape
     first_av = crashed.shape[1] - n_avs
     terms = np.empty((N_TERMS, n_envs, n_avs))

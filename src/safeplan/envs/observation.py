@@ -41,7 +41,6 @@ The own lane's vehicle ahead is the simulator's leader.
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -120,55 +119,17 @@ def observe(
     """(E, A, obs_dim) float32 observations of every AV (A = n_avs), by one compiled
     loop over the env copies (:func:`observe_avs` below)."""
     road = params.road
-    seen = Observed(
+    return observe_avs(
         state.x_m, state.y_m, state.vx_mps, state.vy_mps, state.speed_mps,
         state.heading_rad, state.accel_mps2, state.length_m, state.width_m,
         state.present, state.crashed, state.cw_received, state.cw_range_m, state.time_s,
-        state.time_limit_s,
+        state.time_limit_s, np.ascontiguousarray(last_action, dtype=np.float64),
+        state.n_avs, int(neighbours), road.lane_width_m, road.n_lanes, road.length_m,
+        road.width_m, params.v2v.comm_range_m, SPEED_SCALE_MPS, ACCEL_SCALE_MPS2, OBS_BOUND,
     )  # fmt: skip
-    layout = ObservationLayout(
-        np.ascontiguousarray(last_action, dtype=np.float64), state.n_avs, int(neighbours),
-        road.lane_width_m, road.n_lanes, road.length_m, road.width_m,
-        params.v2v.comm_range_m, SPEED_SCALE_MPS, ACCEL_SCALE_MPS2, OBS_BOUND,
-    )  # fmt: skip
-    return observe_avs(seen, layout)
 
 
 # -- the observation kernel: every AV's observation of every env copy, compiled ------
-class Observed(NamedTuple):
-    """What the observation reads of the simulator's state (E, V), and the times (E,)."""
-
-    x: np.ndarray  # [m]
-    y: np.ndarray  # [m]
-    vx: np.ndarray  # [m/s]
-    vy: np.ndarray  # [m/s]
-    speed: np.ndarray  # [m/s]
-    heading: np.ndarray  # [rad]
-    accel: np.ndarray  # [m/s^2]
-    length: np.ndarray  # [m]
-    width: np.ndarray  # [m]
-    present: np.ndarray
-    crashed: np.ndarray
-    cw_received: np.ndarray
-    cw_range: np.ndarray  # [m] distance to the warning's sender
-    time_s: np.ndarray  # (E,)
-    time_limit_s: np.ndarray  # (E,)
-
-
-class ObservationLayout(NamedTuple):
-    """The AVs' last actions and everything that sizes and scales the observation."""
-
-    last_action: np.ndarray  # (E, A, 3)
-    n_avs: int
-    neighbours: int
-    lane_width: float  # [m]
-    n_lanes: int
-    road_length: float  # [m]
-    road_width: float  # [m]
-    comm_range: float  # [m]
-    speed_scale: float  # [m/s]
-    accel_scale: float  # [m/s^2]
-    bound: float
 
 
 @njit(cache=True)
@@ -178,21 +139,18 @@ def _wrapped_over_pi(angle_rad: float) -> float:
 
 
 @njit(cache=True)
-def observe_avs(seen: Observed, layout: ObservationLayout):
+def observe_avs(
+    x, y, vx, vy, speed, heading, accel, length, width, present, crashed,
+    cw_received, cw_range, time_s, time_limit_s, last_action, n_avs, neighbours,
+    lane_width, n_lanes, road_length, road_width, comm_range, speed_scale, accel_scale,
+    bound,
+):  # fmt: skip
     """(E, A, obs_dim) float32 observations of the AVs (the last ``n_avs`` columns);
     the layout and scales are documented in :mod:`safeplan.envs.observation`.
 
     Neighbours: the ``neighbours`` nearest present vehicles within ``comm_range``
     (centre to centre), nearest first, ties by index (a stable sort's order); empty
     slots are zeros. Every value is clipped to [-bound, bound]."""
-    (
-        x, y, vx, vy, speed, heading, accel, length, width, present, crashed,
-        cw_received, cw_range, time_s, time_limit_s,
-    ) = seen  # fmt: skip
-    (
-        last_action, n_avs, neighbours, lane_width, n_lanes, road_length, road_width,
-        comm_range, speed_scale, accel_scale, bound,
-    ) = layout  # fmt: skip
     num_envs, num_vehicles = x.shape
     out = np.zeros((num_envs, n_avs, EGO_SIZE + NEIGHBOUR_SIZE * neighbours), np.float32)
     take = min(neighbours, num_vehicles - 1)

@@ -10,7 +10,6 @@ Compiled on first use and cached next to this file (``cache=True``)."""
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -83,79 +82,25 @@ def car_following(
     return accel
 
 
-class Motion(NamedTuple):
-    """The kinematic state (E, V), updated in place by :func:`substep`."""
-
-    x: np.ndarray  # [m] along the road
-    y: np.ndarray  # [m] across it, left positive
-    vx: np.ndarray  # [m/s]
-    vy: np.ndarray  # [m/s]
-    speed: np.ndarray  # [m/s]
-    heading: np.ndarray  # [rad]
-    course: np.ndarray  # [rad] direction of the velocity
-    accel: np.ndarray  # [m/s^2] written: this sub-step's acceleration
-    yaw_rate: np.ndarray  # [rad/s]
-    lateral_accel: np.ndarray  # [m/s^2]
-
-
-class Scripts(NamedTuple):
-    """Flags and scripted manoeuvres (E, V). Desired speed, braking, lane-change start,
-    cruise, brake time and arrivals are updated in place."""
-
-    valid: np.ndarray
-    arrived: np.ndarray
-    arrival_time_s: np.ndarray
-    crashed: np.ndarray
-    is_av: np.ndarray
-    desired_speed: np.ndarray  # [m/s]
-    braking: np.ndarray
-    brake_time_s: np.ndarray
-    brake_decel: np.ndarray  # [m/s^2]
-    brake_to_speed: np.ndarray  # [m/s]
-    brake_after_lane_change: np.ndarray
-    lc_has_script: np.ndarray
-    lc_start_s: np.ndarray
-    lc_duration_s: np.ndarray
-    lc_from_y_m: np.ndarray
-    lc_to_y_m: np.ndarray
-    lc_trigger_ref: np.ndarray  # the vehicle whose gap triggers the lane change
-    lc_trigger_gap_m: np.ndarray
-    lc_latest_s: np.ndarray
-    cruise: np.ndarray  # holding speed through a lane change
-
-
-class Limits(NamedTuple):
-    """Each vehicle's limits and sizes (E, V)."""
-
-    max_accel: np.ndarray  # [m/s^2]
-    max_brake: np.ndarray  # [m/s^2]
-    wheelbase: np.ndarray  # [m]
-    length: np.ndarray  # [m]
-
-
-class SubstepInputs(NamedTuple):
-    """What one sub-step is given: car following's leaders and model, the AV actions
-    and the sub-step's times and constants."""
-
-    leader: np.ndarray  # (E, V) kept through the step
-    leader_has: np.ndarray  # (E, V) set on the first sub-step (see car_following)
-    first_substep: bool
-    cf_model: int  # CF_OVM or CF_IDM
-    cf_constants: tuple
-    av_action: np.ndarray  # (E, A, 3) checked and clipped [steer, throttle, brake]
-    max_steer_rad: float
-    t_start: np.ndarray  # (E,) [s]
-    t_end: np.ndarray  # (E,) [s]
-    h: float  # [s] the sub-step
-    crash_decel: float  # [m/s^2]
-    mu_g: float  # [m/s^2] friction times gravity
-    road_length: float  # [m]
-
-
 # the motion divides only by validated positive sizes and times, or where guarded:
 # NumPy's error model drops the zero-division checks (measured: 1.5x at 256 copies)
 @njit(cache=True, error_model="numpy")
-def substep(motion: Motion, scripts: Scripts, limits: Limits, inputs: SubstepInputs):
+def substep(
+    # kinematic state, updated in place
+    x, y, vx, vy, speed, heading, course, accel_out, yaw_rate, lateral_accel,
+    # flags and scripts (desired speed, braking, lane-change start, cruise, brake
+    # time and arrivals are updated in place)
+    valid, arrived, arrival_time_s, crashed, is_av, desired_speed, braking,
+    brake_time_s, brake_decel, brake_to_speed, brake_after_lane_change,
+    lc_has_script, lc_start_s, lc_duration_s, lc_from_y_m, lc_to_y_m, lc_trigger_ref,
+    lc_trigger_gap_m, lc_latest_s, cruise,
+    # vehicle limits and sizes
+    max_accel, max_brake, wheelbase, length,
+    # car following (``leader_has`` is set on the first sub-step, see car_following)
+    leader, leader_has, first_substep, cf_model, cf_constants,
+    # this sub-step
+    av_action, max_steer_rad, t_start, t_end, h, crash_decel, mu_g, road_length,
+):  # fmt: skip
     """One physics sub-step of ``h`` seconds for every vehicle, in one call:
     :func:`trigger_lane_changes`, then :func:`car_following` from the positions at
     its start, then the move.
@@ -170,18 +115,6 @@ def substep(motion: Motion, scripts: Scripts, limits: Limits, inputs: SubstepInp
     was before the sub-step; CVs in a lane change follow the scripted lateral profile
     (paused below LC_MIN_SPEED_MPS), heading along their velocity. Then lane changes
     that ended release cruise and start cut-in braking; arrivals are marked."""
-    x, y, vx, vy, speed, heading, course, accel_out, yaw_rate, lateral_accel = motion
-    (
-        valid, arrived, arrival_time_s, crashed, is_av, desired_speed, braking,
-        brake_time_s, brake_decel, brake_to_speed, brake_after_lane_change,
-        lc_has_script, lc_start_s, lc_duration_s, lc_from_y_m, lc_to_y_m, lc_trigger_ref,
-        lc_trigger_gap_m, lc_latest_s, cruise,
-    ) = scripts  # fmt: skip
-    max_accel, max_brake, wheelbase, length = limits
-    (
-        leader, leader_has, first_substep, cf_model, cf_constants,
-        av_action, max_steer_rad, t_start, t_end, h, crash_decel, mu_g, road_length,
-    ) = inputs  # fmt: skip
     trigger_lane_changes(
         x, length, valid, arrived, crashed, lc_has_script, lc_start_s, lc_trigger_ref,
         lc_trigger_gap_m, lc_latest_s, t_start,

@@ -77,41 +77,29 @@ def advance(state: SimState, action: np.ndarray, params: SimParams) -> ImpactEve
     h = params.substep_s
     accel_before = state.accel_mps2.copy()
     leader_has = np.empty(state.x_m.shape, dtype=bool)  # set on the first sub-step
-    motion, scripts, limits = kernel_views(state)
     events = []
     for k in range(params.substeps):
         t_start = state.time_s + k * h
         t_end = state.time_s + (k + 1) * h
         before = Pose.of(state)
-        inputs = kernels.SubstepInputs(
-            state.leader, leader_has, k == 0, cf_model, cf_constants, action, max_steer_rad,
-            t_start, t_end, h, params.crash_decel_mps2, mu_g, params.road.length_m,
+        kernels.substep(
+            state.x_m, state.y_m, state.vx_mps, state.vy_mps, state.speed_mps,
+            state.heading_rad, state.course_rad, state.accel_mps2, state.yaw_rate_radps,
+            state.lateral_accel_mps2, state.valid, state.arrived, state.arrival_time_s,
+            state.crashed, state.is_av, state.desired_speed_mps, state.braking,
+            state.brake_time_s, state.brake_decel_mps2, state.brake_to_speed_mps,
+            state.brake_after_lane_change, state.lc_has_script, state.lc_start_s,
+            state.lc_duration_s, state.lc_from_y_m, state.lc_to_y_m, state.lc_trigger_ref,
+            state.lc_trigger_gap_m, state.lc_latest_s, state.cruise, state.max_accel_mps2,
+            state.max_brake_mps2, state.wheelbase_m, state.length_m, state.leader,
+            leader_has, k == 0, cf_model, cf_constants, action, max_steer_rad, t_start,
+            t_end, h, params.crash_decel_mps2, mu_g, params.road.length_m,
         )  # fmt: skip
-        kernels.substep(motion, scripts, limits, inputs)
         events.append(resolve_collisions(state, t_end, before))
     state.time_s = state.time_s + params.dt_s
     state.jerk_mps3 = (state.accel_mps2 - accel_before) / params.dt_s
     refresh_surroundings(state, params, state.x_order)  # sorted by the collision test
     return ImpactEvents.concatenate(events)
-
-
-def kernel_views(state: SimState) -> tuple[kernels.Motion, kernels.Scripts, kernels.Limits]:
-    """The state's arrays as the sub-step kernel takes them (views: no copies)."""
-    motion = kernels.Motion(
-        state.x_m, state.y_m, state.vx_mps, state.vy_mps, state.speed_mps, state.heading_rad,
-        state.course_rad, state.accel_mps2, state.yaw_rate_radps, state.lateral_accel_mps2,
-    )  # fmt: skip
-    scripts = kernels.Scripts(
-        state.valid, state.arrived, state.arrival_time_s, state.crashed, state.is_av,
-        state.desired_speed_mps, state.braking, state.brake_time_s, state.brake_decel_mps2,
-        state.brake_to_speed_mps, state.brake_after_lane_change, state.lc_has_script,
-        state.lc_start_s, state.lc_duration_s, state.lc_from_y_m, state.lc_to_y_m,
-        state.lc_trigger_ref, state.lc_trigger_gap_m, state.lc_latest_s, state.cruise,
-    )  # fmt: skip
-    limits = kernels.Limits(
-        state.max_accel_mps2, state.max_brake_mps2, state.wheelbase_m, state.length_m
-    )
-    return motion, scripts, limits
 
 
 def refresh_surroundings(state: SimState, params: SimParams, order: np.ndarray | None = None):

@@ -83,7 +83,9 @@ def car_following(
 
 
 # the motion divides only by validated positive sizes and times, or where guarded:
-# NumPy's error model drops the zero-division checks (measured: 1.5x at 256 copies)
+# NumPy's error model drops the zero-division checks (measured: 1.5x at 256 copies).
+# Flat arguments: numba types a named tuple in Python at every call, which cost a
+# one-copy env 15-30% of its steps (docs/decisions.md)
 @njit(cache=True, error_model="numpy")
 def substep(
     # kinematic state, updated in place

@@ -16,10 +16,11 @@ Checks, each on every AV and decision step:
   adjacent lane whose gap is not acceptable, the steering is replaced by lane keeping
   toward the centre of the lane the car is in. A gap is acceptable when the vehicle
   ahead in that lane is at least ``min_gap_m`` away and not closer than ``min_ttc_s``
-  in time to collision, and so is the vehicle behind (the gap-acceptance form of MOBIL's safety criterion, in
-  time rather than in imposed deceleration, since the sensor view gives speeds and
-  gaps). RSS's longitudinal distance is not used sideways: at 30 m/s it asks for
-  more than 130 m and would forbid every lane change in traffic.
+  in time to collision, and so is the vehicle behind (the gap-acceptance form of
+  MOBIL's safety criterion, in time rather than in imposed deceleration, since the
+  sensor view gives speeds and gaps). RSS's longitudinal distance is not used
+  sideways: at 30 m/s it asks for more than 130 m and would forbid every lane change
+  in traffic.
 """
 
 from __future__ import annotations

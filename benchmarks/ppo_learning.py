@@ -1,9 +1,9 @@
 """Does the seed-batched long2018-ppo baseline learn as SB3's PPO does? The same seeds
-trained by both (``agents.long2018_seeds`` all at once, ``agents.long2018`` one SB3
+trained by both (``agents.ppo`` all at once, ``agents.long2018`` one SB3
 run per seed), under ``reproduce``'s protocol (``mixed``, 2 CVs, 4 env copies per
 seed, the default Long2018Config), then compared as two samples of runs.
 
-Both start from the same weights and noise (tests/agents/test_long2018_seeds.py), but
+Both start from the same weights and noise (tests/agents/test_ppo_vs_sb3.py), but
 the batched kernels round differently, and PPO runs amplify rounding: after a few
 updates two runs of one seed are as different as two seeds. So the comparison is of
 distributions across seeds, not seed by seed: per trainer the mean (95% bootstrap
@@ -29,12 +29,13 @@ import numpy as np
 import torch
 
 from safeplan.agents.cpu import machine_description
-from safeplan.agents.long2018 import Long2018Policy, train_long2018
-from safeplan.agents.long2018_seeds import train_long2018_seeds
+from safeplan.agents.long2018 import Long2018Policy
+from safeplan.agents.ppo import train_long2018
 from safeplan.envs import EnvConfig
 from safeplan.experiments.evaluate import run_policy
 from safeplan.experiments.train import parse_seeds
 from safeplan.seeds import EVAL_SEED
+from sb3_long2018 import train_sb3_long2018
 
 RESULTS = Path(__file__).parent / "results"
 ENVS_PER_SEED = 4
@@ -64,14 +65,14 @@ def run_summary(state, records, n_avs: int, block: int, eval_episodes: int) -> d
 
 def train_sb3(seed: int, n_avs: int, episodes: int, eval_episodes: int) -> dict:
     start = time.perf_counter()
-    state, records = train_long2018(env_config(n_avs), seed, episodes, None, ENVS_PER_SEED)
+    state, records = train_sb3_long2018(env_config(n_avs), seed, episodes, None, ENVS_PER_SEED)
     summary = run_summary(state, records, n_avs, episodes // 10, eval_episodes)
     return summary | {"wall_s": time.perf_counter() - start}
 
 
 def train_batched(seeds: list[int], n_avs: int, episodes: int, eval_episodes: int) -> list:
     start = time.perf_counter()
-    runs = train_long2018_seeds(env_config(n_avs), seeds, episodes, None, ENVS_PER_SEED)
+    runs = train_long2018(env_config(n_avs), seeds, episodes, None, ENVS_PER_SEED)
     wall_s = time.perf_counter() - start
     block = episodes // 10
     return [run_summary(s, r, n_avs, block, eval_episodes) | {"group_wall_s": wall_s}

@@ -1,4 +1,4 @@
-"""The long2018-ppo baseline trained seed-batched (``agents.long2018_seeds``: S seeds
+"""The long2018-ppo baseline trained seed-batched (``agents.ppo``: S seeds
 in one process, weights stacked) against SB3's PPO one seed at a time, the way it
 was trained before: side by side in one run, the same protocol (``mixed``, 2 CVs,
 default Long2018Config, 4 env copies per seed), the same episode budget per seed.
@@ -22,9 +22,9 @@ import torch
 import torch._dynamo  # fused Adam imports it on first use: here, out of the timing
 
 from safeplan.agents.cpu import machine_description
-from safeplan.agents.long2018 import train_long2018
-from safeplan.agents.long2018_seeds import train_long2018_seeds
+from safeplan.agents.ppo import train_long2018
 from safeplan.envs import EnvConfig
+from sb3_long2018 import train_sb3_long2018
 
 RESULTS = Path(__file__).parent / "results" / "ppo_seeds.json"
 ENVS_PER_SEED = 4
@@ -41,11 +41,11 @@ def main() -> None:
     sb3_s, sb3_transitions = 0.0, 0
     for seed in range(args.sb3_seeds):
         start = time.perf_counter()
-        state, _ = train_long2018(env, seed, args.episodes, None, ENVS_PER_SEED)
+        state, _ = train_sb3_long2018(env, seed, args.episodes, None, ENVS_PER_SEED)
         sb3_s += time.perf_counter() - start
         sb3_transitions += state.meta["num_timesteps"]
     start = time.perf_counter()
-    runs = train_long2018_seeds(env, list(range(args.seeds)), args.episodes, None, ENVS_PER_SEED)
+    runs = train_long2018(env, list(range(args.seeds)), args.episodes, None, ENVS_PER_SEED)
     batched_s = time.perf_counter() - start
     batched_transitions = [state.meta["num_timesteps"] for state, _ in runs]
     sb3_rate, batched_rate = sb3_transitions / sb3_s, sum(batched_transitions) / batched_s

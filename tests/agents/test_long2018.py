@@ -9,28 +9,21 @@ import sys
 import numpy as np
 import pytest
 import torch
-from gymnasium import spaces
-from stable_baselines3.common.policies import ActorCriticPolicy
-from torch import nn
 
-from safeplan.agents import long2018
+from safeplan.agents import long2018, ppo
 from safeplan.agents.checkpoint import CheckpointError, save_learner
 from safeplan.agents.ddpg import SeedBatchedDDPG, preset
 from safeplan.agents.long2018 import (
-    AVVecEnv,
     Long2018Config,
     Long2018Policy,
-    Long2018Reward,
-    LongStep,
     checkpoint_format,
     load_long2018,
-    long2018_terms,
     save_long2018,
-    train_long2018,
 )
-from safeplan.agents.long2018_seeds import train_long2018_seeds
+from safeplan.agents.ppo import SeedBatchedLong2018, StageEnv, train_long2018
 from safeplan.agents.trainer import episode_record
 from safeplan.envs import BatchedEmergencyEnv, EnvConfig
+from safeplan.envs.long2018_reward import Long2018Reward, LongStep, long2018_terms
 from safeplan.errors import ConfigError
 from safeplan.experiments.train_ppo import run_long2018_training
 
@@ -47,7 +40,7 @@ def stage2_env() -> EnvConfig:
 def run(tmp_path_factory):
     """One tiny two-stage run through the run-folder writer, with every env it built."""
     built = []
-    original = long2018._batched_env
+    original = ppo._batched_env
 
     def recording(env_config, num_envs):
         built.append((env_config.scenario, dict(env_config.fields)))
@@ -55,7 +48,7 @@ def run(tmp_path_factory):
 
     out = tmp_path_factory.mktemp("runs")
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(long2018, "_batched_env", recording)
+        mp.setattr(ppo, "_batched_env", recording)
         (folder,) = run_long2018_training(
             out, STAGE2["scenario"], "cooperative", STAGE2["n_avs"], EPISODES, [3], 2,
             ppo_config=TINY, n_cvs=STAGE2["n_cvs"],
@@ -129,24 +122,20 @@ def test_stage_plan_splits_the_budget():
 def test_same_seed_same_weights_other_seed_other_weights(run):
     folder, _ = run
     saved = load_long2018(folder / "final.pt").policy
-    ((again, _),) = train_long2018_seeds(stage2_env(), [3], EPISODES, TINY, envs_per_seed=2)
-    ((other, _),) = train_long2018_seeds(stage2_env(), [4], EPISODES, TINY, envs_per_seed=2)
+    ((again, _),) = train_long2018(stage2_env(), [3], EPISODES, TINY, envs_per_seed=2)
+    ((other, _),) = train_long2018(stage2_env(), [4], EPISODES, TINY, envs_per_seed=2)
     assert saved.keys() == again.policy.keys()
     assert all(torch.equal(saved[k], again.policy[k]) for k in saved)
     assert not all(torch.equal(saved[k], other.policy[k]) for k in saved)
 
 
-@pytest.mark.parametrize("train", [
-    lambda: train_long2018(stage2_env(), 3, 2, TINY, envs_per_seed=1),
-    lambda: train_long2018_seeds(stage2_env(), [3, 4], 2, TINY, envs_per_seed=1),
-], ids=["sb3", "seed-batched"])  # fmt: skip
-def test_training_leaves_the_callers_global_generators_as_they_were(train):
+def test_training_leaves_the_callers_global_generators_as_they_were():
     import random
 
     random.seed(11)
     np.random.seed(11)  # noqa: NPY002  (the caller's own legacy use)
     torch.manual_seed(11)
-    train()
+    train_long2018(stage2_env(), [3, 4], 2, TINY, envs_per_seed=1)
     draws = (random.random(), np.random.random(), torch.rand(1).item())  # noqa: NPY002
     random.seed(11)
     np.random.seed(11)  # noqa: NPY002
@@ -157,26 +146,6 @@ def test_training_leaves_the_callers_global_generators_as_they_were(train):
 # -- the policy and checkpoints ------------------------------------------------------------
 def obs_batch(dim: int) -> np.ndarray:
     return np.random.default_rng(1).normal(size=(5, 2, dim)).astype(np.float32)
-
-
-def test_plain_actor_equals_sb3_deterministic_action(run):
-    folder, _ = run
-    state = load_long2018(folder / "final.pt")
-    dim = state.meta["obs_dim"]
-    sb3 = ActorCriticPolicy(
-        spaces.Box(-10.0, 10.0, (dim,), np.float32),
-        spaces.Box(np.array([-1, 0, 0], np.float32), np.ones(3, np.float32)),
-        lambda _: 1e-4,
-        net_arch={"pi": [16, 16], "vf": [16, 16]},
-        activation_fn=nn.ReLU,
-    )
-    sb3.load_state_dict(state.policy)
-    obs = obs_batch(dim)
-    expected, _ = sb3.predict(obs.reshape(-1, dim), deterministic=True)
-    actions = Long2018Policy(state).act(obs)
-    assert actions.shape == (5, 2, 3)
-    np.testing.assert_allclose(actions.reshape(-1, 3), expected, atol=1e-6)
-    assert (actions[..., 0] >= -1).all() and (actions[..., 1:] >= 0).all() and (actions <= 1).all()
 
 
 def test_save_load_gives_identical_actions(run, tmp_path):
@@ -190,11 +159,15 @@ def test_save_load_gives_identical_actions(run, tmp_path):
         policy.act(obs[..., :10])
 
 
-def test_acting_needs_no_stable_baselines3(run):
+def test_training_and_acting_need_no_stable_baselines3(run):
     code = (
         "import sys; sys.modules['stable_baselines3'] = None  # any import of it fails\n"
         "import numpy as np\n"
-        "from safeplan.agents.long2018 import Long2018Policy\n"
+        "from safeplan.agents.long2018 import Long2018Config, Long2018Policy\n"
+        "from safeplan.agents.ppo import train_long2018\n"
+        "from safeplan.envs import EnvConfig\n"
+        "tiny = Long2018Config(rollout_steps=32, batch_size=16, n_epochs=1, hidden=(8,))\n"
+        "train_long2018(EnvConfig.make('sudden-slowdown'), [0], 2, tiny)\n"
         f"policy = Long2018Policy.from_file({str(run[0] / 'final.pt')!r})\n"
         "print(policy.act(np.zeros((3, 2, policy.obs_dim), np.float32)).shape)\n"
     )
@@ -293,21 +266,20 @@ def test_collision_penalty_once_and_no_reward_after_an_av_finished():
     """Front AV drives into the braking leader, the rear one stops: the front AV's crash
     is paid once; then its sub-env gives reward 0, not live, until the copy restarts."""
     env_config = EnvConfig.make("sudden-slowdown", n_avs=2, n_cvs=1, duration=8.0, gap=30.0)
-    env = AVVecEnv(env_config, 1, 0, Long2018Reward())
-    env.reset()
-    core = env.batched.core
-    x = core.state.x_m[0, core.av_slice]
+    env = StageEnv(env_config, 1, [0], Long2018Reward())
+    env.enter(0, 0)
+    x = env.batched.av_positions_m()[0]
     front, rear = int(np.argmax(x)), int(np.argmin(x))
-    action = np.zeros((2, 3))
-    action[front, 1] = 1.0  # full throttle
-    action[rear, 2] = 1.0  # full brake
+    action = np.zeros((1, 2, 3))  # (seeds, sub-envs, 3)
+    action[0, front, 1] = 1.0  # full throttle
+    action[0, rear, 2] = 1.0  # full brake
     rewards, dones, lives, restarted = [], [], [], None
     for k in range(200):
-        _, reward, done, _ = env.step(action)
+        _, reward, done, _ = (part[0] for part in env.step(action))
         rewards.append(reward.copy())
         dones.append(done.copy())
-        lives.append(env.live.copy())
-        if len(env.records) == 1 and restarted is None:
+        lives.append(env.live[0].copy())
+        if len(env.records[0]) == 1 and restarted is None:
             restarted = k + 1  # the next step is the autoreset step
         if restarted is not None and k == restarted:
             break
@@ -318,31 +290,19 @@ def test_collision_penalty_once_and_no_reward_after_an_av_finished():
     assert dones[:, front].sum() == 1 and dones[:, rear].sum() == 1
     assert (rewards[crash + 1 :, front] == 0).all() and not lives[crash + 1 :, front].any()
     assert lives[: crash + 1, front].all() and not lives[restarted, rear]
-    assert core.active.all()  # the autoreset step began the copy's next episode
-    record = env.records[0]
+    assert env.batched.active.all()  # the autoreset step began the copy's next episode
+    record = env.records[0][0]
     assert record["av_collided"] == 1
     assert record["long2018_return"] == pytest.approx(float(rewards[:restarted].sum()), abs=1e-4)
 
 
-def test_live_buffer_trains_on_live_entries_only():
-    obs_space = spaces.Box(-10.0, 10.0, (2,), np.float32)
-    act_space = spaces.Box(np.array([-1, 0, 0], np.float32), np.ones(3, np.float32))
-    buffer = long2018.LiveRolloutBuffer(4, obs_space, act_space, n_envs=2)
-    buffer.rng = np.random.default_rng(0)
-    live = np.array([[1, 1], [1, 0], [0, 0], [1, 1]], dtype=bool)
-
-    class Source:
-        pass
-
-    buffer.live_env = Source()
-    for t in range(4):
-        buffer.live_env.live = live[t]
-        obs = np.array([[t, 0], [t, 1]], np.float32)  # (step, sub-env)
-        buffer.add(obs, np.zeros((2, 3)), np.zeros(2), np.zeros(2), torch.zeros(2), torch.zeros(2))
-    buffer.compute_returns_and_advantage(torch.zeros(2), np.zeros(2))
-    seen = np.concatenate([b.observations.numpy() for b in buffer.get(2)])
-    expected = {(t, j) for t in range(4) for j in range(2) if live[t, j]}
-    assert {tuple(int(v) for v in row) for row in seen} == expected and len(seen) == 5
+def test_minibatches_hold_the_live_entries_only_each_once():
+    trainer = SeedBatchedLong2018(stage2_env(), [3], 4, TINY, envs_per_seed=1)
+    live = np.array([1, 1, 1, 0, 0, 0, 1, 1, 0, 1], dtype=bool)
+    batches = trainer._minibatch_order(trainer.runs[0], live)
+    seen = np.concatenate(batches)
+    assert sorted(seen.tolist()) == np.flatnonzero(live).tolist()
+    assert [len(b) for b in batches] == [6]  # TINY's batch of 16 holds all six
 
 
 # -- configuration -------------------------------------------------------------------------
@@ -368,4 +328,4 @@ def test_bad_reward_weight_and_run_settings_are_named():
     with pytest.raises(ConfigError, match=r"long2018\.reward\.w_steer"):
         Long2018Reward(w_steer=-1.0)
     with pytest.raises(ConfigError, match=r"long2018\.envs_per_seed"):
-        train_long2018(stage2_env(), 0, 4, TINY, envs_per_seed=0)
+        SeedBatchedLong2018(stage2_env(), [0], 4, TINY, envs_per_seed=0)

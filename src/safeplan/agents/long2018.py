@@ -1,6 +1,6 @@
 """The ``long2018-ppo`` baseline: Long et al. 2018, "Towards optimally decentralized
 multi-robot collision avoidance via deep reinforcement learning" (ICRA 2018,
-arXiv:1709.10082), adapted to highway emergencies and built on Stable-Baselines3's PPO.
+arXiv:1709.10082), adapted to highway emergencies, with Stable-Baselines3's PPO algorithm.
 
 What is kept from Long et al.: ONE stochastic policy shared by every AV, each AV
 acting on its own observation (decentralized execution), every AV's experience
@@ -8,56 +8,17 @@ pooled into one PPO update (centralized learning), a two-stage curriculum, and t
 reward shape (progress to the goal, arrival bonus, collision penalty, penalty on large
 steering).
 
-Two trainers. :func:`train_long2018` trains one seed with SB3's ``PPO`` itself; the
-run-folder writer (``safeplan train --algo long2018-ppo``, ``safeplan reproduce``)
-trains several seeds at once with :mod:`safeplan.agents.long2018_seeds`, the same
-algorithm per seed with the seeds' weights stacked, tested against this one.
+The trainer is :mod:`safeplan.agents.ppo`: SB3's PPO algorithm per seed, with
+several seeds' weights stacked in one process (``safeplan train --algo long2018-ppo``,
+``safeplan reproduce``); ``benchmarks/sb3_long2018.py`` trains with SB3's ``PPO``
+itself, the outside reference it is compared with (``tests/agents/test_ppo_vs_sb3.py``,
+``benchmarks/ppo_learning.py``). This module holds what the trainer and the policy
+share: the configuration, the curriculum, the trained state, its checkpoint file and
+the policy that acts from it.
 
-Sub-envs. :class:`AVVecEnv` is an SB3 ``VecEnv`` over a
-:class:`~safeplan.envs.BatchedEmergencyEnv` of E copies x A AVs: AV i of copy e is
-sub-env ``e * A + i``, so the one policy sees every AV's own observation.
-
-Finished AVs. The batched env keeps a copy running until all its AVs are done and
-restarts it on the NEXT step, so an AV that crashed, left the road or arrived early
-has no episode of its own until its copy restarts (its car is ignored or gone, its
-actions are ignored). The adapter reports ``done`` on the step the AV finishes (with
-``terminal_observation``, and ``TimeLimit.truncated`` at the time limit so PPO
-bootstraps through time-outs but not through crashes), then keeps returning reward 0
-and ``done`` False for that sub-env until the copy restarts. PPO cannot skip a sub-env
-(its rollout buffer is a fixed (n_steps, n_envs) grid), so the transitions of those
-"dead" steps are stored but flagged: :class:`LiveRolloutBuffer` records, per entry,
-whether the AV was still in its episode when it acted (``AVVecEnv.live``: ``active``
-before the step; the copy's autoreset step is never live) and draws PPO's minibatches
-from the live entries only. Their advantages are unaffected by the dead ones: GAE
-runs backwards and stops at the AV's ``done``, so no live entry looks past its own
-episode's end. Chosen over dropping the AVs (the sub-env count is fixed) or resetting
-them alone (the simulator restarts whole copies, and an AV's episode is tied to the
-others'). Within a copy some AV is live on every step but the autoreset step, so any
-rollout of n_steps >= 2 holds live entries. SB3's logged "explained variance" still
-counts the dead entries (a log figure only).
-
-Reward (per AV and step, for AVs in the episode at the start of the step; Long et
-al. eq. 4-7 with the robot's goal replaced by the road's end, x = ``road.length_m``):
-
-    r = r_g + r_c + r_w
-    r_g = +w_arrival                                 on the step the AV arrives
-          w_progress * (x_t - x_{t-1}) / road_length  otherwise (metres gained along x)
-    r_c = -w_collision   on the step the AV is first in an impact (once: it then stops)
-          -w_off_road    on the step it leaves the road (Long et al.'s robots hitting
-                         a wall is a collision; the road edge is the wall here)
-    r_w = -w_steer * |d_steer|  if |d_steer| > steer_change_threshold, else 0,
-          d_steer = steer_t - steer_{t-1}, the change of the (clipped) steer command in
-          [-1, 1] between consecutive steps (0 before the first step)
-
-Long et al. use r_arrival 15, r_collision -15, w_g 2.5 per metre to goals a few metres
-away, and w_w -0.1 on |omega| > 0.7 rad/s. Here arrival and collision stay 15; progress
-is scaled so the whole road pays w_progress = 15, the same order as the arrival bonus,
-as in Long et al. (2.5 per metre on an 886 m road would dwarf every other term); the
-steering term keeps w = 0.1 but is charged on the steering rate (a car's wheel angle is
-the state, its change is the manoeuvre): a change above 0.1 of full lock (4.5 deg of
-wheel) within one 0.1 s step; smaller corrections are free, as slow turns are there.
-The env's own multi-objective reward is not used for learning; it is logged as
-``return``.
+Reward: :mod:`safeplan.envs.long2018_reward` (Long et al. eq. 4-7, the road's end as
+the goal). The env's own multi-objective reward is not used for learning; it is
+logged as ``return``.
 
 Two stages (Long et al.'s multi-stage training): stage 1 trains on a simple scenario
 with few vehicles (``stage1_scenario`` with ``stage1_n_cvs`` CVs, the same AV count
@@ -77,59 +38,51 @@ Long et al.'s ratio: 3e-4 x 2e-5 / 5e-5 = 1.2e-4. The MLP is Long et al.'s after
 their laser encoder: 256 then 128 ReLU units, for the policy and (separately) the
 value, with a state-independent log std.
 
-Seeding: SB3 ``seed=`` (initial weights, action sampling; SB3 seeds Python's, NumPy's
-and torch's global generators, whose states are restored when training ends, so the
-caller's program finds them as it left them); the minibatch shuffles draw from a generator seeded
-with the same seed; env copy k is seeded ``1000 * seed + k``
-in stage 2 (the DDPG trainer's episodes) and ``1000 * seed + 500 + k`` in stage 1;
-``configure_cpu()`` (one thread); PPO learns with denormals flushed to zero
-(``cpu.flushed_denormals``). Same seed, same weights on CPU (tested).
+Seeding, per seed s: the initial weights are drawn as SB3's ``PPO(seed=s)`` draws
+them (torch's generator seeded s, then each layer's default and orthogonal init), and
+the action noise goes on from that stream; the minibatch shuffles draw from
+``default_rng(s)``; env copy k is seeded ``1000 s + k`` in stage 2 (the DDPG trainer's
+episodes) and ``1000 s + 500 + k`` in stage 1; one thread (``configure_cpu()``), and
+denormals flushed to zero while learning (``cpu.flushed_denormals``). The caller's
+global generators are left as they were. Same seed, same weights on CPU (tested).
 
 Checkpoints hold tensors and JSON only (``format`` "safeplan-ppo", ``version`` 1),
 read with ``torch.load(weights_only=True)``; :class:`Long2018Policy` acts with a plain
-torch MLP rebuilt from them (the Gaussian mean, clipped to the action box), so SB3 is
-needed to train, not to act, and SB3's ``PPO.load`` (which unpickles) is never used.
+torch MLP rebuilt from them (the Gaussian mean, clipped to the action box). Neither
+training nor acting needs SB3, and SB3's ``PPO.load`` (which unpickles) is never used.
 """
 
 from __future__ import annotations
 
 import contextlib
-import copy
 import dataclasses
-import functools
 import itertools
 import json
 import math
 import random
-import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import torch
 from torch import nn
 
 from safeplan.agents.checkpoint import MAX_WIDTH, CheckpointError, save_tensors
-from safeplan.agents.cpu import configure_cpu, flushed_denormals
 from safeplan.agents.policy import Policy
-from safeplan.agents.trainer import episode_record
-from safeplan.envs import BatchedEmergencyEnv, EnvConfig
+from safeplan.envs import EnvConfig
+from safeplan.envs.long2018_reward import Long2018Reward
 from safeplan.errors import ConfigError
 from safeplan.seeds import ENV_SEED_STRIDE
 from safeplan.sim import make_scenario
 from safeplan.sim.params import check_range, whole
 from safeplan.sim.step import ACTION_HIGH, ACTION_LOW
 
-if TYPE_CHECKING:
-    from stable_baselines3 import PPO
-
 FORMAT = "safeplan-ppo"
 VERSION = 1
 POLICY_NAME = "long2018-ppo"
 STAGE1_SEED_OFFSET = ENV_SEED_STRIDE // 2  # stage-1 copy k of seed s: 1000 s + 500 + k
 MAX_ENVS_PER_SEED = STAGE1_SEED_OFFSET  # keeps the two stages' env seeds apart
-NO_STEP_LIMIT = 2**62  # PPO.learn needs a step budget; the episode callback stops it
 
 
 # -- configuration -------------------------------------------------------------------
@@ -138,25 +91,6 @@ CONFIG_RANGES = {  # allowed [low, high] of Long2018Config's plain number fields
     "ent_coef": (0.0, 10.0), "vf_coef": (0.0, 100.0), "max_grad_norm": (1e-3, 1e3),
     "log_std_init": (-10.0, 5.0), "stage1_fraction": (0.0, 0.95),
 }  # fmt: skip
-
-
-@dataclass(frozen=True)
-class Long2018Reward:
-    """Weights of the Long-2018 reward (formulas in the module docstring)."""
-
-    w_progress: float = 15.0  # paid for the whole road length (Long: 2.5 per metre)
-    w_arrival: float = 15.0  # Long et al.'s r_arrival
-    w_collision: float = 15.0  # Long et al.'s -r_collision
-    w_off_road: float = 15.0  # the road edge as Long et al.'s wall
-    w_steer: float = 0.1  # Long et al.'s -w_w
-    steer_change_threshold: float = 0.1  # |d_steer| per step, in steer-command units
-
-    def __post_init__(self) -> None:
-        for name in ("w_progress", "w_arrival", "w_collision", "w_off_road", "w_steer"):
-            check_range("long2018.reward", name, getattr(self, name), 0.0, 1e6)
-        check_range(
-            "long2018.reward", "steer_change_threshold", self.steer_change_threshold, 0.0, 2.0
-        )
 
 
 @dataclass(frozen=True)
@@ -251,252 +185,12 @@ def stage_plan(
     return [s for s in stages if s.episodes > 0]
 
 
-# -- the Long-2018 reward ------------------------------------------------------------
-@dataclass
-class LongStep:
-    """What the Long-2018 reward needs about each AV this step, arrays (E, A)."""
-
-    dx_m: np.ndarray  # x gained along the road this step
-    steer_change: np.ndarray  # steer command now minus the previous one
-    crashed_now: np.ndarray  # bool: first impact this step
-    off_road_now: np.ndarray  # bool
-    arrived_now: np.ndarray  # bool
-    active: np.ndarray  # bool: in the episode at the start of the step
-
-
-def long2018_terms(
-    step: LongStep, cfg: Long2018Reward, road_length_m: float
-) -> dict[str, np.ndarray]:
-    """Each weighted term (E, A), zero for AVs not in the episode; they sum to r."""
-    large_steer = np.abs(step.steer_change) > cfg.steer_change_threshold
-    terms = {
-        "progress": cfg.w_progress * step.dx_m / road_length_m * ~step.arrived_now,
-        "arrival": cfg.w_arrival * step.arrived_now,
-        "collision": -cfg.w_collision * step.crashed_now,
-        "off_road": -cfg.w_off_road * step.off_road_now,
-        "steer": -cfg.w_steer * np.abs(step.steer_change) * large_steer,
-    }
-    return {name: value * step.active for name, value in terms.items()}
-
-
-def long2018_reward(step: LongStep, cfg: Long2018Reward, road_length_m: float) -> np.ndarray:
-    return sum(long2018_terms(step, cfg, road_length_m).values())
-
-
-# -- SB3 adapter -----------------------------------------------------------------------
-class _AVVecEnvLogic:
-    """The body of :class:`AVVecEnv`, an SB3 ``VecEnv`` (composed on first use, so
-    that importing this module, and acting, need no SB3): AV i of copy e of a
-    ``BatchedEmergencyEnv`` is sub-env ``e*A + i``.
-
-    Rewards are the Long-2018 reward; ``live`` (after each step) says which sub-envs
-    acted inside their episode; finished copy episodes are appended to ``records``
-    (``episode_record`` rows + ``long2018_return``), ``env_step`` counted from
-    ``step_offset``. Env copy k is seeded ``env_seed_base + k`` at the first reset."""
-
-    render_mode = None
-
-    def __init__(
-        self, env_config: EnvConfig, num_envs: int, env_seed_base: int,
-        reward: Long2018Reward, step_offset: int = 0,
-    ):  # fmt: skip
-        self.batched = _batched_env(env_config, num_envs)
-        self.n_copies, self.n_avs = num_envs, self.batched.n_avs
-        self.env_seeds = [env_seed_base + k for k in range(num_envs)]
-        self.reward_config = reward
-        self.road_length_m = env_config.params.road.length_m
-        self.step_offset, self.env_steps = step_offset, 0
-        self.records: list[dict] = []
-        self.live = np.zeros(num_envs * self.n_avs, dtype=bool)
-        self._actions: np.ndarray | None = None
-        shape = (num_envs, self.n_avs)
-        self.episode_return, self.long_return = np.zeros(shape), np.zeros(shape)
-        self.term_sums: dict[str, np.ndarray] = {}  # the env's reward terms, by name
-        super().__init__(
-            num_envs * self.n_avs,
-            self.batched.single_observation_space,
-            self.batched.single_action_space,
-        )
-
-    # -- VecEnv API ---------------------------------------------------------------
-    def reset(self) -> np.ndarray:
-        first = self.batched.core is None
-        obs, _ = self.batched.reset(seed=self.env_seeds if first else None)
-        self._clear_sums(np.ones(self.n_copies, dtype=bool))
-        return self._flat(obs)
-
-    def step_async(self, actions: np.ndarray) -> None:
-        self._actions = np.asarray(actions, dtype=np.float64).reshape(self.n_copies, self.n_avs, 3)
-
-    def step_wait(self):
-        core = self.batched.core
-        av = core.av_slice
-        was_active = core.active.copy()
-        before = (core.state.x_m[:, av].copy(), core.last_action[..., 0].copy(),
-                  core.state.crashed[:, av].copy())  # fmt: skip
-        obs, reward, terminated, truncated, info = self.batched.step(self._actions)
-        step = self._long_step(was_active, *before)
-        long_reward = long2018_reward(step, self.reward_config, self.road_length_m)
-        self._accumulate(reward, long_reward, info, was_active & ~info["autoreset"][:, None])
-        self._record_finished(info)
-        self.live = was_active.reshape(-1)
-        self.env_steps += 1
-        done = (terminated | truncated).reshape(-1)
-        infos = self._infos(obs, done, (truncated & ~terminated).reshape(-1))
-        return self._flat(obs), long_reward.reshape(-1).astype(np.float32), done, infos
-
-    def seed(self, seed: int | None = None) -> list[int | None]:
-        """Env seeds are fixed at construction (``env_seed_base + k``); SB3's are ignored."""
-        return [None] * self.num_envs
-
-    def close(self) -> None:
-        self.batched.close()
-
-    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
-        return [getattr(self, attr_name)] * len(self._get_indices(indices))
-
-    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
-        setattr(self, attr_name, value)
-
-    def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs):
-        method = getattr(self, method_name)
-        return [method(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
-
-    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
-        return [False] * len(self._get_indices(indices))
-
-    # -- pieces -----------------------------------------------------------------------
-    def _flat(self, array: np.ndarray) -> np.ndarray:
-        return array.reshape(self.n_copies * self.n_avs, *array.shape[2:])
-
-    def _long_step(self, was_active, x_before_m, steer_before, crashed_before) -> LongStep:
-        """The step's outcome per AV, as the core classifies it (crash before off-road
-        before arrival)."""
-        core = self.batched.core
-        state, av = core.state, core.av_slice
-        crashed_now = state.crashed[:, av] & ~crashed_before & was_active
-        off_road_now = state.off_road[:, av] & was_active & ~crashed_now
-        arrived_now = state.arrived[:, av] & was_active & ~crashed_now & ~off_road_now
-        return LongStep(
-            dx_m=np.where(was_active, state.x_m[:, av] - x_before_m, 0.0),
-            steer_change=np.where(was_active, core.last_action[..., 0] - steer_before, 0.0),
-            crashed_now=crashed_now,
-            off_road_now=off_road_now,
-            arrived_now=arrived_now,
-            active=was_active,
-        )
-
-    def _clear_sums(self, env_mask: np.ndarray) -> None:
-        for total in (self.episode_return, self.long_return, *self.term_sums.values()):
-            total[env_mask] = 0.0
-
-    def _accumulate(self, reward, long_reward, info, stored) -> None:
-        self.episode_return += reward * stored
-        self.long_return += long_reward * stored
-        for name, value in info["reward_terms"].items():
-            self.term_sums.setdefault(name, np.zeros_like(self.episode_return))
-            self.term_sums[name] += value * stored
-
-    def _record_finished(self, info) -> None:
-        done_env = self.batched.core.episode_over & ~info["autoreset"]
-        step = self.step_offset + self.env_steps
-        for e in np.flatnonzero(done_env):
-            row = episode_record(e, self.episode_return, self.term_sums, info, step)
-            row["long2018_return"] = float(self.long_return[e].sum())
-            self.records.append(row)
-        self._clear_sums(done_env)
-
-    def _infos(self, obs, done, timed_out) -> list[dict]:
-        infos: list[dict] = [{} for _ in range(self.num_envs)]
-        flat_obs = self._flat(obs)
-        for j in np.flatnonzero(done):
-            infos[j]["terminal_observation"] = flat_obs[j].copy()
-            infos[j]["TimeLimit.truncated"] = bool(timed_out[j])
-        return infos
-
-
-def _batched_env(env_config: EnvConfig, num_envs: int) -> BatchedEmergencyEnv:
-    return BatchedEmergencyEnv(
-        num_envs=num_envs, scenario=env_config.scenario, mode=env_config.mode,
-        neighbours=env_config.neighbours, reward=env_config.reward, params=env_config.params,
-        **dict(env_config.fields),
-    )  # fmt: skip
-
-
-class _LiveRolloutBufferLogic:
-    """The body of :class:`LiveRolloutBuffer`: SB3's rollout buffer that also stores,
-    per entry, whether the AV was in its episode when it acted (read from
-    ``live_env.live``), and yields minibatches of those entries only. The trainer
-    sets ``live_env`` for each stage and ``rng`` (the minibatch shuffles, seeded from
-    the run's seed) once."""
-
-    live_env: _AVVecEnvLogic | None = None
-    rng: np.random.Generator | None = None
-
-    def reset(self) -> None:
-        super().reset()
-        self.live = np.zeros((self.buffer_size, self.n_envs), dtype=bool)
-
-    def add(self, *args, **kwargs) -> None:
-        self.live[self.pos] = self.live_env.live
-        super().add(*args, **kwargs)
-
-    def get(self, batch_size: int | None = None):
-        assert self.full, "the rollout is not complete"
-        live = self.live.swapaxes(0, 1).reshape(-1)  # the order of swap_and_flatten
-        order = self.rng.permutation(self.buffer_size * self.n_envs)
-        order = order[live[order]]
-        if not self.generator_ready:
-            for name in ("observations", "actions", "values", "log_probs", "advantages", "returns"):
-                self.__dict__[name] = self.swap_and_flatten(self.__dict__[name])
-            self.generator_ready = True
-        size = batch_size or len(order)
-        for start in range(0, len(order), size):
-            yield self._get_samples(order[start : start + size])
-
-
-class _StopAfterEpisodesLogic:
-    """(An SB3 ``BaseCallback``.) Stops ``PPO.learn`` once the adapter has logged
-    ``episodes`` copy episodes."""
-
-    def __init__(self, adapter: _AVVecEnvLogic, episodes: int):
-        super().__init__()
-        self.adapter, self.episodes = adapter, episodes
-
-    def _on_step(self) -> bool:
-        return len(self.adapter.records) < self.episodes
-
-
-@functools.cache
-def _sb3_classes() -> dict[str, type]:
-    """The SB3-based classes, composed when training first needs them."""
-    from stable_baselines3.common.buffers import RolloutBuffer
-    from stable_baselines3.common.callbacks import BaseCallback
-    from stable_baselines3.common.vec_env import VecEnv
-
-    return {
-        "AVVecEnv": type("AVVecEnv", (_AVVecEnvLogic, VecEnv), {"__module__": __name__}),
-        "LiveRolloutBuffer": type(
-            "LiveRolloutBuffer", (_LiveRolloutBufferLogic, RolloutBuffer), {"__module__": __name__}
-        ),
-        "StopAfterEpisodes": type(
-            "StopAfterEpisodes", (_StopAfterEpisodesLogic, BaseCallback), {"__module__": __name__}
-        ),
-    }
-
-
-def __getattr__(name: str):
-    """``AVVecEnv`` and ``LiveRolloutBuffer`` are built (importing SB3) on first access."""
-    if name in ("AVVecEnv", "LiveRolloutBuffer"):
-        return _sb3_classes()[name]
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-# -- training --------------------------------------------------------------------------
+# -- a trained run ----------------------------------------------------------------------
 @dataclass
 class Long2018State:
-    """A trained policy: JSON-able ``meta``, the plain actor MLP's state dict, SB3's
-    policy state dict (actor, critic, log std) and its optimizer's state."""
+    """A trained policy: JSON-able ``meta``, the plain actor MLP's state dict, the
+    policy's state dict in SB3's ``ActorCriticPolicy`` layout (actor, critic, log std)
+    and its Adam state in the layout of that policy's optimizer."""
 
     meta: dict[str, Any]
     actor: dict[str, torch.Tensor]
@@ -504,28 +198,11 @@ class Long2018State:
     optimizer: dict[str, Any]
 
 
-def train_long2018(
-    env_config: EnvConfig,
-    seed: int,
-    episodes: int,
-    config: Long2018Config | None = None,
-    envs_per_seed: int = 1,
-) -> tuple[Long2018State, list[dict]]:
-    """Train one shared PPO policy for ``episodes`` copy episodes (stage 1 and stage 2
-    together; each stage stops at its budget, dropping its unfinished rollout).
-    Returns the state and one record per episode, stage 1's first: ``episode_record``'s
-    keys (``return``: the env's own reward summed over AVs) + ``long2018_return``."""
-    config = config or Long2018Config()
-    seed, episodes, envs_per_seed = _check_run(seed, episodes, envs_per_seed)
-    configure_cpu()
-    with _global_random_state_kept():
-        return _train(env_config, seed, episodes, config, envs_per_seed)
-
-
 @contextlib.contextmanager
-def _global_random_state_kept():
-    """SB3 seeds and draws from Python's, NumPy's and torch's global generators; the
-    caller's program finds them as it left them."""
+def global_random_state_kept():
+    """Training draws from torch's global generator (the layers' initial weights, as
+    SB3 draws them); the caller's program finds Python's, NumPy's and torch's global
+    generators as it left them."""
     python_state, numpy_state = random.getstate(), np.random.get_state()  # noqa: NPY002
     torch_state = torch.get_rng_state()
     try:
@@ -536,30 +213,8 @@ def _global_random_state_kept():
         torch.set_rng_state(torch_state)
 
 
-def _train(env_config, seed, episodes, config, envs_per_seed):
-    model = None
-    records: list[dict] = []
-    stages_meta: list[dict] = []
-    env_steps = 0
-    for stage in stage_plan(env_config, config, episodes, seed):
-        adapter = _sb3_classes()["AVVecEnv"](
-            stage.env_config, envs_per_seed, stage.env_seed_base, config.reward, env_steps
-        )
-        model = _enter_stage(model, adapter, stage, config, seed)
-        with flushed_denormals():
-            model.learn(
-                NO_STEP_LIMIT,
-                callback=_sb3_classes()["StopAfterEpisodes"](adapter, stage.episodes),
-                reset_num_timesteps=not stages_meta,
-            )
-        records += adapter.records[: stage.episodes]
-        env_steps += adapter.env_steps
-        stages_meta.append(_stage_meta(stage, adapter, model))
-    meta = _meta(config, env_config, seed, envs_per_seed, stages_meta, model)
-    return _state_of(model, meta), records
-
-
-def _check_run(seed: int, episodes: int, envs_per_seed: int) -> tuple[int, int, int]:
+def check_run(seed: int, episodes: int, envs_per_seed: int) -> tuple[int, int, int]:
+    """A seed's run settings, checked (one line naming the bad one) and made ints."""
     for name, value, high in (("seed", seed, 2**31 // ENV_SEED_STRIDE - 1),
                               ("episodes", episodes, 10**9),
                               ("envs_per_seed", envs_per_seed, MAX_ENVS_PER_SEED)):  # fmt: skip
@@ -568,70 +223,10 @@ def _check_run(seed: int, episodes: int, envs_per_seed: int) -> tuple[int, int, 
             whole("long2018", "envs_per_seed", envs_per_seed))  # fmt: skip
 
 
-def _enter_stage(model, adapter: _AVVecEnvLogic, stage: Stage, config: Long2018Config, seed: int):
-    """A new PPO on the first stage; later stages keep weights and optimizer and
-    change env (reset on the next learn) and learning rate."""
-    if model is None:
-        model = _make_ppo(adapter, config, seed, stage.learning_rate)
-        model.rollout_buffer.rng = np.random.default_rng(seed)
-    else:
-        model.set_env(adapter, force_reset=True)
-        model.learning_rate = stage.learning_rate
-        model.lr_schedule = _constant_schedule(stage.learning_rate)
-    model.rollout_buffer.live_env = adapter
-    return model
-
-
-def _constant_schedule(value: float):
-    """SB3's schedule protocol (progress remaining -> value), constant."""
-
-    def schedule(_progress_remaining: float) -> float:
-        return value
-
-    return schedule
-
-
-def _make_ppo(
-    adapter: _AVVecEnvLogic, config: Long2018Config, seed: int, learning_rate: float
-) -> PPO:
-    from stable_baselines3 import PPO
-
-    n_steps = max(2, math.ceil(config.rollout_steps / adapter.num_envs))
-    with warnings.catch_warnings():
-        # SB3 warns when minibatches do not tile the rollout; ours draw from live entries
-        warnings.filterwarnings("ignore", message=".*mini-batch size.*")
-        return PPO(
-            "MlpPolicy", adapter, learning_rate=learning_rate, n_steps=n_steps,
-            batch_size=config.batch_size, n_epochs=config.n_epochs, gamma=config.gamma,
-            gae_lambda=config.gae_lambda, clip_range=config.clip_range,
-            ent_coef=config.ent_coef, vf_coef=config.vf_coef,
-            max_grad_norm=config.max_grad_norm,
-            rollout_buffer_class=_sb3_classes()["LiveRolloutBuffer"],
-            policy_kwargs={
-                "net_arch": {"pi": list(config.hidden), "vf": list(config.hidden)},
-                "activation_fn": nn.ReLU, "log_std_init": config.log_std_init,
-                # SB3's Adam (eps 1e-5) as one fused kernel: on CPU torch otherwise
-                # steps parameter by parameter, a third of PPO's update time here
-                "optimizer_kwargs": {"eps": 1e-5, "fused": True},
-            },
-            seed=seed, device="cpu", verbose=0,
-        )  # fmt: skip
-
-
-def _stage_meta(stage: Stage, adapter: _AVVecEnvLogic, model: PPO) -> dict:
-    return {
-        "stage": stage.number,
-        "scenario": stage.env_config.scenario,
-        "scenario_fields": stage.env_config.built_scenario.fields_dict(),
-        "episodes": stage.episodes,
-        "env_steps": adapter.env_steps,
-        "learning_rate": stage.learning_rate,
-        "env_seeds": adapter.env_seeds,
-        "ppo_epochs_so_far": int(model._n_updates),  # SB3 counts epochs over rollouts
-    }
-
-
-def _meta(config, env_config: EnvConfig, seed, envs_per_seed, stages, model: PPO) -> dict:
+def run_meta(
+    config, env_config: EnvConfig, seed, envs_per_seed, stages, num_timesteps: int, n_steps: int
+) -> dict:
+    """A trained seed's ``meta`` (JSON), as its checkpoint holds it."""
     return {
         "algo": POLICY_NAME,
         "config": dataclasses.asdict(config),
@@ -642,26 +237,14 @@ def _meta(config, env_config: EnvConfig, seed, envs_per_seed, stages, model: PPO
         "mode": env_config.mode,
         "n_avs": env_config.n_avs,
         "stages": stages,
-        "num_timesteps": int(model.num_timesteps),
-        "n_steps": int(model.n_steps),
+        "num_timesteps": int(num_timesteps),
+        "n_steps": int(n_steps),
     }
 
 
-def _state_of(model: PPO, meta: dict) -> Long2018State:
-    policy = model.policy
-    weights = {k: v.detach().clone() for k, v in policy.state_dict().items()}
-    actor = actor_from_sb3(meta["obs_dim"], meta["config"]["hidden"], weights)
-    return Long2018State(
-        meta=meta,
-        actor=actor.state_dict(),
-        policy=weights,
-        optimizer=copy.deepcopy(policy.optimizer.state_dict()),
-    )
-
-
-def actor_from_sb3(obs_dim: int, hidden, policy: dict[str, torch.Tensor]) -> nn.Sequential:
-    """The plain actor (:func:`actor_mlp`) holding the policy MLP and action head of an
-    SB3 ``ActorCriticPolicy`` state dict."""
+def actor_from_policy(obs_dim: int, hidden, policy: dict[str, torch.Tensor]) -> nn.Sequential:
+    """The plain actor (:func:`actor_mlp`) holding the policy MLP and action head of a
+    policy state dict (named as SB3's ``ActorCriticPolicy`` names its parameters)."""
     actor = actor_mlp(obs_dim, hidden)
     sources = [f"mlp_extractor.policy_net.{2 * k}" for k in range(len(hidden))] + ["action_net"]
     targets = [m for m in actor if isinstance(m, nn.Linear)]

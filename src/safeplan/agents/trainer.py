@@ -249,11 +249,7 @@ class Trainer:
             env_steps,
         )
         n_seeds, m = len(seeds), envs_per_seed
-        self.env = BatchedEmergencyEnv(
-            num_envs=n_seeds * m, scenario=env_config.scenario, mode=env_config.mode,
-            neighbours=env_config.neighbours, reward=env_config.reward, params=env_config.params,
-            **dict(env_config.fields),
-        )  # fmt: skip
+        self.env = BatchedEmergencyEnv.of(env_config, n_seeds * m)
         obs, _ = self.env.reset(seed=[ENV_SEED_STRIDE * s + k for s in seeds for k in range(m)])
         self.obs = self._observed(obs)
         n_avs = self.env.n_avs

@@ -58,6 +58,15 @@ class BatchedEmergencyEnv:
         self.core: EmergencyCore | None = None
         self._needs_reset = np.zeros(self.num_envs, dtype=bool)
 
+    @classmethod
+    def of(cls, env_config: EnvConfig, num_envs: int) -> BatchedEmergencyEnv:
+        """``num_envs`` copies of the env ``env_config`` describes."""
+        return cls(
+            num_envs=num_envs, scenario=env_config.scenario, mode=env_config.mode,
+            neighbours=env_config.neighbours, reward=env_config.reward, params=env_config.params,
+            **dict(env_config.fields),
+        )  # fmt: skip
+
     def reset(self, seed: int | None = None, options: dict | None = None):
         if self.core is None:
             self.core = EmergencyCore(self.config, num_envs=self.num_envs, seed=seed)

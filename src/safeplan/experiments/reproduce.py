@@ -14,7 +14,7 @@ Two things keep the grid short without changing a number:
   beat), so the 1-AV group of the first mode is trained once and the other modes'
   1-AV groups read its runs (``Task.runs``); training both would give the same
   weights bit for bit (tested).
-- The PPO baseline trains its seeds at once too (``agents.long2018_seeds``: per seed,
+- The PPO baseline trains its seeds at once too (``agents.ppo``: per seed,
   SB3's PPO algorithm, with the seeds' weights stacked), one task per AV count; the
   2-AV tasks run first (``work_units``), so the pool's two workers finish close
   together.

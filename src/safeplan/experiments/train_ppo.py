@@ -6,7 +6,7 @@ the PPO config and both stages), ``progress.csv`` (one row per training episode,
 1's first: the DDPG runs' columns, with ``return`` the env's own reward, plus
 ``long2018_return``, the reward PPO learned from) and ``final.pt`` (a ``safeplan-ppo``
 tensors-only checkpoint). The seeds train together, seed-batched
-(:mod:`safeplan.agents.long2018_seeds`: per seed, SB3's PPO algorithm); each seed's
+(:mod:`safeplan.agents.ppo`: per seed, SB3's PPO algorithm); each seed's
 folder is written when that seed finishes; ``OUT/progress.json`` holds each seed's
 episodes so far.
 
@@ -36,7 +36,7 @@ from typing import Any
 
 from safeplan.agents.checkpoint import CheckpointError
 from safeplan.agents.long2018 import POLICY_NAME, Long2018Config, save_long2018
-from safeplan.agents.long2018_seeds import SeedBatchedLong2018
+from safeplan.agents.ppo import SeedBatchedLong2018
 from safeplan.envs import EnvConfig
 from safeplan.errors import ConfigError
 from safeplan.experiments.locks import folder_lock

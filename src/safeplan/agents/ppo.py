@@ -1,32 +1,48 @@
-"""Seed-batched training of the ``long2018-ppo`` baseline: S seeds' runs in one
-process, each the same algorithm as :func:`safeplan.agents.long2018.train_long2018`
-(Stable-Baselines3's PPO, clipped objective, GAE, the finished-AV masking and the
-two-stage curriculum), with every seed's weights stacked on a leading seed axis so
-that one batched matmul serves all seeds, as the DDPG learner does.
+"""The PPO trainer of the ``long2018-ppo`` baseline (:mod:`safeplan.agents.long2018`):
+S seeds' runs in one process, each Stable-Baselines3's PPO algorithm (clipped
+objective, GAE, the finished-AV masking below and the two-stage curriculum), with
+every seed's weights stacked on a leading seed axis so that one batched matmul serves
+all seeds, as the DDPG learner does.
 
 Why. SB3 trains one seed per process, and its minibatch step (batch 64, two small
 MLPs) is bound by per-op overhead, not arithmetic: ten seeds cost ten times one.
-Stacked, the per-op overhead is paid once per step for all seeds.
-
-What each seed keeps from SB3, exactly:
-- its initial weights: each seed's ``ActorCriticPolicy`` is built by SB3 itself,
-  after ``torch.manual_seed(seed)`` as ``PPO(seed=seed)`` does, and copied in (bit
-  for bit, tested);
+Stacked, the per-op overhead is paid once per step for all seeds. SB3's own ``PPO``
+is the outside reference (``benchmarks/sb3_long2018.py``); what each seed keeps from
+it, exactly:
+- its initial weights: the layers SB3's ``ActorCriticPolicy`` builds, drawn in its
+  order from torch's generator seeded as ``PPO(seed=seed)`` seeds it, then SB3's
+  orthogonal init (:func:`initial_policy`; bit for bit, tested);
 - its action noise: a ``torch.Generator`` started from the torch RNG state SB3's PPO
   samples from after building the policy, drawing the same standard normals;
 - its minibatch order: ``numpy`` ``default_rng(seed)``, one permutation per epoch of
-  the rollout's live entries, as ``LiveRolloutBuffer`` draws them;
-- its env copies, rewards, episode records and stage schedule: ``AVVecEnv``'s, with
-  every seed's copies of a stage in one batched env (:class:`StageEnv`; a seed's
-  copies start, seeded as ``AVVecEnv`` seeds them, when it enters the stage);
+  the rollout's live entries, as SB3's rollout buffer would draw them;
 - the update: the clipped surrogate, advantage normalization per minibatch, value
   MSE, entropy term, gradient clipping by the global norm of that seed's gradients,
   Adam (eps 1e-5) with that seed's own step count and learning rate.
 What differs: floating-point rounding (a batched matmul sums in another order than
 SB3's per-seed one), so runs agree with SB3's to float tolerance at first and then
 drift apart as any two rounding orders of the same training do; they are the same
-algorithm, not the same bits (``tests/agents/test_long2018_seeds.py`` checks
-initial weights, the first rollout and one update against SB3).
+algorithm, not the same bits (``tests/agents/test_ppo_vs_sb3.py`` checks initial
+weights, the first rollout and one update against SB3).
+
+Sub-envs. AV i of env copy e is sub-env ``e * A + i``, so the one policy sees every
+AV's own observation; a seed has ``envs_per_seed * A`` sub-envs.
+
+Finished AVs. The batched env keeps a copy running until all its AVs are done and
+restarts it on the NEXT step, so an AV that crashed, left the road or arrived early
+has no episode of its own until its copy restarts (its car is ignored or gone, its
+actions are ignored). Its sub-env reports ``done`` on the step the AV finishes (and a
+time-out at the time limit, so PPO bootstraps through time-outs but not through
+crashes), then reward 0 and ``done`` False until the copy restarts. PPO's rollout is
+a fixed (n_steps, sub-envs) grid, so the transitions of those "dead" steps are stored
+but flagged: each entry records whether the AV was still in its episode when it acted
+(``StageEnv.live``: active before the step; the copy's autoreset step is never live),
+and PPO's minibatches are drawn from the live entries only. Their advantages are
+unaffected by the dead ones: GAE runs backwards and stops at the AV's ``done``, so no
+live entry looks past its own episode's end. Chosen over dropping the AVs (the
+sub-env count is fixed) or resetting them alone (the simulator restarts whole copies,
+and an AV's episode is tied to the others'). Within a copy some AV is live on every
+step but the autoreset step, so any rollout of n_steps >= 2 holds live entries.
 
 Lockstep. Every seed collects ``n_steps`` steps per rollout, then all train. A seed
 whose stage ends inside a rollout drops that unfinished rollout (as SB3's ``learn``
@@ -44,6 +60,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import itertools
 import json
 import math
 from dataclasses import dataclass, field
@@ -53,25 +70,22 @@ import numpy as np
 import torch
 from torch import nn
 
-from safeplan.agents import long2018
 from safeplan.agents.cpu import configure_cpu, flushed_denormals
 from safeplan.agents.long2018 import (
     ACTION_HIGH,
     ACTION_LOW,
     Long2018Config,
     Long2018State,
-    _AVVecEnvLogic,
-    _check_run,
-    _constant_schedule,
-    _global_random_state_kept,
-    _meta,
-    actor_from_sb3,
-    long2018_reward,
+    actor_from_policy,
+    check_run,
+    global_random_state_kept,
+    run_meta,
     stage_plan,
 )
 from safeplan.agents.trainer import episode_record
-from safeplan.envs import EnvConfig
+from safeplan.envs import BatchedEmergencyEnv, EnvConfig
 from safeplan.envs.core import matching_copy
+from safeplan.envs.long2018_reward import Long2018Reward, step_with_long2018
 from safeplan.errors import ConfigError
 
 ADAM_BETAS = (0.9, 0.999)
@@ -79,27 +93,45 @@ ADAM_EPS = 1e-5  # SB3's PPO optimizer eps
 CLIP_EPS = 1e-6  # torch.nn.utils.clip_grad_norm_'s
 ADV_EPS = 1e-8  # SB3's advantage normalization
 LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))
+ACT_DIM = 3  # [steer, throttle, brake]
+# SB3's orthogonal-init gains: hidden layers, the action head and the value head
+HIDDEN_GAIN, ACTION_GAIN, VALUE_GAIN = math.sqrt(2), 0.01, 1
 
 
-# -- SB3's initial policy --------------------------------------------------------------
-def sb3_initial_policy(obs_space, action_space, config: Long2018Config, seed: int,
-                       learning_rate: float):  # fmt: skip
-    """SB3's ``ActorCriticPolicy`` for ``seed``, built as ``PPO(seed=seed)`` builds it.
-    Returns (its named parameters, in ``parameters()`` order, and the torch RNG state
-    PPO goes on to sample actions from); the caller's RNG state is left as it was."""
-    from stable_baselines3.common.policies import ActorCriticPolicy
+# -- the initial policy ---------------------------------------------------------------
+def _layers(in_dim: int, hidden) -> list[nn.Linear]:
+    widths = [int(in_dim), *(int(h) for h in hidden)]
+    return [nn.Linear(a, b) for a, b in itertools.pairwise(widths)]
 
+
+def initial_policy(obs_dim: int, config: Long2018Config, seed: int):
+    """Seed ``seed``'s initial policy as ``PPO(seed=seed)`` builds SB3's
+    ``ActorCriticPolicy``: torch's generator seeded ``seed``; the policy and value
+    MLPs, the action head, the log std and the value head made in that order (each
+    layer drawing its default init); then the orthogonal init of the MLPs' layers
+    (gain sqrt 2), the action head's (0.01) and the value head's (1), biases zero.
+    Returns (its parameters named and ordered as SB3's ``named_parameters()``, and the
+    torch RNG state PPO goes on to sample actions from); the caller's RNG state is
+    left as it was."""
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
-        policy = ActorCriticPolicy(
-            obs_space, action_space, _constant_schedule(learning_rate),
-            net_arch={"pi": list(config.hidden), "vf": list(config.hidden)},
-            activation_fn=nn.ReLU, log_std_init=config.log_std_init, use_sde=False,
-            optimizer_kwargs={"eps": ADAM_EPS},
-        )  # fmt: skip
+        policy_net, value_net = _layers(obs_dim, config.hidden), _layers(obs_dim, config.hidden)
+        action_net = nn.Linear(int(config.hidden[-1]), ACT_DIM)
+        log_std = torch.ones(ACT_DIM) * config.log_std_init
+        value_head = nn.Linear(int(config.hidden[-1]), 1)
+        gains = [(layer, HIDDEN_GAIN) for layer in policy_net + value_net]
+        for layer, gain in [*gains, (action_net, ACTION_GAIN), (value_head, VALUE_GAIN)]:
+            nn.init.orthogonal_(layer.weight, gain=gain)
+            layer.bias.data.fill_(0.0)
         rng_state = torch.get_rng_state()
-    named = [(name, p.detach().clone()) for name, p in policy.named_parameters()]
-    return named, rng_state
+    named = [("log_std", log_std)]  # a module's own parameters come before its layers'
+    for prefix, layers in (("policy_net", policy_net), ("value_net", value_net)):
+        for k, layer in enumerate(layers):  # Linear at even indices of SB3's Sequential
+            named += [(f"mlp_extractor.{prefix}.{2 * k}.weight", layer.weight),
+                      (f"mlp_extractor.{prefix}.{2 * k}.bias", layer.bias)]  # fmt: skip
+    named += [("action_net.weight", action_net.weight), ("action_net.bias", action_net.bias),
+              ("value_net.weight", value_head.weight), ("value_net.bias", value_head.bias)]  # fmt: skip
+    return [(name, p.detach().clone()) for name, p in named], rng_state
 
 
 @dataclass(frozen=True)
@@ -249,32 +281,38 @@ class SeedAdam:
 
 
 # -- one stage's env for every seed ------------------------------------------------------
-class StageEnv(_AVVecEnvLogic):
+def _batched_env(env_config: EnvConfig, num_envs: int) -> BatchedEmergencyEnv:
+    return BatchedEmergencyEnv.of(env_config, num_envs)
+
+
+class StageEnv:
     """One curriculum stage's env for every seed of a group, stepped as one batched
     env: copies ``[k E, (k+1) E)`` are those of the group's k-th seed, AV i of copy e
-    is sub-env ``e A + i`` (as in ``AVVecEnv``). A seed's copies start when it enters
-    the stage, seeded as ``AVVecEnv`` seeds them (``env_seed_base + j``), and run as
-    that seed's own ``AVVecEnv`` would (copies never share a number; the reward,
-    records and ``live`` flags are ``AVVecEnv``'s); once the seed has left, its
-    copies are stepped with zero actions and ignored. Outputs are per seed:
+    is sub-env ``e A + i``. A seed's copies start when it enters the stage, seeded
+    ``env_seed_base + j``, and run as that seed's own env would (copies never share a
+    number); once the seed has left, its copies are stepped with zero actions and
+    ignored. Rewards are the Long-2018 reward; ``live`` (after each step) says which
+    sub-envs acted inside their episode; each seed's finished copy episodes are
+    appended to ``records[k]`` (``episode_record`` rows + ``long2018_return``),
+    ``env_step`` counted from the seed's ``step_offset``. Outputs are per seed:
     (S, E A, ...)."""
 
     def __init__(self, env_config: EnvConfig, envs_per_seed: int, seed_bases: list[int],
-                 reward) -> None:  # fmt: skip
+                 reward: Long2018Reward) -> None:  # fmt: skip
         self.n_seeds, self.m = len(seed_bases), envs_per_seed
-        self.batched = long2018._batched_env(env_config, self.n_seeds * envs_per_seed)
+        self.batched = _batched_env(env_config, self.n_seeds * envs_per_seed)
+        self.started = False
         self.n_copies, self.n_avs = self.n_seeds * envs_per_seed, self.batched.n_avs
         self.seed_env_seeds = [[base + j for j in range(envs_per_seed)] for base in seed_bases]
         self.copy_seeds = [seed for seeds in self.seed_env_seeds for seed in seeds]
         self.reward_config = reward
-        self.road_length_m = env_config.params.road.length_m
         self.member = np.zeros(self.n_seeds, dtype=bool)
         self.records: list[list[dict]] = [[] for _ in range(self.n_seeds)]
         self.env_steps = np.zeros(self.n_seeds, dtype=np.int64)
         self.step_offset = np.zeros(self.n_seeds, dtype=np.int64)
         shape = (self.n_copies, self.n_avs)
         self.episode_return, self.long_return = np.zeros(shape), np.zeros(shape)
-        self.term_sums: dict[str, np.ndarray] = {}
+        self.term_sums: dict[str, np.ndarray] = {}  # the env's reward terms, by name
         self.live = np.zeros((self.n_seeds, envs_per_seed * self.n_avs), dtype=bool)
 
     def _copies_of(self, k: int) -> np.ndarray:
@@ -282,11 +320,17 @@ class StageEnv(_AVVecEnvLogic):
         mask[k * self.m : (k + 1) * self.m] = True
         return mask
 
+    def start(self) -> np.ndarray:
+        """Every copy's first episode (each seeded by its number); all observations."""
+        obs, _ = self.batched.reset(seed=self.copy_seeds)
+        self.started = True
+        return obs
+
     def enter(self, k: int, step_offset: int) -> np.ndarray:
-        """Seed k starts the stage (``AVVecEnv.reset``); its observations (E A, D)."""
+        """Seed k starts the stage; its observations (E A, D)."""
         mask = self._copies_of(k)
-        if self.batched.core is None:
-            obs, _ = self.batched.reset(seed=self.copy_seeds)
+        if not self.started:
+            obs = self.start()
         else:
             obs = self.batched.reset_copies(mask, self.copy_seeds)
         self._clear_sums(mask)
@@ -299,16 +343,11 @@ class StageEnv(_AVVecEnvLogic):
 
     def step(self, actions: np.ndarray):
         """actions (S, E A, 3) -> obs (S, E A, D), Long-2018 rewards (float32), dones,
-        time-outs (S, E A); ``AVVecEnv.step_wait`` for every member seed at once."""
-        core = self.batched.core
-        av = core.av_slice
-        was_active = core.active.copy()
-        before = (core.state.x_m[:, av].copy(), core.last_action[..., 0].copy(),
-                  core.state.crashed[:, av].copy())  # fmt: skip
+        time-outs (S, E A), for every member seed at once."""
         acts = np.asarray(actions, dtype=np.float64).reshape(self.n_copies, self.n_avs, 3)
-        obs, reward, terminated, truncated, info = self.batched.step(acts)
-        step = self._long_step(was_active, *before)
-        long_reward = long2018_reward(step, self.reward_config, self.road_length_m)
+        obs, reward, terminated, truncated, info, long_reward, was_active = step_with_long2018(
+            self.batched, acts, self.reward_config
+        )
         self._accumulate(reward, long_reward, info, was_active & ~info["autoreset"][:, None])
         self._record_finished(info)
         self.live = was_active.reshape(self.n_seeds, -1)
@@ -318,8 +357,19 @@ class StageEnv(_AVVecEnvLogic):
                 (terminated | truncated).reshape(per_seed),
                 (truncated & ~terminated).reshape(per_seed))  # fmt: skip
 
+    def _clear_sums(self, env_mask: np.ndarray) -> None:
+        for total in (self.episode_return, self.long_return, *self.term_sums.values()):
+            total[env_mask] = 0.0
+
+    def _accumulate(self, reward, long_reward, info, stored) -> None:
+        self.episode_return += reward * stored
+        self.long_return += long_reward * stored
+        for name, value in info["reward_terms"].items():
+            self.term_sums.setdefault(name, np.zeros_like(self.episode_return))
+            self.term_sums[name] += value * stored
+
     def _record_finished(self, info) -> None:
-        done_env = self.batched.core.episode_over & ~info["autoreset"]
+        done_env = self.batched.episode_over & ~info["autoreset"]
         for e in np.flatnonzero(done_env):
             k = e // self.m
             if self.member[k]:
@@ -361,10 +411,10 @@ class SeedBatchedLong2018:
 
     def __init__(self, env_config: EnvConfig, seeds: list[int], episodes: int,
                  config: Long2018Config, envs_per_seed: int):  # fmt: skip
-        # one thread from here on, as train_long2018 sets it before building its PPO:
-        # SB3's orthogonal init (a QR factorization) rounds differently on two threads
+        # one thread from here on: the orthogonal init (a QR factorization) rounds
+        # differently on two threads
         configure_cpu()
-        checked = [_check_run(s, episodes, envs_per_seed) for s in seeds]
+        checked = [check_run(s, episodes, envs_per_seed) for s in seeds]
         self.seeds = [c[0] for c in checked]
         self.episodes, self.envs_per_seed = checked[0][1], checked[0][2]
         if len(set(self.seeds)) != len(self.seeds):
@@ -398,13 +448,9 @@ class SeedBatchedLong2018:
         return self.stage_envs[index]
 
     def _initial_weights(self) -> tuple[torch.Tensor, ParamLayout]:
-        env = self.stage_envs[0].batched
         rows, layout = [], None
         for run in self.runs:
-            named, rng_state = sb3_initial_policy(
-                env.single_observation_space, env.single_action_space, self.config, run.seed,
-                run.stages[0].learning_rate,
-            )  # fmt: skip
+            named, rng_state = initial_policy(self.obs_dim, self.config, run.seed)
             run.action_gen.set_state(rng_state)
             layout = ParamLayout.of(named)
             rows.append(layout.row(named))
@@ -446,7 +492,7 @@ class SeedBatchedLong2018:
         ``on_seed_done(seed, state, records)`` is called as each seed retires,
         ``on_rollout(episodes)`` after each rollout with each seed's episodes so far."""
         configure_cpu()
-        with _global_random_state_kept(), flushed_denormals():
+        with global_random_state_kept(), flushed_denormals():
             while not self.done:
                 self._rollout_boundary(on_seed_done)
                 rows = [k for k, run in enumerate(self.runs) if run.collecting]
@@ -582,7 +628,7 @@ class SeedBatchedLong2018:
                 self.runs[k].n_updates += 1
 
     def _minibatch_order(self, run: SeedRun, live: np.ndarray) -> list[np.ndarray]:
-        """``LiveRolloutBuffer.get``'s minibatches: one permutation of all entries,
+        """The minibatches of an epoch: one permutation of all entries,
         the live ones kept, cut into batch_size pieces."""
         order = run.minibatch_rng.permutation(len(live))
         order = order[live[order]]
@@ -734,8 +780,8 @@ class SeedBatchedLong2018:
 
     def _restore_stage_env(self, i: int, arrays: dict[str, np.ndarray], stage: dict) -> None:
         env = self._stage_env(i)
-        if env.batched.core is None:
-            env.batched.reset(seed=env.copy_seeds)
+        if not env.started:
+            env.start()
         prefix = f"stage{i}.env."
         env.batched.restore({k[len(prefix):]: v for k, v in arrays.items()
                              if k.startswith(prefix)}, stage["env"])  # fmt: skip
@@ -752,16 +798,16 @@ class SeedBatchedLong2018:
             )
 
     # -- results ----------------------------------------------------------------------
-    def sb3_policy(self, s: int) -> dict[str, torch.Tensor]:
+    def policy_state(self, s: int) -> dict[str, torch.Tensor]:
         """Seed s's weights as SB3's ``policy.state_dict()``."""
         return dict(zip(self.layout.names, self.layout.sb3(self.flat[s]), strict=True))
 
     def _final_state(self, run: SeedRun) -> tuple[Long2018State, list[dict]]:
         s = run.slot
-        policy = self.sb3_policy(s)
-        meta = _meta(self.config, self.env_config, run.seed, self.envs_per_seed,
-                     run.stages_meta, _Counters(run.num_timesteps, self.n_steps))  # fmt: skip
-        actor = actor_from_sb3(self.obs_dim, self.config.hidden, policy)
+        policy = self.policy_state(s)
+        meta = run_meta(self.config, self.env_config, run.seed, self.envs_per_seed,
+                        run.stages_meta, run.num_timesteps, self.n_steps)  # fmt: skip
+        actor = actor_from_policy(self.obs_dim, self.config.hidden, policy)
         optimizer = self.optimizer.sb3_state_dict(s, self.layout)
         return Long2018State(meta, actor.state_dict(), policy, optimizer), run.records
 
@@ -788,14 +834,6 @@ def _shaped(tensors: dict[str, torch.Tensor], name: str, like: torch.Tensor) -> 
     ):
         raise ValueError(f"{name!r} is not a {like.dtype} tensor of shape {list(like.shape)}")
     return value
-
-
-@dataclass
-class _Counters:
-    """What :func:`long2018._meta` reads of an SB3 PPO."""
-
-    num_timesteps: int
-    n_steps: int
 
 
 def _row(params: dict[str, torch.Tensor], j: int) -> dict[str, torch.Tensor]:
@@ -843,12 +881,15 @@ def _normalized(adv: torch.Tensor, m: torch.Tensor, n: torch.Tensor) -> torch.Te
     return torch.where((n > 1).unsqueeze(1), normalized, adv)
 
 
-def train_long2018_seeds(
+def train_long2018(
     env_config: EnvConfig, seeds: list[int], episodes: int,
     config: Long2018Config | None = None, envs_per_seed: int = 1,
 ) -> list[tuple[Long2018State, list[dict]]]:  # fmt: skip
-    """Train ``seeds`` at once; (state, records) per seed, as ``train_long2018`` gives
-    for each alone (the same algorithm; module docstring)."""
+    """Train ``seeds`` at once for ``episodes`` copy episodes each (stage 1 and stage 2
+    together; each stage stops at its budget, dropping its unfinished rollout); per
+    seed, in ``seeds`` order, (state, one record per episode, stage 1's first:
+    ``episode_record``'s keys, ``return`` the env's own reward summed over AVs, and
+    ``long2018_return``)."""
     trainer = SeedBatchedLong2018(env_config, list(seeds), episodes,
                                   config or Long2018Config(), envs_per_seed)  # fmt: skip
     return trainer.train()

@@ -14,7 +14,7 @@ from safeplan.agents.policies import LearnedPolicy
 from safeplan.cli import main
 from safeplan.errors import ConfigError
 from safeplan.experiments.reproduce import Protocol, reproduce
-from safeplan.experiments.train import TrainSpec, load_spec
+from safeplan.experiments.train import TrainSpec, load_spec, run_training
 
 
 @pytest.mark.parametrize(
@@ -95,20 +95,22 @@ def test_a_damaged_train_json_is_refused_on_resume(tmp_path, damage):
 
 
 def test_a_wrong_ppo_train_json_is_refused_on_resume(tmp_path):
-    from safeplan.experiments.train_ppo import PPOTrainSpec, load_ppo_spec
-
+    ppo = "long2018-ppo"
     with pytest.raises(ConfigError, match="long2018: unknown setting 'reward'"):
-        PPOTrainSpec(ppo={"reward": 1.0})
-    good = PPOTrainSpec(ppo={"rollout_steps": 64, "hidden": [32, 16]}).to_json()
+        TrainSpec(algo=ppo, ppo={"reward": 1.0})
+    with pytest.raises(ConfigError, match="--algo long2018-ppo: --preset applies to ddpg only"):
+        TrainSpec(algo=ppo, preset="planner")
+    with pytest.raises(ConfigError, match="ppo: settings of --algo long2018-ppo"):
+        TrainSpec(ppo={"n_epochs": 2})
+    good = TrainSpec(algo=ppo, ppo={"rollout_steps": 64, "hidden": [32, 16]}).to_json()
+    assert good["algo"] == ppo and "preset" not in good and "ppo" not in TrainSpec().to_json()
     for damage, message in (({"seeds": "ab"}, "seeds a list"), ({"episodes": 0}, "--episodes"),
                             ({"ppo": {"n_epochs": 0}}, "n_epochs"), ({"x": 1}, "unknown keys")):  # fmt: skip
         (tmp_path / "train.json").write_text(json.dumps({**good, **damage}))
         with pytest.raises(ConfigError, match=rf"train\.json is damaged \(.*{message}"):
-            load_ppo_spec(tmp_path)
+            load_spec(tmp_path)
     (tmp_path / "train.json").write_text(json.dumps(good))
-    assert load_ppo_spec(tmp_path) == PPOTrainSpec(ppo={"rollout_steps": 64, "hidden": [32, 16]})
-    with pytest.raises(ConfigError, match="holds a 'long2018-ppo' run, not a DDPG one"):
-        load_spec(tmp_path)
+    assert load_spec(tmp_path) == TrainSpec(algo=ppo, ppo={"rollout_steps": 64, "hidden": [32, 16]})
 
 
 def _learner(obs_dim=78, act_dim=3, squash="driving"):
@@ -158,13 +160,12 @@ def test_evaluate_json_is_strict_json(capsys):
     assert result["policies"]["no-op"]["time_of_arrival"]["value"] is None  # nobody arrives
 
 
-def test_a_finished_ppo_seed_is_not_overwritten(tmp_path):
-    from safeplan.experiments.train_ppo import run_long2018_training
-
+@pytest.mark.parametrize("algo", ["ddpg", "long2018-ppo"])
+def test_a_finished_seed_is_not_overwritten(tmp_path, algo):
     (tmp_path / "seed_0").mkdir()
     (tmp_path / "seed_0" / "final.pt").write_bytes(b"finished")
-    with pytest.raises(ConfigError, match="seed_0 holds a finished run"):
-        run_long2018_training(tmp_path, "sudden-slowdown", "cooperative", 1, 1, [0], 1)
+    with pytest.raises(ConfigError, match="holds finished runs"):
+        run_training(tmp_path, TrainSpec(algo=algo, episodes=1, envs_per_seed=1))
     assert (tmp_path / "seed_0" / "final.pt").read_bytes() == b"finished"
 
 

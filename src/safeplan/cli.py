@@ -103,7 +103,6 @@ DDPG_ONLY = (
     "sharing",
     "preset",
     "share_every",
-    "progress",
     "workers",
     "threads",
 )
@@ -154,11 +153,11 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise ConfigError("--seed and --seeds: give one of them")
     if args.resume is not None:
         return _resume(Path(args.resume), given, args.progress)
+    progress = sys.stderr.isatty() if args.progress is None else args.progress
     if opts.algo == "long2018-ppo":
-        return _train_long2018(opts, given)
+        return _train_long2018(opts, given, progress)
     if opts.algo != "ddpg":
         raise ConfigError(f"--algo: must be ddpg or long2018-ppo, got {opts.algo!r}")
-    progress = sys.stderr.isatty() if args.progress is None else args.progress
     spec = TrainSpec(
         scenario=opts.scenario, mode=opts.mode, n_avs=opts.n_avs, episodes=opts.episodes,
         seeds=tuple(parse_seeds(opts.seeds if opts.seeds is not None else str(opts.seed))),
@@ -176,49 +175,40 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def _resume(out: Path, given: set[str], progress: bool | None) -> int:
     """``--resume OUT``: continue the DDPG or PPO run there, as its train.json says."""
-    from safeplan.experiments.train import TrainSpec, read_train_json, run_training
+    from safeplan.experiments.train import TrainSpec, run_training
 
     ignored = sorted(given - {"resume", "progress"})
     if ignored:
         raise ConfigError(
             f"--resume continues the run as its train.json says; drop {', '.join(map(_option, ignored))}"
         )
-    if read_train_json(out).get("algo", "ddpg") == "long2018-ppo":
-        from safeplan.experiments.train_ppo import run_ppo_training
-
-        if progress:  # --no-progress is what it does anyway
-            raise ConfigError("--progress: a long2018-ppo run shows no progress bar")
-        folders = run_ppo_training(out, resume=True)
-        what = "config.json, progress.csv, final.pt"
-    else:
-        bar = sys.stderr.isatty() if progress is None else progress
-        folders = run_training(out, TrainSpec(), progress=bar, resume=True)
-        what = "config.json, progress.csv, tb/, final.pt"
+    bar = sys.stderr.isatty() if progress is None else progress
+    folders = run_training(out, TrainSpec(), progress=bar, resume=True)
     for folder in folders:
-        print(f"wrote {folder}/ ({what})")
+        print(f"wrote {folder}/ (config.json, progress.csv, tb/, final.pt)")
     return 0
 
 
-def _train_long2018(opts: argparse.Namespace, given: set[str]) -> int:
+def _train_long2018(opts: argparse.Namespace, given: set[str], progress: bool) -> int:
     """The PPO baseline: the seeds trained together (seed-batched), checkpointed for
     ``--resume``; each seed's folder is written as soon as it finishes."""
     from pathlib import Path
 
-    from safeplan.experiments.train import OWN_OPTIONS, parse_seeds
-    from safeplan.experiments.train_ppo import PPOTrainSpec, run_ppo_training
+    from safeplan.experiments.train import OWN_OPTIONS, TrainSpec, parse_seeds, run_training
 
     refused = [_option(name) for name in DDPG_ONLY if name in given]
     if refused:
         raise ConfigError(f"--algo long2018-ppo: {', '.join(refused)} apply to ddpg only")
-    spec = PPOTrainSpec(
-        scenario=opts.scenario, mode=opts.mode, n_avs=opts.n_avs, episodes=opts.episodes,
+    spec = TrainSpec(
+        algo="long2018-ppo", scenario=opts.scenario, mode=opts.mode, n_avs=opts.n_avs,
+        episodes=opts.episodes,
         seeds=tuple(parse_seeds(opts.seeds if opts.seeds is not None else str(opts.seed))),
         envs_per_seed=opts.envs_per_seed, checkpoint_every=opts.checkpoint_every,
         fields=scenario_fields(opts.set, tuple(OWN_OPTIONS)),
     )  # fmt: skip
-    folders = run_ppo_training(Path(opts.out), spec)
+    folders = run_training(Path(opts.out), spec, progress=progress)
     for folder in folders:
-        print(f"wrote {folder}/ (config.json, progress.csv, final.pt)")
+        print(f"wrote {folder}/ (config.json, progress.csv, tb/, final.pt)")
     return 0
 
 

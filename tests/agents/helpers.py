@@ -16,16 +16,16 @@ class Killed(Exception):
 def killed_after_first_checkpoint() -> Iterator[None]:
     """Inside, the PPO run writer dies (raises ``Killed``) right after writing its first
     checkpoint; the block must get there."""
-    from safeplan.experiments import train_ppo
+    from safeplan.experiments import train
 
-    real_save = train_ppo.save_checkpoint
+    real_save = train.save_checkpoint
 
     def save_then_die(*args, **kwargs):
         real_save(*args, **kwargs)
         raise Killed
 
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(train_ppo, "save_checkpoint", save_then_die)
+        mp.setattr(train, "save_checkpoint", save_then_die)
         with pytest.raises(Killed):
             yield
 

@@ -25,7 +25,7 @@ from safeplan.agents.trainer import episode_record
 from safeplan.envs import BatchedEmergencyEnv, EnvConfig
 from safeplan.envs.long2018_reward import Long2018Reward, LongStep, long2018_terms
 from safeplan.errors import ConfigError
-from safeplan.experiments.train_ppo import run_long2018_training
+from safeplan.experiments.train import TrainSpec, run_training
 
 TINY = Long2018Config(rollout_steps=32, batch_size=16, n_epochs=2, hidden=(16, 16))
 STAGE2 = {"scenario": "sudden-lane-change", "n_avs": 2, "n_cvs": 2}
@@ -49,10 +49,18 @@ def run(tmp_path_factory):
     out = tmp_path_factory.mktemp("runs")
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(ppo, "_batched_env", recording)
-        (folder,) = run_long2018_training(
-            out, STAGE2["scenario"], "cooperative", STAGE2["n_avs"], EPISODES, [3], 2,
-            ppo_config=TINY, n_cvs=STAGE2["n_cvs"],
-        )  # fmt: skip
+        spec = TrainSpec(
+            algo="long2018-ppo",
+            scenario=STAGE2["scenario"],
+            n_avs=STAGE2["n_avs"],
+            episodes=EPISODES,
+            seeds=(3,),
+            envs_per_seed=2,
+            fields={"n_cvs": STAGE2["n_cvs"]},
+            ppo={"rollout_steps": 32, "batch_size": 16, "n_epochs": 2, "hidden": [16, 16]},
+        )  # TINY
+        assert spec.ppo_config() == TINY
+        (folder,) = run_training(out, spec)
     return folder, built
 
 

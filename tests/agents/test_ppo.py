@@ -9,6 +9,7 @@ import torch
 from safeplan.agents.long2018 import Long2018Config
 from safeplan.agents.ppo import SeedBatchedLong2018, train_long2018
 from safeplan.envs import EnvConfig
+from safeplan.experiments.train import TrainSpec, run_training, write_train_json
 from tests.agents.helpers import assert_same_ppo_runs, killed_after_first_checkpoint
 
 SMALL = Long2018Config(rollout_steps=64, batch_size=16, n_epochs=2, hidden=(32, 16))
@@ -103,45 +104,49 @@ def test_a_snapshot_of_another_run_is_refused():
         SeedBatchedLong2018(ENV, SEEDS, 12, SMALL, ENVS_PER_SEED).restore(arrays, meta, tensors)
 
 
+SPEC = TrainSpec(
+    algo="long2018-ppo",
+    n_avs=2,
+    episodes=12,
+    seeds=tuple(SEEDS),
+    envs_per_seed=ENVS_PER_SEED,
+    checkpoint_every=2,
+    fields={"n_cvs": 1},
+    ppo={"rollout_steps": 64, "batch_size": 16, "n_epochs": 2, "hidden": [32, 16]},
+)  # as SMALL
+
+
 def test_a_group_killed_after_a_checkpoint_resumes_from_it_and_ends_as_uninterrupted(tmp_path):
-    """The run-folder writer checkpoints every 2 episodes of the slowest seed; killed
-    right after its first checkpoint (nothing finished yet) and resumed, it ends with
-    the uninterrupted run's progress files and policies, and its checkpoints gone."""
-    from safeplan.experiments import train_ppo
-
-    def train(out, **kwargs):
-        return train_ppo.run_long2018_training(
-            out, "sudden-slowdown", "cooperative", 2, 12, SEEDS, ENVS_PER_SEED,
-            ppo_config=SMALL, checkpoint_every=2, n_cvs=1, **kwargs,
-        )  # fmt: skip
-
-    whole = train(tmp_path / "whole")
+    """The run layer checkpoints every 2 episodes of the slowest seed; killed right
+    after its first checkpoint (nothing finished yet) and resumed, it ends with the
+    uninterrupted run's progress files and policies, and its checkpoints gone."""
+    assert SPEC.ppo_config() == SMALL
+    whole = run_training(tmp_path / "whole", SPEC)
     with killed_after_first_checkpoint():
-        train(tmp_path / "killed")
+        run_training(tmp_path / "killed", SPEC)
     assert (tmp_path / "killed" / "checkpoints" / "LATEST").is_file()
     assert not list((tmp_path / "killed").glob("seed_*/final.pt"))
-    resumed = train(tmp_path / "killed", resume=True)
+    resumed = run_training(tmp_path / "killed", SPEC, resume=True)
     assert not (tmp_path / "killed" / "checkpoints").exists()
     assert_same_ppo_runs(whole, resumed)
 
 
 def test_a_foreign_or_damaged_group_checkpoint_is_refused_before_training(tmp_path):
     from safeplan.agents.checkpoint import CheckpointError
-    from safeplan.experiments.train_ppo import run_long2018_training
 
+    write_train_json(tmp_path, SPEC)
     step = tmp_path / "checkpoints" / "step_3"
     step.mkdir(parents=True)
     (tmp_path / "checkpoints" / "LATEST").write_text("step_3\n")
 
     def resume():
-        run_long2018_training(tmp_path, "sudden-slowdown", "cooperative", 2, 12, SEEDS,
-                              ENVS_PER_SEED, ppo_config=SMALL, resume=True, n_cvs=1)  # fmt: skip
+        run_training(tmp_path, SPEC, resume=True)
 
     (step / "trainer.json").write_text('{"format": "safeplan-trainer", "version": 2}')
     with pytest.raises(CheckpointError, match="not a safeplan PPO group checkpoint"):
         resume()
     (step / "trainer.json").write_text('{"format": "safeplan-ppo-group", "version": 1}')
-    with pytest.raises(CheckpointError, match=r"trainer\.json is damaged"):
+    with pytest.raises(CheckpointError, match=r"step_3: cannot resume from it"):
         resume()
     (step / "trainer.json").write_text("{tor")
     with pytest.raises(CheckpointError, match=r"cannot read trainer\.json"):

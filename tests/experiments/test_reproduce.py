@@ -9,7 +9,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
+from safeplan.agents.long2018 import load_long2018
 from safeplan.agents.policies import STRONG_RULE
 from safeplan.errors import ConfigError
 from safeplan.experiments.report import blocks, bootstrap_ci, episodes_to_zero, reward_curves
@@ -169,7 +171,7 @@ def test_another_protocol_in_the_same_folder_is_refused(micro_run):
         reproduce(micro_run, Protocol.quick(**{**MICRO, "episodes": 5}), workers=1, log=quiet)
 
 
-def test_status_shows_a_ppo_groups_slowest_seed_and_its_finished_seeds(tmp_path):
+def test_status_shows_a_ppo_groups_slowest_seed(tmp_path):
     units = work_units(grid(Protocol.quick(seeds=2))[0])
     ppo = next(t for t in units if t.kind == "long2018-ppo")
     assert task_progress(ppo, tmp_path) is None  # queued
@@ -177,10 +179,11 @@ def test_status_shows_a_ppo_groups_slowest_seed_and_its_finished_seeds(tmp_path)
     (tmp_path / "timings" / f"{ppo.key}.started").touch()
     assert task_progress(ppo, tmp_path) == f"{ppo.name} started"  # no rollout done yet
     folder = tmp_path / "runs" / ppo.name
-    (folder / "seed_1").mkdir(parents=True)
-    (folder / "seed_1" / "final.pt").write_bytes(b"")
-    (folder / "progress.json").write_text(json.dumps({"seeds": [0, 1], "episodes": [7, 50]}))
-    assert task_progress(ppo, tmp_path) == f"{ppo.name} ep 7/50 (1/2 seeds done)"
+    for seed, episodes in ((0, 7), (1, 50)):
+        (folder / f"seed_{seed}").mkdir(parents=True)
+        rows = "".join(f"{k},0\n" for k in range(episodes))
+        (folder / f"seed_{seed}" / "progress.csv").write_text("episode,env_step\n" + rows)
+    assert task_progress(ppo, tmp_path) == f"{ppo.name} ep 7/50"
 
 
 def test_grid_is_modes_by_avs_plus_ppo_and_evaluates_on_held_out_seeds():
@@ -409,7 +412,12 @@ def test_records_of_other_runs_do_not_count_as_this_runs_time(micro_run, tmp_pat
     assert "DDPG cooperative = competitive, 1 AV (leader-follower, the paper's scheme): " in report
 
 
-def test_an_interrupted_ppo_group_keeps_its_finished_seeds_and_trains_the_rest(tmp_path):
+def test_an_interrupted_ppo_group_trains_again_to_the_same_bits_and_a_finished_one_is_kept(
+    tmp_path,
+):
+    """A PPO task stopped before its group ended (train.json, no done.json, no
+    checkpoint yet) trains the whole group again, as a DDPG task does: the seed that
+    had finished gets the same weights, the other its folder."""
     from safeplan.experiments.reproduce import run_task
 
     (task,) = [u for u in work_units(grid(Protocol.quick(seeds=2, episodes=1, n_avs=(1,),
@@ -417,13 +425,18 @@ def test_an_interrupted_ppo_group_keeps_its_finished_seeds_and_trains_the_rest(t
                if u.kind == "long2018-ppo"]  # fmt: skip
     run_task(task, str(tmp_path))
     folder = tmp_path / "runs" / task.name
-    kept = (folder / "seed_0" / "final.pt").read_bytes()
-    (folder / "seed_1" / "final.pt").unlink()  # as if killed before seed 1 finished
+    kept = load_long2018(folder / "seed_0" / "final.pt").policy
+    (folder / "done.json").unlink()  # as if killed before seed 1 finished
     shutil.rmtree(folder / "seed_1")
     run_task(task, str(tmp_path))
-    assert (folder / "seed_0" / "final.pt").read_bytes() == kept  # not retrained
+    again = load_long2018(folder / "seed_0" / "final.pt").policy
+    assert all(torch.equal(again[k], kept[k]) for k in kept)
     config = json.loads((folder / "seed_1" / "config.json").read_text())
-    assert config["seeds_trained_together"] == [1] and (folder / "seed_1" / "final.pt").is_file()
+    assert config["seeds_trained_together"] == [0, 1] and (folder / "seed_1" / "final.pt").is_file()
+    assert (folder / "done.json").is_file()
+    stamp = (folder / "done.json").stat().st_mtime_ns
+    run_task(task, str(tmp_path))  # finished: left as it is
+    assert (folder / "done.json").stat().st_mtime_ns == stamp
 
 
 def test_a_task_starts_as_soon_as_what_it_needs_is_done():

@@ -159,21 +159,19 @@ def test_a_ppo_group_killed_after_a_checkpoint_resumes_from_the_cli_as_uninterru
     after its first checkpoint, `safeplan train --resume` (reading the PPO settings from
     train.json) ends with the uninterrupted run's progress files and policies."""
     from safeplan.cli import main
-    from safeplan.experiments import train_ppo
+    from safeplan.experiments.train import TrainSpec, run_training
     from tests.agents.helpers import assert_same_ppo_runs, killed_after_first_checkpoint
 
-    spec = train_ppo.PPOTrainSpec(n_avs=2, episodes=12, seeds=(0, 3), envs_per_seed=2,
-                                  checkpoint_every=2, fields={"n_cvs": 1}, ppo=SMALL_PPO)  # fmt: skip
-    whole = train_ppo.run_ppo_training(tmp_path / "whole", spec)
+    spec = TrainSpec(algo="long2018-ppo", n_avs=2, episodes=12, seeds=(0, 3), envs_per_seed=2,
+                     checkpoint_every=2, fields={"n_cvs": 1}, ppo=SMALL_PPO)  # fmt: skip
+    whole = run_training(tmp_path / "whole", spec)
 
     out = tmp_path / "killed"
     with killed_after_first_checkpoint():
-        train_ppo.run_ppo_training(out, spec)
+        run_training(out, spec)
     assert json.loads((out / "train.json").read_text())["algo"] == "long2018-ppo"
     assert (out / "checkpoints" / "LATEST").is_file() and not list(out.glob("seed_*/final.pt"))
-    assert main(["train", "--resume", str(out), "--progress"]) == 2
-    assert "a long2018-ppo run shows no progress bar" in capsys.readouterr().err
-    assert main(["train", "--resume", str(out), "--no-progress"]) == 0  # what it does anyway
+    assert main(["train", "--resume", str(out), "--no-progress"]) == 0
     assert not (out / "checkpoints").exists()
     assert_same_ppo_runs(whole, [out / f"seed_{seed}" for seed in (0, 3)])
     finals = {f: f.stat().st_mtime_ns for f in out.glob("seed_*/final.pt")}

@@ -491,30 +491,39 @@ class SeedBatchedLong2018:
         for a seed that had retired before a :meth:`restore`).
         ``on_seed_done(seed, state, records)`` is called as each seed retires,
         ``on_rollout(episodes)`` after each rollout with each seed's episodes so far."""
+        while not self.done:
+            self.advance(on_seed_done)
+            if on_rollout is not None and not self.done:
+                on_rollout(self.episodes_done())
+        return [run.final for run in self.runs]
+
+    def advance(self, on_seed_done=None) -> None:
+        """One lockstep rollout and update of every seed still collecting; seeds at the
+        end of a stage first start their next one or retire (``on_seed_done`` as in
+        :meth:`train`)."""
         configure_cpu()
         with global_random_state_kept(), flushed_denormals():
-            while not self.done:
-                self._rollout_boundary(on_seed_done)
-                rows = [k for k, run in enumerate(self.runs) if run.collecting]
-                if not rows:
-                    continue
-                buffer = self._collect(rows)
-                complete = [k for k in rows if self.runs[k].collecting]  # a stage may end
-                if complete:
-                    self._learn(buffer, rows, complete)
-                self.rollouts += 1
-                if on_rollout is not None:
-                    on_rollout(self.episodes_done())
-            return [run.final for run in self.runs]
+            self._rollout_boundary(on_seed_done)
+            rows = [k for k, run in enumerate(self.runs) if run.collecting]
+            if not rows:  # every seed has retired
+                return
+            buffer = self._collect(rows)
+            complete = [k for k in rows if self.runs[k].collecting]  # a stage may end
+            if complete:
+                self._learn(buffer, rows, complete)
+            self.rollouts += 1
 
     def episodes_done(self) -> list[int]:
         """Each seed's finished training episodes (both stages), at most its budget."""
-        done = []
-        for run in self.runs:
-            env = self.stage_envs[run.stage_index]
-            running = len(env.records[run.slot]) if env is not None and env.member[run.slot] else 0
-            done.append(min(len(run.records) + running, self.episodes))
-        return done
+        return [len(self.records_so_far(k)) for k in range(len(self.runs))]
+
+    def records_so_far(self, k: int) -> list[dict]:
+        """Seed k's finished training episodes, in order (the last ones of a stage past
+        its budget left out, as the seed's final records leave them)."""
+        run = self.runs[k]
+        env = self.stage_envs[run.stage_index] if run.stage_index >= 0 else None
+        running = env.records[k][: run.stage.episodes] if env is not None and env.member[k] else []
+        return (run.records + running)[: self.episodes]
 
     def _rollout_boundary(self, on_seed_done) -> None:
         for run in self.runs:

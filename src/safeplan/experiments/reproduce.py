@@ -166,9 +166,10 @@ def grid(protocol: Protocol) -> tuple[list[Task], list[Task]]:
             train.append(Task("ddpg", f"{PLANNER_RUNS}{n}av", planner))
         if protocol.ppo:
             train.append(Task("long2018-ppo", f"long2018-ppo_{n}av", {
-                "scenario": protocol.scenario, "mode": protocol.modes[0], "n_avs": n,
-                "episodes": protocol.episodes, "seeds": seeds,
-                "envs_per_seed": protocol.envs_per_seed, "fields": {"n_cvs": protocol.n_cvs},
+                "algo": "long2018-ppo", "scenario": protocol.scenario,
+                "mode": protocol.modes[0], "n_avs": n, "episodes": protocol.episodes,
+                "seeds": seeds, "envs_per_seed": protocol.envs_per_seed,
+                "fields": {"n_cvs": protocol.n_cvs},
             }))  # fmt: skip
     evaluate = [
         Task(
@@ -216,7 +217,7 @@ def evaluation_needs(units: list[Task], evaluations: list[Task]) -> dict[str, se
 def run_task(task: Task, out: str) -> str:
     """Run (or resume, or skip when finished) one task; returns its key. The time it
     took goes to ``OUT/timings/<key>.json``: added to the time already there when a
-    DDPG group resumes from its checkpoint or a PPO group keeps finished seeds, in
+    training group resumes from its checkpoint, in
     place of it when the task starts from scratch (a record left by other runs, e.g.
     one committed with the results, is not this run's time)."""
     from safeplan.agents.cpu import configure_cpu
@@ -229,10 +230,7 @@ def run_task(task: Task, out: str) -> str:
     started.parent.mkdir(parents=True, exist_ok=True)
     started.touch()
     folder = root / "runs" / task.name
-    resumes = (task.kind == "ddpg" and (folder / "train.json").is_file()) or (
-        task.kind == "long2018-ppo"
-        and (any(folder.glob("seed_*/final.pt")) or (folder / "checkpoints" / "LATEST").is_file())
-    )  # then the time of the earlier invocation counts too
+    resumes = (folder / "train.json").is_file()  # then the earlier invocation's time counts too
     if not resumes:
         (root / "timings" / f"{task.key}.json").unlink(missing_ok=True)
     # one thread: a task has one core. The trainers set it themselves; an evaluation
@@ -255,7 +253,7 @@ def add_task_time(root: Path, name: str, seconds: float) -> None:
 
 
 def _run_task_body(task: Task, root: Path) -> None:
-    if task.kind == "ddpg":
+    if task.kind in ("ddpg", "long2018-ppo"):
         from safeplan.experiments.train import TrainSpec, run_training
 
         spec = TrainSpec.from_json({**TrainSpec().to_json(), **task.args})
@@ -265,17 +263,6 @@ def _run_task_body(task: Task, root: Path) -> None:
         if resume and json.loads((folder / "train.json").read_text()) != wanted:
             raise ConfigError(f"{folder}: holds a run of another protocol; use another --out")
         run_training(folder, spec, resume=resume)
-    elif task.kind == "long2018-ppo":
-        from safeplan.experiments.train import CHECKPOINT_EVERY
-        from safeplan.experiments.train_ppo import run_long2018_training
-
-        args = task.args  # resume: from the group's checkpoint, else the unfinished seeds
-        folder = root / "runs" / task.name
-        with folder_lock(folder):
-            run_long2018_training(folder, args["scenario"], args["mode"],
-                                  args["n_avs"], args["episodes"], args["seeds"],
-                                  args["envs_per_seed"], resume=True,
-                                  checkpoint_every=CHECKPOINT_EVERY, **args["fields"])  # fmt: skip
     elif task.kind == "evaluate":
         from safeplan.experiments import jsonio
         from safeplan.experiments.evaluate import evaluate
@@ -338,23 +325,21 @@ def _evaluation_current(task: Task, out: Path) -> bool:
 def task_done(task: Task, out: Path) -> bool:
     if task.kind == "ddpg":
         return (out / "runs" / task.runs / "done.json").is_file()
-    if task.kind == "long2018-ppo":
-        return all(
-            (out / "runs" / task.runs / f"seed_{s}" / "final.pt").is_file()
-            for s in task.args["seeds"]
+    if task.kind == "long2018-ppo":  # a group of before train.json has no done.json
+        folder = out / "runs" / task.runs
+        return (folder / "done.json").is_file() or all(
+            (folder / f"seed_{s}" / "final.pt").is_file() for s in task.args["seeds"]
         )
     return _evaluation_current(task, out)
 
 
 def task_progress(task: Task, out: Path) -> str | None:
-    """``name ep K/N`` (the slowest seed's finished episodes; for a PPO group also
-    ``(J/S seeds done)``), or None while the task has not started."""
+    """``name ep K/N`` (the slowest seed's finished episodes), or None while the task
+    has not started."""
     started = (out / "timings" / f"{task.key}.started").is_file()
     if task.kind == "evaluate":
         return f"evaluation {task.name}" if started else None
     folder = out / "runs" / task.name
-    if task.kind == "long2018-ppo":
-        return _ppo_progress(task, folder, started)
     counts = []
     for seed in task.args["seeds"]:
         csv_path = folder / f"seed_{seed}" / "progress.csv"
@@ -363,22 +348,6 @@ def task_progress(task: Task, out: Path) -> str | None:
     if not counts:
         return f"{task.name} started" if started else None
     return f"{task.name} ep {min(counts)}/{task.args['episodes']}"
-
-
-def _ppo_progress(task: Task, folder: Path, started: bool) -> str | None:
-    """A PPO group's status from its ``progress.json`` (written after each rollout) and
-    the seeds whose ``final.pt`` is there."""
-    if not started:
-        return None
-    seeds = task.args["seeds"]
-    finished = sum((folder / f"seed_{s}" / "final.pt").is_file() for s in seeds)
-    try:
-        episodes = json.loads((folder / "progress.json").read_text())["episodes"]
-    except (OSError, ValueError, KeyError, TypeError):
-        episodes = None  # not written yet (or torn: shown at the next status line)
-    if not episodes:
-        return f"{task.name} started"
-    return f"{task.name} ep {min(episodes)}/{task.args['episodes']} ({finished}/{len(seeds)} seeds done)"
 
 
 # -- backends ---------------------------------------------------------------------

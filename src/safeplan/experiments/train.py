@@ -1,4 +1,5 @@
-"""``safeplan train``: seed-batched DDPG / TD3 training, one run folder per seed.
+"""``safeplan train``: the run layer of every learner (DDPG / TD3, the planner and the
+``long2018-ppo`` baseline, :mod:`safeplan.experiments.learners`), one run folder per seed.
 
 Layout of ``OUT``::
 
@@ -34,31 +35,27 @@ from typing import Any
 import numpy as np
 import torch
 
-from safeplan.agents.checkpoint import CheckpointError, save_learner, save_tensors
+from safeplan.agents.checkpoint import CheckpointError, save_tensors
 from safeplan.agents.cpu import MAX_THREADS
 from safeplan.agents.ddpg import preset
-from safeplan.agents.trainer import SHARING_MODES, Trainer
+from safeplan.agents.long2018 import Long2018Config
+from safeplan.agents.trainer import SHARING_MODES
 from safeplan.envs import EnvConfig
 from safeplan.envs.reward import reward_config
 from safeplan.errors import ConfigError
 from safeplan.experiments import jsonio
+from safeplan.experiments.learners import (
+    ALGOS,
+    DDPG,
+    DDPG_CHECKPOINT,
+    PPO,
+    CheckpointFormat,
+    GroupLearner,
+    make_learner,
+)
 from safeplan.experiments.locks import folder_lock
 from safeplan.seeds import ENV_SEED_STRIDE, MAX_TRAINING_SEEDS, VALIDATION_SEED
 
-
-@dataclass(frozen=True)
-class CheckpointFormat:
-    """A checkpoint kind: its name in the files, the version written, the versions
-    read, and what it is called in errors."""
-
-    name: str
-    version: int
-    readable: tuple[int, ...]
-    label: str
-
-
-# version 2: which seeds still train (a version-1 run kept every seed to the end)
-DDPG_CHECKPOINT = CheckpointFormat("safeplan-trainer", 2, (1, 2), "safeplan trainer")
 CHECKPOINT_EVERY = 50  # episodes of a group's slowest seed between its checkpoints
 ROLLING_EPISODES = 100  # rollout/ep_rew_mean is a mean over this many episodes, as in SB3
 MAX_SEED = MAX_TRAINING_SEEDS - 1  # training episodes stay below validation and held-out ones
@@ -84,8 +81,8 @@ def check_whole_option(option: str, value, high: int) -> None:
 
 
 def check_group_counts(spec) -> None:
-    """The counts every training group has (DDPG's ``TrainSpec``, PPO's ``PPOTrainSpec``):
-    episodes, env copies per seed, checkpoint spacing, the seeds."""
+    """The counts every training group has: episodes, env copies per seed, checkpoint
+    spacing, the seeds."""
     check_whole_option("--episodes", spec.episodes, 10**9)
     check_whole_option("--envs-per-seed", spec.envs_per_seed, ENV_SEED_STRIDE - 1)
     check_whole_option("--checkpoint-every", spec.checkpoint_every, 10**9)
@@ -144,13 +141,27 @@ class TrainSpec:
     reward: dict[str, Any] = field(default_factory=dict)  # overrides of RewardConfig
     workers: int = 1  # processes the seeds are split over (run_split); absent in older files
     threads: int = 1  # torch threads of each training process; absent in older files
+    algo: str = DDPG  # the learner: "ddpg" (DDPG, TD3, the planner) or "long2018-ppo"
+    ppo: dict[str, Any] = field(default_factory=dict)  # Long2018Config settings, but reward
 
     def ddpg_config(self):
         return preset(self.preset, td3=self.td3, **self.ddpg)
 
+    def ppo_config(self) -> Long2018Config:
+        known = sorted(f.name for f in dataclasses.fields(Long2018Config) if f.name != "reward")
+        for key in sorted(set(self.ppo) - set(known)):
+            raise ConfigError(f"long2018: unknown setting {key!r}; valid: {', '.join(known)}")
+        return Long2018Config(**{k: tuple(v) if isinstance(v, list) else v
+                                 for k, v in self.ppo.items()})  # fmt: skip
+
     def __post_init__(self) -> None:
         """Every check that can fail, before anything is written or trained."""
+        if self.algo not in ALGOS:
+            raise ConfigError(f"--algo: must be {' or '.join(ALGOS)}, got {self.algo!r}")
         check_group_counts(self)
+        if self.algo == PPO:
+            self._check_ppo()
+            return
         check_whole_option("--share-every", self.share_every_steps, 10**9)
         check_whole_option("--workers", self.workers, len(self.seeds))
         check_whole_option("--threads", self.threads, MAX_THREADS)
@@ -173,6 +184,22 @@ class TrainSpec:
             raise ConfigError("--ddpg td3: give it as --td3")
         self.ddpg_config()  # a bad --ddpg setting fails here
         reward_config(self.reward)  # ... and a bad --reward setting
+        if self.ppo:
+            raise ConfigError("ppo: settings of --algo long2018-ppo, not of a ddpg run")
+
+    def _check_ppo(self) -> None:
+        """A PPO group has none of DDPG's settings; its own must be valid."""
+        for name, default in DDPG_DEFAULTS.items():
+            if getattr(self, name) != default:
+                option = "--" + name.replace("_steps", "").replace("_", "-")
+                raise ConfigError(f"--algo {PPO}: {option} applies to ddpg only")
+        for option, given in (("--set", self.fields), ("long2018", self.ppo)):
+            if not isinstance(given, dict):
+                raise ConfigError(f"{option}: must be FIELD=VALUE settings, got {given!r}")
+        for key in self.fields.keys() & OWN_OPTIONS.keys():
+            raise ConfigError(f"--set {key}: give it as {OWN_OPTIONS[key]}")
+        self.env_config()  # a bad scenario, mode or field fails here
+        self.ppo_config()
 
     def env_config(self) -> EnvConfig:
         return EnvConfig.make(
@@ -181,26 +208,35 @@ class TrainSpec:
         )  # fmt: skip
 
     def to_json(self) -> dict[str, Any]:
-        return {**dataclasses.asdict(self), "seeds": list(self.seeds)}
+        """``train.json``: a DDPG group's has no ``algo`` key (its files never had one),
+        a PPO group's names its algo and leaves out DDPG's settings."""
+        data = {**dataclasses.asdict(self), "seeds": list(self.seeds)}
+        if self.algo == DDPG:
+            return {k: v for k, v in data.items() if k not in ("algo", "ppo")}
+        kept = [k for k in data if k not in DDPG_DEFAULTS and k != "algo"]
+        return {"algo": PPO, **{k: data[k] for k in kept}}
 
     @staticmethod
     def from_json(data: dict[str, Any]) -> TrainSpec:
-        return spec_from_json(TrainSpec, data)
+        """The inverse of :meth:`to_json`: keys a spec does not have are refused, JSON
+        lists back to tuples."""
+        known = {f.name for f in dataclasses.fields(TrainSpec)}
+        unknown = set(data) - known
+        if unknown:
+            raise ConfigError(f"train.json: unknown keys {sorted(unknown)}")
+        if not isinstance(data.get("fields"), dict) or not isinstance(data.get("seeds"), list):
+            raise ConfigError("train.json: fields must be an object and seeds a list")
+        fields = {k: tuple(v) if isinstance(v, list) else v for k, v in data["fields"].items()}
+        return TrainSpec(**{**data, "seeds": tuple(data["seeds"]), "fields": fields})
 
 
-def spec_from_json(cls, data: dict[str, Any], tag_keys: frozenset[str] = frozenset()):
-    """A group spec dataclass (``TrainSpec``, ``PPOTrainSpec``) from its ``train.json``
-    object: keys it does not have are refused (``tag_keys`` are dropped: they say what
-    the file is), JSON lists back to tuples."""
-    known = {f.name for f in dataclasses.fields(cls)}
-    unknown = set(data) - known - tag_keys
-    if unknown:
-        raise ConfigError(f"train.json: unknown keys {sorted(unknown)}")
-    if not isinstance(data.get("fields"), dict) or not isinstance(data.get("seeds"), list):
-        raise ConfigError("train.json: fields must be an object and seeds a list")
-    fields = {k: tuple(v) if isinstance(v, list) else v for k, v in data["fields"].items()}
-    given = {k: v for k, v in data.items() if k not in tag_keys}
-    return cls(**{**given, "seeds": tuple(data["seeds"]), "fields": fields})
+# DDPG's own settings, at their defaults (a PPO group has none of them)
+DDPG_DEFAULTS = {
+    f.name: f.default if f.default is not dataclasses.MISSING else f.default_factory()
+    for f in dataclasses.fields(TrainSpec)
+    if f.name in ("preset", "td3", "sharing", "share_every_steps", "ddpg", "reward", "workers",
+                  "threads")
+}  # fmt: skip
 
 
 def run_training(
@@ -220,6 +256,8 @@ def run_training(
             check_layout_matches(out, spec)
         elif (out / "train.json").exists():
             raise ConfigError(f"--out {out}: already holds a run; resume it with --resume {out}")
+        elif any(out.glob("seed_*/final.pt")):  # a run of before train.json; never overwritten
+            raise ConfigError(f"--out {out}: holds finished runs; use another --out")
         if spec.workers > 1:
             return run_split(out, spec, progress)
         return train_group(out, spec, progress, resume)
@@ -252,39 +290,33 @@ def train_group(
     ``done.json`` in ``out``, the seed folders in ``runs`` (default ``out``)."""
     runs = out if runs is None else runs
     env_config = spec.env_config()  # a bad scenario field fails before anything is written
-    config = spec.ddpg_config()
-    trainer = Trainer(
-        env_config, list(spec.seeds), config, spec.envs_per_seed, spec.sharing,
-        spec.share_every_steps, episodes=spec.episodes, threads=spec.threads,
-    )  # fmt: skip
+    learner = make_learner(spec, env_config)
     out.mkdir(parents=True, exist_ok=True)
     write_train_json(out, spec)
     wall_before = 0.0
     if resume and (checkpoint := latest_checkpoint(out)) is not None:
-        wall_before = load_checkpoint(trainer, checkpoint)
+        wall_before = load_checkpoint(learner, checkpoint, learner.checkpoint)
     folders = seed_folders(runs, spec)
-    for folder, seed in zip(folders, spec.seeds, strict=True):
-        write_config(folder, spec, seed, env_config, config, wall_s=None)
-    logger = RunLogger(folders, spec, trainer, progress, bar_position)
+    finals = [folder / "final.pt" for folder in folders]
+    for slot, folder in enumerate(folders):
+        write_config(folder, spec, slot, env_config, learner, wall_s=None)
+    logger = RunLogger(folders, spec, learner, progress, bar_position)
     started = time.perf_counter()
-    next_checkpoint = next_checkpoint_at(min(map(len, trainer.records)), spec.checkpoint_every)
-
-    def on_seed_done(slot: int, learner, layout: str) -> None:
-        save_learner(learner, folders[slot] / "final.pt", layout=layout)
-
+    slowest = lambda: min(len(learner.records(k)) for k in range(len(folders)))  # noqa: E731
+    next_checkpoint = next_checkpoint_at(slowest(), spec.checkpoint_every)
     try:
-        while not trainer.done:
-            trainer.run(on_episode=logger.episode, on_seed_done=on_seed_done, stop_after_steps=1)
-            slowest = min(len(r) for r in trainer.records)
-            if slowest >= next_checkpoint and not trainer.done:
-                save_checkpoint(trainer, out, wall_before + time.perf_counter() - started)
-                next_checkpoint += spec.checkpoint_every
+        while not learner.done:
+            learner.advance(logger.episode, finals)
+            if slowest() >= next_checkpoint and not learner.done:
+                save_checkpoint(learner, out, wall_before + time.perf_counter() - started,
+                                learner.checkpoint)  # fmt: skip
+                next_checkpoint = next_checkpoint_at(slowest(), spec.checkpoint_every)
     finally:
         logger.close()
     wall = wall_before + time.perf_counter() - started
-    for folder, seed in zip(folders, spec.seeds, strict=True):
-        write_config(folder, spec, seed, env_config, config, wall_s=wall)
-    write_done(out, wall, trainer.step_count)
+    for slot, folder in enumerate(folders):
+        write_config(folder, spec, slot, env_config, learner, wall_s=wall)
+    write_done(out, wall, learner.env_steps)
     shutil.rmtree(out / "checkpoints", ignore_errors=True)  # the finals are what remains
     return folders
 
@@ -357,8 +389,8 @@ def seed_folders(out: Path, spec: TrainSpec) -> list[Path]:
     return folders
 
 
-def write_train_json(out: Path, spec) -> None:
-    """``OUT/train.json``: what a group (``TrainSpec``, ``PPOTrainSpec``) is made from."""
+def write_train_json(out: Path, spec: TrainSpec) -> None:
+    """``OUT/train.json``: what a group is made from."""
     (Path(out) / "train.json").write_text(jsonio.dumps(spec.to_json(), indent=2) + "\n")
 
 
@@ -385,31 +417,24 @@ def read_train_json(out: Path) -> dict[str, Any]:
 
 
 def load_spec(out: Path) -> TrainSpec:
-    return load_group_spec(out, TrainSpec.from_json, "ddpg", "DDPG")
-
-
-def load_group_spec(out: Path, from_json, algo: str, label: str):
-    """The spec in ``OUT/train.json`` through ``from_json``, if the file is ``algo``'s
-    (no ``algo`` key: DDPG's); a damaged or other trainer's file is refused in one line."""
+    """The spec in ``OUT/train.json``; a damaged file is refused in one line."""
     data = read_train_json(out)
-    found = data.get("algo", "ddpg")
-    if found != algo:
-        raise ConfigError(f"--resume {out}: holds a {found!r} run, not a {label} one")
     try:
-        return from_json(data)
+        return TrainSpec.from_json(data)
     except (KeyError, TypeError, AttributeError) as err:
         raise ConfigError(f"--resume {out}: train.json is damaged ({type(err).__name__})") from None
     except ConfigError as err:
         raise ConfigError(f"--resume {out}: train.json is damaged ({err})") from None
 
 
-def write_config(folder: Path, spec: TrainSpec, seed: int, env_config, config, wall_s) -> None:
+def write_config(folder: Path, spec: TrainSpec, slot: int, env_config, learner: GroupLearner,
+                 wall_s) -> None:  # fmt: skip
+    """``seed_K/config.json``: everything the seed's run was made from, resolved."""
     resolved = {
-        "algo": "ddpg", "scenario": spec.scenario, "mode": spec.mode, "n_avs": spec.n_avs,
-        "episodes": spec.episodes, "seed": seed, "seeds_trained_together": list(spec.seeds),
-        "envs_per_seed": spec.envs_per_seed, "preset": spec.preset, "sharing": spec.sharing,
-        "share_every_steps": spec.share_every_steps, "ddpg": dataclasses.asdict(config),
-        "scenario_fields": env_config.built_scenario.fields_dict(),
+        "algo": spec.algo, "scenario": spec.scenario, "mode": spec.mode, "n_avs": spec.n_avs,
+        "episodes": spec.episodes, "seed": spec.seeds[slot],
+        "seeds_trained_together": list(spec.seeds), "envs_per_seed": spec.envs_per_seed,
+        **learner.resolved(slot), "scenario_fields": env_config.built_scenario.fields_dict(),
         "reward": dataclasses.asdict(env_config.reward), "wall_s": wall_s,
         "torch": torch.__version__,
     }  # fmt: skip
@@ -513,28 +538,31 @@ class RunLogger:
     """progress.csv rows, TensorBoard scalars and the progress bar, per finished episode."""
 
     def __init__(
-        self, folders: list[Path], spec: TrainSpec, trainer: Trainer, progress: bool,
+        self, folders: list[Path], spec: TrainSpec, learner: GroupLearner, progress: bool,
         bar_position: int = 0,
     ):  # fmt: skip
         from torch.utils.tensorboard import SummaryWriter
         from tqdm import tqdm
 
-        self.spec, self.trainer, self.folders = spec, trainer, folders
-        self.started, self.steps_at_start = time.perf_counter(), trainer.step_count
+        self.spec, self.learner, self.folders = spec, learner, folders
+        self.started = time.perf_counter()
+        self.env_steps_at_start = [0] * len(folders)  # a seed's, for time/fps
         self.recent = [deque(maxlen=ROLLING_EPISODES) for _ in folders]
         self.csv_files, self.writers = [], []
         self.written = [0] * len(folders)  # progress.csv rows per seed
-        purge = trainer.step_count * spec.envs_per_seed  # drop events past the checkpoint
         for slot, folder in enumerate(folders):
-            done = trainer.records[slot][: spec.episodes]
+            done = learner.records(slot)
             self.recent[slot].extend(row["return"] for row in done)
             handle = open(folder / "progress.csv", "w", newline="")  # rewritten from the records
             self.csv_files.append(handle)
+            # a resumed run drops the events logged after its checkpoint's last episode
+            self.env_steps_at_start[slot] = done[-1]["env_step"] + 1 if done else 0
+            purge = self.env_steps_at_start[slot] * spec.envs_per_seed + 1
             self.writers.append(SummaryWriter(str(folder / "tb"), purge_step=purge))
             for row in done:
                 self._csv_row(slot, row)
         total = spec.episodes * len(folders)
-        initial = sum(min(len(r), spec.episodes) for r in trainer.records)
+        initial = sum(len(learner.records(k)) for k in range(len(folders)))
         self.bar = tqdm(total=total, initial=initial, unit="ep", disable=not progress,
                         desc=f"train {spec.mode} {spec.n_avs} AV", dynamic_ncols=True,
                         position=bar_position)  # fmt: skip
@@ -567,12 +595,10 @@ class RunLogger:
         step = (row["env_step"] + 1) * m  # env steps of this seed's copies
         elapsed = max(time.perf_counter() - self.started, 1e-9)
         writer.add_scalar("rollout/ep_rew_mean", float(np.mean(self.recent[slot])), step)
-        writer.add_scalar(
-            "time/fps", (self.trainer.step_count - self.steps_at_start) * m / elapsed, step
-        )
-        slots = self.trainer.layout.slots_of_seed(slot)
-        for name, values in self.trainer.last_losses.items():
-            writer.add_scalar(f"train/{name}", float(np.mean(values[slots])), step)
+        steps = row["env_step"] + 1 - self.env_steps_at_start[slot]
+        writer.add_scalar("time/fps", steps * m / elapsed, step)
+        for name, value in self.learner.losses(slot).items():
+            writer.add_scalar(f"train/{name}", value, step)
         for name in (
             "collisions",
             "chain_collisions",

@@ -41,3 +41,29 @@ def assert_same_ppo_runs(want: list[Path], got: list[Path]) -> None:
         a, b = (load_long2018(f / "final.pt") for f in (want_folder, got_folder))
         for name, tensor in a.policy.items():
             assert torch.equal(b.policy[name], tensor), name
+
+
+class _WritesMarker:
+    """Unpickled, it would write the file ``marker``."""
+
+    def __init__(self, marker: Path):
+        self.marker = marker
+
+    def __reduce__(self):
+        import builtins
+
+        return (builtins.exec, (f"open({str(self.marker)!r}, 'w').write('x')",))
+
+
+def hostile_pickles(folder: Path, format_tag: str) -> tuple[list[Path], Path]:
+    """Two checkpoint-looking files (``pickle.dump`` and ``torch.save``) tagged
+    ``format_tag`` whose payload writes a marker file when unpickled; returns (the
+    files, the marker)."""
+    import pickle
+
+    marker = folder / "pwned.txt"
+    payload = {"format": format_tag, "version": 1, "payload": _WritesMarker(marker)}
+    with open(folder / "evil.pt", "wb") as fh:
+        pickle.dump(payload, fh)
+    torch.save(payload, folder / "evil2.pt")
+    return [folder / "evil.pt", folder / "evil2.pt"], marker

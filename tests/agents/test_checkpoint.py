@@ -1,7 +1,5 @@
 """Checkpoints hold tensors and JSON only; bad files are refused without running them."""
 
-import pickle
-
 import numpy as np
 import pytest
 import torch
@@ -14,6 +12,7 @@ from safeplan.agents.checkpoint import (
     save_learner,
 )
 from safeplan.agents.ddpg import SeedBatchedDDPG, preset
+from tests.agents.helpers import hostile_pickles
 
 OBS = 78
 
@@ -69,23 +68,10 @@ def test_truncated_corrupt_and_foreign_files_are_refused(tmp_path):
 
 
 def test_a_pickle_whose_payload_writes_a_file_is_refused_and_writes_nothing(tmp_path):
-    marker = tmp_path / "pwned.txt"
-
-    class Evil:
-        def __reduce__(self):
-            import builtins
-
-            return (builtins.exec, (f"open({str(marker)!r}, 'w').write('x')",))
-
-    path = tmp_path / "evil.pt"
-    with open(path, "wb") as fh:
-        pickle.dump({"format": "safeplan-ddpg", "version": 1, "payload": Evil()}, fh)
-    with pytest.raises(CheckpointError, match=r"evil\.pt"):
-        load_learner(path)
-    assert not marker.exists()
-    torch.save({"format": "safeplan-ddpg", "version": 1, "payload": Evil()}, tmp_path / "evil2.pt")
-    with pytest.raises(CheckpointError, match=r"evil2\.pt"):
-        load_learner(tmp_path / "evil2.pt")
+    files, marker = hostile_pickles(tmp_path, "safeplan-ddpg")
+    for path in files:
+        with pytest.raises(CheckpointError, match=path.name.replace(".", r"\.")):
+            load_learner(path)
     assert not marker.exists()
 
 

@@ -2,7 +2,6 @@
 
 import csv
 import json
-import pickle
 import subprocess
 import sys
 
@@ -26,6 +25,7 @@ from safeplan.envs import BatchedEmergencyEnv, EnvConfig
 from safeplan.envs.long2018_reward import Long2018Reward, LongStep, long2018_terms
 from safeplan.errors import ConfigError
 from safeplan.experiments.train import TrainSpec, run_training
+from tests.agents.helpers import hostile_pickles
 
 TINY = Long2018Config(rollout_steps=32, batch_size=16, n_epochs=2, hidden=(16, 16))
 STAGE2 = {"scenario": "sudden-lane-change", "n_avs": 2, "n_cvs": 2}
@@ -228,22 +228,12 @@ def test_damaged_and_newer_checkpoints_are_named(run, tmp_path):
 
 
 def test_a_pickle_whose_payload_writes_a_file_is_refused_and_writes_nothing(tmp_path):
-    marker = tmp_path / "pwned.txt"
-
-    class Evil:
-        def __reduce__(self):
-            import builtins
-
-            return (builtins.exec, (f"open({str(marker)!r}, 'w').write('x')",))
-
-    with open(tmp_path / "evil.pt", "wb") as fh:
-        pickle.dump({"format": "safeplan-ppo", "version": 1, "payload": Evil()}, fh)
-    torch.save({"format": "safeplan-ppo", "version": 1, "payload": Evil()}, tmp_path / "evil2.pt")
-    for name in ("evil.pt", "evil2.pt"):
-        with pytest.raises(CheckpointError, match=name.replace(".", r"\.")):
-            load_long2018(tmp_path / name)
-        with pytest.raises(CheckpointError, match=name.replace(".", r"\.")):
-            checkpoint_format(tmp_path / name)
+    files, marker = hostile_pickles(tmp_path, "safeplan-ppo")
+    for path in files:
+        with pytest.raises(CheckpointError, match=path.name.replace(".", r"\.")):
+            load_long2018(path)
+        with pytest.raises(CheckpointError, match=path.name.replace(".", r"\.")):
+            checkpoint_format(path)
     assert not marker.exists()
 
 

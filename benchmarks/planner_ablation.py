@@ -9,7 +9,9 @@ into ``--out/NAME``; a finished run folder is reused), then evaluated.
     python benchmarks/planner_ablation.py [--seeds 0-4] [--episodes 500] [--eval-episodes 1000]
 
 ``--rows NAME,...`` takes only those rows; ``--train-only`` trains and stops (to train
-rows side by side in several processes; a later run reuses the finished folders).
+rows side by side in several processes; a later run reuses the finished folders);
+``--results FILE`` writes the result elsewhere (a comparison on other seeds beside
+the committed one).
 With ``--n-avs 2`` the result goes to planner_ablation_2av.json and the rows about
 followers apply.
 
@@ -109,6 +111,11 @@ def main() -> None:
     parser.add_argument("--out", default="runs/planner_ablation", help="run folders")
     parser.add_argument("--rows", help="comma-separated rows (default: every row that applies)")
     parser.add_argument("--train-only", action="store_true", help="train the rows, then stop")
+    parser.add_argument(
+        "--results",
+        help="where the result goes (default: benchmarks/results/"
+        "planner_ablation.json, or planner_ablation_2av.json with --n-avs 2)",
+    )
     args = parser.parse_args()
     out = Path(args.out)
     start = time.perf_counter()
@@ -139,7 +146,8 @@ def main() -> None:
         "machine": machine_description(),
         "command": f"python benchmarks/planner_ablation.py --seeds {args.seeds} --episodes {args.episodes} "
                    f"--n-avs {args.n_avs} --eval-episodes {args.eval_episodes}"
-                   + (f" --rows {args.rows}" if args.rows else ""),
+                   + (f" --rows {args.rows}" if args.rows else "")
+                   + (f" --results {args.results}" if args.results else ""),
         "validation": {"scenario": SCENARIO, "n_avs": args.n_avs, "n_cvs": N_CVS,
                        "episodes": args.eval_episodes, "first_seed": VALIDATION_SEED},
         "rows": rows,
@@ -147,7 +155,13 @@ def main() -> None:
         "wall_s": round(time.perf_counter() - start, 1),
     }  # fmt: skip
     results = (
-        RESULTS if args.n_avs == 1 else RESULTS.with_name(f"planner_ablation_{args.n_avs}av.json")
+        Path(args.results)
+        if args.results
+        else (
+            RESULTS
+            if args.n_avs == 1
+            else RESULTS.with_name(f"planner_ablation_{args.n_avs}av.json")
+        )
     )
     results.parent.mkdir(parents=True, exist_ok=True)
     results.write_text(jsonio.dumps(report, indent=2) + "\n")

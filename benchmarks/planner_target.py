@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import json
 import math
 import os
 import time
@@ -71,6 +72,14 @@ def train(name: str, overrides: dict, n_avs: int, args, out: Path) -> Path:
     folder = out / f"{name}_{n_avs}av"
     run_training(folder, spec, resume=(folder / "train.json").is_file())
     return folder
+
+
+def trained_config(folder: Path, seed: int) -> dict:
+    """The DDPG settings a run folder was trained with (its seed's ``config.json``):
+    a finished folder is reused as it is, so this says what it holds."""
+    resolved = json.loads((folder / f"seed_{seed}" / "config.json").read_text())["ddpg"]
+    return {k: resolved[k] for k in ("action_head", "observation", "shield", "shield_penalty",
+                                     "shield_store", "learn_from_followers")}  # fmt: skip
 
 
 def per_episode(values: np.ndarray) -> np.ndarray:
@@ -185,6 +194,7 @@ def main() -> None:
         for name, _ in CONFIGURATIONS:
             learned = evaluate_group(folders[name, n], args.eval_episodes, n)
             row[name] = {
+                "ddpg": trained_config(folders[name, n], seeds[0]),
                 "held_out": {k: v for k, v in summarize(learned).items() if k in SUMMARY},
                 "against_rule": target_tests(learned, rule),
                 "training_failures_fall": failures_fall(folders[name, n], seeds, n),

@@ -37,6 +37,16 @@ def trained():
     return train_long2018(ENV, SEEDS, 12, SMALL, ENVS_PER_SEED)
 
 
+def test_each_seed_reports_its_latest_losses():
+    trainer = SeedBatchedLong2018(ENV, SEEDS, 12, SMALL, ENVS_PER_SEED)
+    assert all(np.isnan(v).all() for v in trainer.last_losses.values())  # no update yet
+    trainer.train()
+    losses = trainer.last_losses
+    assert set(losses) == {"policy_gradient_loss", "value_loss", "entropy_loss"}
+    assert all(np.isfinite(v).all() for v in losses.values())
+    assert (losses["value_loss"] >= 0).all()
+
+
 def test_seeds_do_not_mix(trained):
     """Seed 3 trained beside seed 0 starts as seed 3 alone and its first stage's
     episodes (same env seeds) start alike; the two seeds differ."""

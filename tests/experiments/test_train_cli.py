@@ -142,6 +142,12 @@ def test_long2018_ppo_trains_from_the_cli_and_evaluates_by_path(tmp_path):
     config = json.loads((out / "seed_0" / "config.json").read_text())
     assert config["algo"] == "long2018-ppo" and len(config["stages"]) == 2
     assert len(list(csv.DictReader(open(out / "seed_0" / "progress.csv")))) == 3
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(out / "seed_0" / "tb"))
+    events.Reload()  # the run layer's scalars (3 episodes end before PPO's first update)
+    assert {"rollout/ep_rew_mean", "safety/collisions"} <= set(events.Tags()["scalars"])
+    assert (out / "done.json").is_file()
     evaluated = run("evaluate", "--policy", str(out / "seed_0"), "--episodes", "2",
                     "--set", "n_avs=2", "--json")  # fmt: skip
     assert evaluated.returncode == 0, evaluated.stderr

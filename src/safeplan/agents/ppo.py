@@ -435,6 +435,9 @@ class SeedBatchedLong2018:
         self.grads = self.layout.views(self.flat_grad)
         self.optimizer = SeedAdam(self.flat, [run.stages[0].learning_rate for run in self.runs])
         self.rollouts = 0  # lockstep rollouts collected
+        # each seed's losses of its latest minibatch, under SB3's log names (not in snapshots)
+        self.last_losses = {name: np.full(len(self.runs), np.nan)
+                            for name in ("policy_gradient_loss", "value_loss", "entropy_loss")}  # fmt: skip
         for run in self.runs:
             self._enter_stage(run)
 
@@ -672,6 +675,9 @@ class SeedBatchedLong2018:
         value_loss = (((batch["returns"] - values) ** 2) * m).sum(1) / n
         entropy = (0.5 + 0.5 * math.log(2 * math.pi) + leaves["log_std"]).sum(1)  # per entry
         loss = policy_loss + cfg.ent_coef * (-entropy) + cfg.vf_coef * value_loss
+        for name, value in (("policy_gradient_loss", policy_loss), ("value_loss", value_loss),
+                            ("entropy_loss", -entropy)):  # fmt: skip
+            self.last_losses[name][seeds] = value.detach().numpy()
         # seeds do not mix: d(sum of losses) / d(seed s's weights) = d loss_s / d(...)
         grads = torch.autograd.grad(loss.sum(), list(leaves.values()))
         for name, grad in zip(leaves, grads, strict=True):

@@ -176,7 +176,8 @@ class PPOGroup:
         return self.trainer.records_so_far(slot)
 
     def losses(self, slot: int) -> dict[str, float]:
-        return {}
+        losses = self.trainer.last_losses
+        return {name: float(v[slot]) for name, v in losses.items() if not np.isnan(v[slot])}
 
     def resolved(self, slot: int) -> dict[str, Any]:
         return {"long2018": dataclasses.asdict(self.config),

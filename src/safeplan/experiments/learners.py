@@ -23,6 +23,8 @@ import torch
 
 from safeplan.agents.checkpoint import save_learner
 from safeplan.agents.long2018 import Long2018Config, save_long2018
+from safeplan.agents.ppo import SeedBatchedLong2018
+from safeplan.agents.trainer import Trainer
 from safeplan.envs import EnvConfig
 
 DDPG, PPO = "ddpg", "long2018-ppo"
@@ -86,8 +88,6 @@ class DDPGGroup:
     checkpoint = DDPG_CHECKPOINT
 
     def __init__(self, spec, env_config: EnvConfig):
-        from safeplan.agents.trainer import Trainer
-
         self.spec, self.config = spec, spec.ddpg_config()
         self.trainer = Trainer(
             env_config, list(spec.seeds), self.config, spec.envs_per_seed, spec.sharing,
@@ -140,8 +140,6 @@ class PPOGroup:
     checkpoint = PPO_CHECKPOINT
 
     def __init__(self, spec, env_config: EnvConfig):
-        from safeplan.agents.ppo import SeedBatchedLong2018
-
         self.config: Long2018Config = spec.ppo_config()
         self.trainer = SeedBatchedLong2018(
             env_config, list(spec.seeds), spec.episodes, self.config, spec.envs_per_seed

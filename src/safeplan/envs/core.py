@@ -145,12 +145,9 @@ class EmergencyCore:
         self.sim.advance(applied)
         road = params.road
         terms, own, _, _, arrived_now, terminated, truncated = kernels.settle_step(
-            was_active, crashed_before, applied, self.sim.done, state.crashed,
-            state.off_road, state.arrived, state.vx_mps, state.delta_v_mps, state.ttc_s,
-            state.headway_s, state.jerk_mps3, state.lateral_accel_mps2, state.y_m,
-            state.rss_violation, road.lane_width_m, road.n_lanes, params.dt_s,
-            self._reward_cfg, self.active, self.last_action, self.min_ttc_s,
-            self.rss_violation_s,
+            state.arrays, was_active, crashed_before, applied, self.sim.done,
+            road.lane_width_m, road.n_lanes, params.dt_s, self._reward_cfg, self.active,
+            self.last_action, self.min_ttc_s, self.rss_violation_s,
         )  # fmt: skip
         named_terms = dict(zip(REWARD_TERMS, terms, strict=True))
         if self.n_avs == 1:  # the modes coincide: nothing shared
@@ -181,11 +178,7 @@ class EmergencyCore:
     def info(self, terms: dict[str, np.ndarray]) -> dict[str, Any]:
         """The info dict of the current state, with these reward terms."""
         state = self.state
-        flags, counts, values = kernels.av_info(
-            state.crashed, state.impact_count, state.delta_v_mps, state.injury_risk,
-            state.off_road, state.arrived, state.arrival_time_s, state.jerk_mps3,
-            self.min_ttc_s, self.rss_violation_s,
-        )  # fmt: skip
+        flags, counts, values = kernels.av_info(state.arrays, self.min_ttc_s, self.rss_violation_s)
         return {
             "collision": flags[0],
             "collisions": counts[0],

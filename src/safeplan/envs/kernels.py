@@ -52,17 +52,17 @@ def start_step(actions, active, crashed, low, high, stopped):
 
 @njit(cache=True)
 def settle_step(
-    was_active, crashed_before, applied, timed_out, crashed, off_road, arrived,
-    vx_mps, delta_v_mps, ttc_s, headway_s, jerk_mps3, lateral_accel_mps2, y_m,
-    rss_violation, lane_width_m, n_lanes, dt_s, reward_cfg,
-    active, last_action, min_ttc_s, rss_violation_s,
+    s, was_active, crashed_before, applied, timed_out, lane_width_m, n_lanes, dt_s,
+    reward_cfg, active, last_action, min_ttc_s, rss_violation_s,
 ):  # fmt: skip
-    """After the simulator's step: per AV (arrays (E, A); state arrays (E, V), AVs in
-    the last A slots) what ended its episode this step, the updated ``active``,
-    ``last_action``, ``min_ttc_s`` and ``rss_violation_s`` (in place), and its weighted
-    reward terms (N_TERMS, E, A) and own reward (their sum), zero once out of the
-    episode. Returns (terms, own, crashed_now, off_road_now, arrived_now, terminated,
+    """After the simulator's step: per AV (arrays (E, A); the state ``s``, its
+    :class:`~safeplan.sim.state.StateArrays`, holds the AVs in the last A slots) what
+    ended its episode this step, the updated ``active``, ``last_action``,
+    ``min_ttc_s`` and ``rss_violation_s`` (in place), and its weighted reward terms
+    (N_TERMS, E, A) and own reward (their sum), zero once out of the episode.
+    Returns (terms, own, crashed_now, off_road_now, arrived_now, terminated,
     truncated)."""
+    crashed, off_road, arrived, ttc_s, y_m = s.crashed, s.off_road, s.arrived, s.ttc_s, s.y_m
     n_envs, n_avs = was_active.shape
     first_av = crashed.shape[1] - n_avs
     terms = np.empty((N_TERMS, n_envs, n_avs))
@@ -85,13 +85,13 @@ def settle_step(
                 last_action[e, a, k] = applied[e, a, k] if was else 0.0
             if was and ttc_s[e, i] < min_ttc_s[e, a]:
                 min_ttc_s[e, a] = ttc_s[e, i]
-            rss_violation_s[e, a] += dt_s * (1.0 if rss_violation[e, i] and was else 0.0)
+            rss_violation_s[e, a] += dt_s * (1.0 if s.rss_violation[e, i] and was else 0.0)
 
             lane = lane_index_one(y_m[e, i], lane_width_m, n_lanes)
             offset = y_m[e, i] - (lane + 0.5) * lane_width_m
             weighted_terms(
-                row, vx_mps[e, i], crashed_now, delta_v_mps[e, i], ttc_s[e, i],
-                headway_s[e, i], jerk_mps3[e, i], lateral_accel_mps2[e, i],
+                row, s.vx_mps[e, i], crashed_now, s.delta_v_mps[e, i], ttc_s[e, i],
+                s.headway_s[e, i], s.jerk_mps3[e, i], s.lateral_accel_mps2[e, i],
                 abs(offset) / (0.5 * lane_width_m), off_road_now, arrived_now, was, reward_cfg,
             )  # fmt: skip
             total = 0.0
@@ -103,14 +103,13 @@ def settle_step(
 
 
 @njit(cache=True)
-def av_info(
-    crashed, impact_count, delta_v_mps, injury_risk, off_road, arrived, arrival_time_s,
-    jerk_mps3, min_ttc_s, rss_violation_s,
-):  # fmt: skip
-    """The info arrays of every AV (E, A), state arrays (E, V) with the AVs last, in
-    three blocks by dtype: bool (collision, off_road, arrived), int (collisions,
-    chain_collisions) and float (delta_v, injury_risk, min_ttc, rss_violation_s,
-    time_of_arrival (inf: not arrived), |jerk|)."""
+def av_info(s, min_ttc_s, rss_violation_s):
+    """The info arrays of every AV (E, A), the AVs last in the state ``s`` (its
+    :class:`~safeplan.sim.state.StateArrays`), in three blocks by dtype: bool
+    (collision, off_road, arrived), int (collisions, chain_collisions) and float
+    (delta_v, injury_risk, min_ttc, rss_violation_s, time_of_arrival (inf: not
+    arrived), |jerk|)."""
+    crashed, arrived, impact_count = s.crashed, s.arrived, s.impact_count
     n_envs, n_avs = min_ttc_s.shape
     first_av = crashed.shape[1] - n_avs
     flags = np.empty((3, n_envs, n_avs), dtype=np.bool_)
@@ -121,15 +120,15 @@ def av_info(
             i = first_av + a
             flags[0, e, a], flags[1, e, a], flags[2, e, a] = (
                 crashed[e, i],
-                off_road[e, i],
+                s.off_road[e, i],
                 arrived[e, i],
             )
             counts[0, e, a] = impact_count[e]
             counts[1, e, a] = max(impact_count[e] - 1, 0)
-            values[0, e, a] = delta_v_mps[e, i]
-            values[1, e, a] = injury_risk[e, i]
+            values[0, e, a] = s.delta_v_mps[e, i]
+            values[1, e, a] = s.injury_risk[e, i]
             values[2, e, a] = min_ttc_s[e, a]
             values[3, e, a] = rss_violation_s[e, a]
-            values[4, e, a] = arrival_time_s[e, i] if arrived[e, i] else np.inf
-            values[5, e, a] = abs(jerk_mps3[e, i])
+            values[4, e, a] = s.arrival_time_s[e, i] if arrived[e, i] else np.inf
+            values[5, e, a] = abs(s.jerk_mps3[e, i])
     return flags, counts, values

@@ -120,12 +120,8 @@ def observe(
     loop over the env copies (:func:`observe_avs` below)."""
     road = params.road
     return observe_avs(
-        state.x_m, state.y_m, state.vx_mps, state.vy_mps, state.speed_mps,
-        state.heading_rad, state.accel_mps2, state.length_m, state.width_m,
-        state.present, state.crashed, state.cw_received, state.cw_range_m, state.time_s,
-        state.time_limit_s, np.ascontiguousarray(last_action, dtype=np.float64),
-        state.n_avs, int(neighbours), road.lane_width_m, road.n_lanes, road.length_m,
-        road.width_m, params.v2v.comm_range_m, SPEED_SCALE_MPS, ACCEL_SCALE_MPS2, OBS_BOUND,
+        state.arrays, np.ascontiguousarray(last_action, dtype=np.float64), int(neighbours),
+        road.lane_width_m, road.n_lanes, road.length_m, road.width_m, params.v2v.comm_range_m,
     )  # fmt: skip
 
 
@@ -140,17 +136,20 @@ def _wrapped_over_pi(angle_rad: float) -> float:
 
 @njit(cache=True)
 def observe_avs(
-    x, y, vx, vy, speed, heading, accel, length, width, present, crashed,
-    cw_received, cw_range, time_s, time_limit_s, last_action, n_avs, neighbours,
-    lane_width, n_lanes, road_length, road_width, comm_range, speed_scale, accel_scale,
-    bound,
-):  # fmt: skip
-    """(E, A, obs_dim) float32 observations of the AVs (the last ``n_avs`` columns);
-    the layout and scales are documented in :mod:`safeplan.envs.observation`.
+    s, last_action, neighbours, lane_width, n_lanes, road_length, road_width, comm_range
+):
+    """(E, A, obs_dim) float32 observations of the AVs (the last A columns of the
+    state ``s``, its :class:`~safeplan.sim.state.StateArrays`; ``last_action`` (E, A,
+    3)); the layout and scales are documented at the top of this module.
 
     Neighbours: the ``neighbours`` nearest present vehicles within ``comm_range``
     (centre to centre), nearest first, ties by index (a stable sort's order); empty
-    slots are zeros. Every value is clipped to [-bound, bound]."""
+    slots are zeros. Every value is clipped to [-OBS_BOUND, OBS_BOUND]."""
+    x, y, vx, vy, heading, accel = s.x_m, s.y_m, s.vx_mps, s.vy_mps, s.heading_rad, s.accel_mps2
+    present = s.valid & ~s.arrived
+    crashed = s.crashed
+    n_avs = last_action.shape[1]
+    speed_scale, accel_scale, bound = SPEED_SCALE_MPS, ACCEL_SCALE_MPS2, OBS_BOUND
     num_envs, num_vehicles = x.shape
     out = np.zeros((num_envs, n_avs, EGO_SIZE + NEIGHBOUR_SIZE * neighbours), np.float32)
     take = min(neighbours, num_vehicles - 1)
@@ -160,21 +159,21 @@ def observe_avs(
     best_idx = np.empty(max(take, 1), np.int64)
     comm2 = comm_range * comm_range
     for e in range(num_envs):
-        limit = time_limit_s[e]
-        time_left = min(max((limit - time_s[e]) / limit, 0.0), 1.0)
+        limit = s.time_limit_s[e]
+        time_left = min(max((limit - s.time_s[e]) / limit, 0.0), 1.0)
         for a in range(n_avs):
             v = num_vehicles - n_avs + a
-            half_y = half_extent_y_one(length[e, v], width[e, v], heading[e, v])
+            half_y = half_extent_y_one(s.length_m[e, v], s.width_m[e, v], heading[e, v])
             lane = lane_index_one(y[e, v], lane_width, n_lanes)
-            ego[0] = speed[e, v] / speed_scale
+            ego[0] = s.speed_mps[e, v] / speed_scale
             ego[1] = _wrapped_over_pi(heading[e, v])
             ego[2] = (y[e, v] - (lane + 0.5) * lane_width) / (0.5 * lane_width)
             ego[3] = lane / max(n_lanes - 1, 1)
             ego[4] = last_action[e, a, 0]
             ego[5] = last_action[e, a, 1]
             ego[6] = last_action[e, a, 2]
-            ego[7] = 1.0 if cw_received[e, v] else 0.0
-            ego[8] = cw_range[e, v] / comm_range
+            ego[7] = 1.0 if s.cw_received[e, v] else 0.0
+            ego[8] = s.cw_range_m[e, v] / comm_range
             ego[9] = x[e, v] / road_length
             ego[10] = (y[e, v] - half_y) / road_width
             ego[11] = (road_width - y[e, v] - half_y) / road_width

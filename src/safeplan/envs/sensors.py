@@ -55,26 +55,28 @@ class SensorView:
 
 
 def sense(state: SimState, params: SimParams) -> SensorView:
+    """What the AVs' sensors read now. A snapshot: the state's arrays are written in
+    place at every step, so the view holds copies, never slices of them."""
     av = slice(state.num_vehicles - state.n_avs, state.num_vehicles)
     road = params.road
     y = state.y_m[:, av]
     lane = lane_index(y, road)
-    vx = state.vx_mps[:, av]
+    vx = state.vx_mps[:, av].copy()
     has = (state.leader[:, av] >= 0) & (state.gap_m[:, av] < SENSOR_RANGE_M)
     lead = np.maximum(state.leader[:, av], 0)
     lead_vx = np.take_along_axis(state.vx_mps, lead, axis=1)
     return SensorView(
-        speed_mps=state.speed_mps[:, av],
+        speed_mps=state.speed_mps[:, av].copy(),
         vx_mps=vx,
         lane=lane,
         lateral_offset_m=lateral_offset(y, road),
-        heading_rad=state.heading_rad[:, av],
+        heading_rad=state.heading_rad[:, av].copy(),
         gap_m=np.where(has, state.gap_m[:, av], NO_GAP_M),
         leader_speed_mps=np.where(has, lead_vx, vx),
         has_leader=has,
-        ttc_s=state.ttc_s[:, av],
-        rss_violation=state.rss_violation[:, av],
-        cw_received=state.cw_received[:, av],
+        ttc_s=state.ttc_s[:, av].copy(),
+        rss_violation=state.rss_violation[:, av].copy(),
+        cw_received=state.cw_received[:, av].copy(),
         own_lane=_lane_view(state, params, av, lane),
         left=_lane_view(state, params, av, lane + 1),
         right=_lane_view(state, params, av, lane - 1),

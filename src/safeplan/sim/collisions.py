@@ -117,7 +117,8 @@ def _move(state: SimState, before: Pose | None) -> tuple:
     change again before the end-of-step refresh, which reuses it)."""
     start = Pose(state.x_m, state.y_m, state.heading_rad) if before is None else before
     present = state.present
-    state.x_order, slots = front_to_back(state.x_m, present, FAR_X_M)
+    flat, slots = front_to_back(state.x_m, present, FAR_X_M)
+    state.x_order[...] = flat  # in place: the kernels' view of the state holds it
     return (
         state.x_m, state.y_m, state.heading_rad, start.x_m, start.y_m, start.heading_rad,
         state.length_m, state.width_m, present, slots,

@@ -24,41 +24,39 @@ PI_SQUARED = math.pi**2
 
 
 @njit(cache=True)
-def trigger_lane_changes(
-    x, length, valid, arrived, crashed, lc_has_script, lc_start_s, lc_trigger_ref,
-    lc_trigger_gap_m, lc_latest_s, time_s,
-):  # fmt: skip
+def trigger_lane_changes(s, time_s):
     """Start the scripted lane changes whose trigger fired by ``time_s`` (E,): the
     bumper gap along x to the reference vehicle fell to the trigger gap, or the
-    latest start time came (:mod:`safeplan.sim.manoeuvres`). Reads positions only."""
+    latest start time came (:mod:`safeplan.sim.manoeuvres`). Reads positions only;
+    ``s``: the state's :class:`~safeplan.sim.state.StateArrays`."""
+    x, length, lc_start_s, lc_has_script = s.x_m, s.length_m, s.lc_start_s, s.lc_has_script
     num_envs, num_vehicles = x.shape
     for e in range(num_envs):
         t = time_s[e]
         for v in range(num_vehicles):
             if not (lc_has_script[e, v] and lc_start_s[e, v] >= NEVER_S):
                 continue
-            if crashed[e, v] or not valid[e, v] or arrived[e, v]:
+            if s.crashed[e, v] or not s.valid[e, v] or s.arrived[e, v]:
                 continue
-            ref = lc_trigger_ref[e, v]
+            ref = s.lc_trigger_ref[e, v]
             has_ref = ref != NO_VEHICLE
             r = ref if has_ref else 0
             gap = abs(x[e, r] - x[e, v]) - 0.5 * (length[e, r] + length[e, v])
-            if (has_ref and gap <= lc_trigger_gap_m[e, v]) or t >= lc_latest_s[e, v]:
+            if (has_ref and gap <= s.lc_trigger_gap_m[e, v]) or t >= s.lc_latest_s[e, v]:
                 lc_start_s[e, v] = t
 
 
 @njit(cache=True)
-def car_following(
-    x, vx, length, desired_speed, cruise, valid, arrived, leader, leader_has, first_substep,
-    model, constants,
-):  # fmt: skip
+def car_following(s, leader_has, first_substep, model, constants):
     """(E, V) car-following acceleration of every slot by the CV model (``model``
     CF_OVM or CF_IDM with its :mod:`safeplan.sim.dynamics` constants) [m/s^2].
 
-    ``leader`` is kept through the step; on its first sub-step ``leader_has`` (E, V)
-    is set to whether that leader is present (and reused on the later sub-steps).
-    Without a leader, or while cruising through a lane change, the gap is
-    FREE_ROAD_GAP_M and the closing speed 0."""
+    The leader (``s.leader``) is kept through the step; on its first sub-step
+    ``leader_has`` (E, V) is set to whether that leader is present (and reused on the
+    later sub-steps). Without a leader, or while cruising through a lane change, the
+    gap is FREE_ROAD_GAP_M and the closing speed 0."""
+    x, vx, length, desired_speed = s.x_m, s.vx_mps, s.length_m, s.desired_speed_mps
+    cruise, valid, arrived, leader = s.cruise, s.valid, s.arrived, s.leader
     num_envs, num_vehicles = x.shape
     accel = np.empty((num_envs, num_vehicles))
     for e in range(num_envs):
@@ -83,29 +81,17 @@ def car_following(
 
 
 # the motion divides only by validated positive sizes and times, or where guarded:
-# NumPy's error model drops the zero-division checks (measured: 1.5x at 256 copies).
-# Flat arguments: numba types a named tuple in Python at every call, which cost a
-# one-copy env 15-30% of its steps (docs/decisions.md)
+# NumPy's error model drops the zero-division checks (measured: 1.5x at 256 copies)
 @njit(cache=True, error_model="numpy")
 def substep(
-    # kinematic state, updated in place
-    x, y, vx, vy, speed, heading, course, accel_out, yaw_rate, lateral_accel,
-    # flags and scripts (desired speed, braking, lane-change start, cruise, brake
-    # time and arrivals are updated in place)
-    valid, arrived, arrival_time_s, crashed, is_av, desired_speed, braking,
-    brake_time_s, brake_decel, brake_to_speed, brake_after_lane_change,
-    lc_has_script, lc_start_s, lc_duration_s, lc_from_y_m, lc_to_y_m, lc_trigger_ref,
-    lc_trigger_gap_m, lc_latest_s, cruise,
-    # vehicle limits and sizes
-    max_accel, max_brake, wheelbase, length,
-    # car following (``leader_has`` is set on the first sub-step, see car_following)
-    leader, leader_has, first_substep, cf_model, cf_constants,
-    # this sub-step
-    av_action, max_steer_rad, t_start, t_end, h, crash_decel, mu_g, road_length,
+    s, av_action, leader_has, first_substep, t_start, t_end, h,
+    cf_model, cf_constants, max_steer_rad, crash_decel, mu_g, road_length,
 ):  # fmt: skip
-    """One physics sub-step of ``h`` seconds for every vehicle, in one call:
+    """One physics sub-step of ``h`` seconds for every vehicle of ``s`` (the state's
+    :class:`~safeplan.sim.state.StateArrays`, updated in place), in one call:
     :func:`trigger_lane_changes`, then :func:`car_following` from the positions at
-    its start, then the move.
+    its start (``leader_has`` is set on the first sub-step), then the move. ``t_start``
+    and ``t_end`` (E,) bound the sub-step.
 
     Per vehicle, in the order of ``step.py``'s module doc: scripted braking
     overrides car following; AVs take the acceleration of their action
@@ -117,14 +103,16 @@ def substep(
     was before the sub-step; CVs in a lane change follow the scripted lateral profile
     (paused below LC_MIN_SPEED_MPS), heading along their velocity. Then lane changes
     that ended release cruise and start cut-in braking; arrivals are marked."""
-    trigger_lane_changes(
-        x, length, valid, arrived, crashed, lc_has_script, lc_start_s, lc_trigger_ref,
-        lc_trigger_gap_m, lc_latest_s, t_start,
+    trigger_lane_changes(s, t_start)
+    following = car_following(s, leader_has, first_substep, cf_model, cf_constants)
+    x, vx, speed, heading, course = s.x_m, s.vx_mps, s.speed_mps, s.heading_rad, s.course_rad
+    valid, arrived, crashed, length = s.valid, s.arrived, s.crashed, s.length_m
+    desired_speed, braking, cruise = s.desired_speed_mps, s.braking, s.cruise
+    brake_time_s, brake_decel, brake_to_speed = (
+        s.brake_time_s, s.brake_decel_mps2, s.brake_to_speed_mps
     )  # fmt: skip
-    following = car_following(
-        x, vx, length, desired_speed, cruise, valid, arrived, leader, leader_has,
-        first_substep, cf_model, cf_constants,
-    )  # fmt: skip
+    lc_has_script, lc_start_s, lc_duration_s = s.lc_has_script, s.lc_start_s, s.lc_duration_s
+    max_accel, max_brake = s.max_accel_mps2, s.max_brake_mps2
     num_envs, num_vehicles = x.shape
     first_av = num_vehicles - av_action.shape[1]
     for e in range(num_envs):
@@ -147,11 +135,8 @@ def substep(
             a = min(max(a, -max_brake[e, v]), max_accel[e, v])
             if crashed[e, v]:
                 a = -crash_decel
-            _move_one(
-                e, v, a * (1.0 if present else 0.0), present, v >= first_av, tan_steer,
-                x, y, vx, vy, speed, heading, course, accel_out, yaw_rate, lateral_accel,
-                crashed, is_av, wheelbase, h, mu_g,
-            )  # fmt: skip
+            move = a * (1.0 if present else 0.0)
+            _move_one(s, e, v, move, present, v >= first_av, tan_steer, h, mu_g)
             changing = (
                 lc_has_script[e, v]
                 and lc_start_s[e, v] < NEVER_S
@@ -163,26 +148,20 @@ def substep(
                 if vx[e, v] < LC_MIN_SPEED_MPS:
                     lc_start_s[e, v] = lc_start_s[e, v] + h  # hold it: nearly at rest
                 else:
-                    _change_lane(
-                        e, v, t_end[e], y, vx, vy, speed, lateral_accel,
-                        lc_start_s, lc_duration_s, lc_from_y_m, lc_to_y_m,
-                    )  # fmt: skip
-                    heading[e, v] = course[e, v] = math.atan2(vy[e, v], vx[e, v])
+                    _change_lane(s, e, v, t_end[e])
+                    heading[e, v] = course[e, v] = math.atan2(s.vy_mps[e, v], vx[e, v])
             if lc_has_script[e, v]:
                 if t_end[e] >= lc_start_s[e, v] + lc_duration_s[e, v]:
                     cruise[e, v] = False
-                    if brake_after_lane_change[e, v] and brake_time_s[e, v] >= NEVER_S:
+                    if s.brake_after_lane_change[e, v] and brake_time_s[e, v] >= NEVER_S:
                         brake_time_s[e, v] = t_end[e]
             if present and x[e, v] + 0.5 * length[e, v] >= road_length:
                 arrived[e, v] = True
-                arrival_time_s[e, v] = t_end[e]
+                s.arrival_time_s[e, v] = t_end[e]
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _move_one(
-    e, v, a, present, is_av_column, tan_steer, x, y, vx, vy, speed, heading, course,
-    accel_out, yaw_rate, lateral_accel, crashed, is_av, wheelbase, h, mu_g,
-):  # fmt: skip
+def _move_one(s, e, v, a, present, is_av_column, tan_steer, h, mu_g):
     """Integrate one vehicle over the sub-step at constant acceleration ``a``,
     stopping at zero speed, never reversing (exact for piecewise-constant
     acceleration: ``v^2 / 2|a|`` when it stops within the sub-step).
@@ -190,7 +169,10 @@ def _move_one(
     AVs: kinematic bicycle at the bounded yaw rate of
     :func:`~safeplan.sim.dynamics.bicycle_yaw_rate_one`, integrated at the midpoint
     heading."""
-    free_cv = not is_av[e, v] and not crashed[e, v]
+    x, y, vx, vy, speed = s.x_m, s.y_m, s.vx_mps, s.vy_mps, s.speed_mps
+    heading, course, crashed = s.heading_rad, s.course_rad, s.crashed
+    yaw_rate, lateral_accel = s.yaw_rate_radps, s.lateral_accel_mps2
+    free_cv = not s.is_av[e, v] and not crashed[e, v]
     base = vx[e, v] if free_cv else speed[e, v]
     new = base + a * h
     if new < 0.0:
@@ -206,7 +188,7 @@ def _move_one(
         uy = vy[e, v] / base
     x_old = x[e, v]
     y_old = y[e, v]
-    accel_out[e, v] = (new_speed - base) / h
+    s.accel_mps2[e, v] = (new_speed - base) / h
     x[e, v] = x_old + distance
     speed[e, v] = new_speed
     vx[e, v] = new_speed
@@ -214,7 +196,7 @@ def _move_one(
     lateral_accel[e, v] = 0.0
     if is_av_column:
         alive = not crashed[e, v] and present
-        turn = bicycle_yaw_rate_one(new_speed, tan_steer, wheelbase[e, v], mu_g) * (
+        turn = bicycle_yaw_rate_one(new_speed, tan_steer, s.wheelbase_m[e, v], mu_g) * (
             1.0 if alive else 0.0
         )
         mid = heading[e, v] + 0.5 * turn * h
@@ -238,25 +220,22 @@ def _move_one(
 
 
 @njit(cache=True, inline="always")
-def _change_lane(
-    e, v, t, y, vx, vy, speed, lateral_accel,
-    lc_start_s, lc_duration_s, lc_from_y_m, lc_to_y_m,
-):  # fmt: skip
+def _change_lane(s, e, v, t):
     """A CV in a scripted lane change at time ``t``: y from the smooth profile
     ``s(tau) = (1 - cos(pi tau)) / 2``, tau the elapsed fraction of the duration: zero
     lateral speed at both ends, peak ``pi/2`` lane widths per duration."""
-    duration = lc_duration_s[e, v]
-    tau = min(max((t - lc_start_s[e, v]) / duration, 0.0), 1.0)
+    duration = s.lc_duration_s[e, v]
+    tau = min(max((t - s.lc_start_s[e, v]) / duration, 0.0), 1.0)
     frac = 0.5 * (1.0 - math.cos(math.pi * tau))
     dfrac = 0.5 * math.pi * math.sin(math.pi * tau)
-    start_y = lc_from_y_m[e, v]
-    span = lc_to_y_m[e, v] - start_y
+    start_y = s.lc_from_y_m[e, v]
+    span = s.lc_to_y_m[e, v] - start_y
     lateral_speed, lateral = 0.0, 0.0
     if tau < 1.0:
         lateral_speed = span * dfrac / duration
         lateral = span * 0.5 * PI_SQUARED * math.cos(math.pi * tau) / (duration * duration)
-    along = vx[e, v]
-    y[e, v] = start_y + span * frac
-    vy[e, v] = lateral_speed
-    speed[e, v] = math.sqrt(along * along + lateral_speed * lateral_speed)
-    lateral_accel[e, v] = lateral
+    along = s.vx_mps[e, v]
+    s.y_m[e, v] = start_y + span * frac
+    s.vy_mps[e, v] = lateral_speed
+    s.speed_mps[e, v] = math.sqrt(along * along + lateral_speed * lateral_speed)
+    s.lateral_accel_mps2[e, v] = lateral

@@ -19,6 +19,8 @@ import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
+from numba import types
+from numba.experimental import structref
 
 from safeplan.sim.params import SimParams
 
@@ -103,6 +105,29 @@ class SimState:
     cw_received: np.ndarray  # bool: a CW from a vehicle ahead within range
     cw_range_m: np.ndarray  # centre distance to the nearest CW sender (0: none)
 
+    def __setattr__(self, name: str, value) -> None:
+        # a field bound to another array leaves the kernels' view on the old one
+        if name in _FIELD_SET and self.__dict__.get(name) is not value:
+            self.__dict__.pop("_kernel_view", None)
+        object.__setattr__(self, name, value)
+
+    def __getstate__(self) -> dict:
+        return {name: getattr(self, name) for name in _FIELD_NAMES}
+
+    def __setstate__(self, fields: dict) -> None:
+        self.__dict__.update(fields)
+
+    @property
+    def arrays(self) -> StateArrays:
+        """Every field under its name as one typed argument of the compiled kernels
+        (a numba structref, built on first use). The kernels write through it into
+        this state's own arrays; rebinding a field builds a new one."""
+        view = self.__dict__.get("_kernel_view")
+        if view is None:
+            view = StateArrays(*(getattr(self, name) for name in _FIELD_NAMES))
+            self.__dict__["_kernel_view"] = view
+        return view
+
     @property
     def num_envs(self) -> int:
         return int(self.valid.shape[0])
@@ -167,8 +192,9 @@ class SimState:
         rows were moved between states)."""
         num_vehicles = self.num_vehicles
         rows = num_vehicles * np.arange(self.num_envs)[:, None]
-        self.leader_flat = self.leader_flat % num_vehicles + rows
-        self.x_order = self.x_order % num_vehicles + rows
+        for flat in (self.leader_flat, self.x_order):  # in place, as the kernels see them
+            np.remainder(flat, num_vehicles, out=flat)
+            flat += rows
 
     def float_fields(self) -> dict[str, np.ndarray]:
         """Every floating-point array, by name (for finiteness checks)."""
@@ -181,6 +207,25 @@ class SimState:
 
 
 _FIELD_NAMES = tuple(f.name for f in dataclasses.fields(SimState))
+_FIELD_SET = frozenset(_FIELD_NAMES)
+
+
+@structref.register
+class StateArraysType(types.StructRef):
+    """The numba type of :class:`StateArrays`: one field per ``SimState`` field."""
+
+    def preprocess_fields(self, fields):
+        return tuple((name, types.unliteral(typ)) for name, typ in fields)
+
+
+class StateArrays(structref.StructRefProxy):
+    """A ``SimState``'s arrays under their field names, passed to a kernel as one
+    argument. numba reads its type from the instance, so a call costs less than the
+    arrays passed one by one (benchmarks/results/kernel_arguments.json); a named
+    tuple would be typed field by field at every call."""
+
+
+structref.define_proxy(StateArrays, StateArraysType, list(_FIELD_NAMES))
 
 
 def empty_state(num_envs: int, num_vehicles: int, n_avs: int, params: SimParams) -> SimState:

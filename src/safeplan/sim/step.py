@@ -29,7 +29,7 @@ from safeplan.sim.dynamics import idm_constants, ovm_constants
 from safeplan.sim.metrics import rss_constants
 from safeplan.sim.neighbours import x_order
 from safeplan.sim.params import GRAVITY_MPS2, SimParams
-from safeplan.sim.state import NO_VEHICLE, SimState
+from safeplan.sim.state import SimState
 from safeplan.sim.surroundings_kernels import surroundings
 
 # the AV's actuator box, [steer, throttle, brake]: the one definition every layer uses
@@ -83,21 +83,15 @@ def advance(state: SimState, action: np.ndarray, params: SimParams) -> ImpactEve
         t_end = state.time_s + (k + 1) * h
         before = Pose.of(state)
         kernels.substep(
-            state.x_m, state.y_m, state.vx_mps, state.vy_mps, state.speed_mps,
-            state.heading_rad, state.course_rad, state.accel_mps2, state.yaw_rate_radps,
-            state.lateral_accel_mps2, state.valid, state.arrived, state.arrival_time_s,
-            state.crashed, state.is_av, state.desired_speed_mps, state.braking,
-            state.brake_time_s, state.brake_decel_mps2, state.brake_to_speed_mps,
-            state.brake_after_lane_change, state.lc_has_script, state.lc_start_s,
-            state.lc_duration_s, state.lc_from_y_m, state.lc_to_y_m, state.lc_trigger_ref,
-            state.lc_trigger_gap_m, state.lc_latest_s, state.cruise, state.max_accel_mps2,
-            state.max_brake_mps2, state.wheelbase_m, state.length_m, state.leader,
-            leader_has, k == 0, cf_model, cf_constants, action, max_steer_rad, t_start,
-            t_end, h, params.crash_decel_mps2, mu_g, params.road.length_m,
+            state.arrays, action, leader_has, k == 0, t_start, t_end, h,
+            cf_model, cf_constants, max_steer_rad, params.crash_decel_mps2, mu_g,
+            params.road.length_m,
         )  # fmt: skip
         events.append(resolve_collisions(state, t_end, before))
-    state.time_s = state.time_s + params.dt_s
-    state.jerk_mps3 = (state.accel_mps2 - accel_before) / params.dt_s
+    # written into the state's own arrays: the kernels' view (state.arrays) holds them
+    state.time_s += params.dt_s
+    np.subtract(state.accel_mps2, accel_before, out=state.jerk_mps3)
+    state.jerk_mps3 /= params.dt_s
     refresh_surroundings(state, params, state.x_order)  # sorted by the collision test
     return ImpactEvents.concatenate(events)
 
@@ -112,19 +106,12 @@ def refresh_surroundings(state: SimState, params: SimParams, order: np.ndarray |
     closing speed 0, so the capped measures come out as "no conflict"."""
     if order is None:
         order = x_order(state)
-    state.x_order = order
+    if order is not state.x_order:
+        state.x_order[...] = order
     road, rss, v2v = params.road, params.rss, params.v2v
     rss_consts = tuple(float(c) for c in rss_constants(rss))
-    state.ttc_s = np.empty_like(state.x_m)
-    (
-        state.leader, state.leader_flat, state.gap_m, state.headway_s, state.drac_mps2,
-        state.rss_distance_m, state.rss_violation, state.off_road,
-        state.cw_sender, state.cw_received, state.cw_range_m,
-    ) = surroundings(
-        state.x_m, state.y_m, state.vx_mps, state.accel_mps2, state.ttc_s, state.length_m,
-        state.width_m, state.heading_rad, state.present, state.crashed,
-        order % state.num_vehicles, road.lane_width_m, road.n_lanes, road.length_m,
-        road.width_m, NO_VEHICLE, params.ttc_cap_s, rss_consts,
-        v2v.cw_decel_threshold_mps2, v2v.cw_ttc_threshold_s, v2v.crashed_broadcast,
-        v2v.comm_range_m,
+    surroundings(
+        state.arrays, road.lane_width_m, road.n_lanes, road.length_m, road.width_m,
+        params.ttc_cap_s, rss_consts, v2v.cw_decel_threshold_mps2, v2v.cw_ttc_threshold_s,
+        v2v.crashed_broadcast, v2v.comm_range_m,
     )  # fmt: skip

@@ -12,6 +12,7 @@ from numba import njit
 
 from safeplan.sim.metrics import capped_ratio_one, drac_one, rss_distance_one, sends_warning_one
 from safeplan.sim.road import half_extent_y_one, lane_span_one
+from safeplan.sim.state import NO_VEHICLE
 
 
 @njit(cache=True)
@@ -92,55 +93,56 @@ FREE_ROAD_GAP_M = 1.0e6  # gap used for car following when there is no leader
 
 @njit(cache=True)
 def surroundings(
-    x, y, vx, accel, ttc_out, length, width, heading, present, crashed, order,
-    lane_width, n_lanes, road_length, road_width, no_vehicle, ttc_cap, rss_consts,
+    s, lane_width, n_lanes, road_length, road_width, ttc_cap, rss_consts,
     cw_decel, cw_ttc, crashed_broadcast, comm_range,
 ):  # fmt: skip
-    """What ``step.refresh_surroundings`` stores, for the current positions: leaders
-    (:func:`leaders`), gap, TTC, headway, DRAC, RSS distance and violation (formulas
-    of :mod:`safeplan.sim.metrics`, term by term), off-road flags and collision
-    warnings (:func:`warnings_heard`). ``ttc_out`` receives the TTC (the warnings read
-    it). ``rss_consts``: ``metrics.rss_constants``."""
+    """Refresh what ``step.refresh_surroundings`` keeps in the state ``s`` (its
+    :class:`~safeplan.sim.state.StateArrays`, written in place) for the current
+    positions and ``s.x_order``: leaders (:func:`leaders`), gap, TTC, headway, DRAC,
+    RSS distance and violation (formulas of :mod:`safeplan.sim.metrics`, term by
+    term), off-road flags and collision warnings (:func:`warnings_heard`).
+    ``rss_consts``: ``metrics.rss_constants``."""
+    x, y, vx, length = s.x_m, s.y_m, s.vx_mps, s.length_m
     num_envs, num_vehicles = x.shape
+    present = s.valid & ~s.arrived
+    order = s.x_order % num_vehicles  # slots, front to back
+    width, heading = s.width_m, s.heading_rad
     half_y = np.empty((num_envs, num_vehicles))
     for e in range(num_envs):
         for v in range(num_vehicles):
             half_y[e, v] = half_extent_y_one(length[e, v], width[e, v], heading[e, v])
-    leader, leader_flat = leaders(y, half_y, present, order, lane_width, n_lanes, no_vehicle)
-    gap_out = np.empty((num_envs, num_vehicles))
-    headway = np.empty((num_envs, num_vehicles))
-    drac = np.empty((num_envs, num_vehicles))
-    rss_distance = np.empty((num_envs, num_vehicles))
-    rss_violation = np.zeros((num_envs, num_vehicles), np.bool_)
-    off_road = np.zeros((num_envs, num_vehicles), np.bool_)
-    sender = np.zeros((num_envs, num_vehicles), np.bool_)
+    leader, leader_flat = leaders(y, half_y, present, order, lane_width, n_lanes, NO_VEHICLE)
+    s.leader[:, :] = leader
+    s.leader_flat[:, :] = leader_flat
+    ttc, headway, drac, gap_out = s.ttc_s, s.headway_s, s.drac_mps2, s.gap_m
+    rss_distance_out, rss_violation = s.rss_distance_m, s.rss_violation
+    off_road, sender, accel, crashed = s.off_road, s.cw_sender, s.accel_mps2, s.crashed
     for e in range(num_envs):
         for v in range(num_vehicles):
             w = leader_flat[e, v] - e * num_vehicles
-            has = 1.0 if (leader[e, v] != no_vehicle and present[e, w]) else 0.0
+            has = 1.0 if (leader[e, v] != NO_VEHICLE and present[e, w]) else 0.0
             gap = FREE_ROAD_GAP_M
             if has:
                 gap = x[e, w] - x[e, v] - 0.5 * (length[e, w] + length[e, v])
             lead_vx = vx[e, w] * has
             closing = (vx[e, v] - lead_vx) * has
             gap_out[e, v] = min(gap, road_length)
-            ttc_out[e, v] = capped_ratio_one(gap, closing, ttc_cap)
+            ttc[e, v] = capped_ratio_one(gap, closing, ttc_cap)
             headway[e, v] = capped_ratio_one(gap, vx[e, v], ttc_cap)
             drac[e, v] = drac_one(gap, closing)
-            rss_distance[e, v] = rss_distance_one(vx[e, v], lead_vx, rss_consts) * has
-            rss_violation[e, v] = has > 0.0 and gap < rss_distance[e, v]
+            rss_distance = rss_distance_one(vx[e, v], lead_vx, rss_consts) * has
+            rss_distance_out[e, v] = rss_distance
+            rss_violation[e, v] = has > 0.0 and gap < rss_distance
+            off_road[e, v] = False
+            sender[e, v] = False
             if present[e, v]:
                 off_road[e, v] = (y[e, v] - half_y[e, v] < 0.0) or (
                     y[e, v] + half_y[e, v] > road_width
                 )
                 sender[e, v] = sends_warning_one(
-                    accel[e, v], ttc_out[e, v], crashed[e, v], cw_decel, cw_ttc, crashed_broadcast
-                )
+                    accel[e, v], ttc[e, v], crashed[e, v], cw_decel, cw_ttc,
+                    crashed_broadcast,
+                )  # fmt: skip
     received, range_m = warnings_heard(x, y, present, sender, order, comm_range)
-    return (
-        leader, leader_flat, gap_out, headway, drac, rss_distance, rss_violation, off_road,
-        sender, received, range_m,
-    )  # fmt: skip
-
-
-# -- motion over one sub-step ---------------------------------------------------------
+    s.cw_received[:, :] = received
+    s.cw_range_m[:, :] = range_m

@@ -78,6 +78,14 @@ CONFIGURATIONS = (
     ("planner-comfort", "the preset learning from a comfort weight ten times the task's (w_comfort 0.02)",
      "planner-shield-both", {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss",
                              "shield_penalty": 0.05, "shield_store": "both", "reward": {"w_comfort": 0.02}}),
+    ("planner-gamma-both", "the preset with gamma 0.995: a 20 s horizon at 10 Hz, from an emergency to the road's end "
+     "(0.99 sees 10 s)", "planner-shield-both",
+     {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss", "shield_penalty": 0.05,
+      "shield_store": "both", "gamma": 0.995}),
+    ("planner-norm-both", "the preset with running observation normalisation (each feature less its running "
+     "mean, over its running standard deviation)", "planner-shield-both",
+     {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss", "shield_penalty": 0.05,
+      "shield_store": "both", "normalize_obs": True}),
     ("planner-shield-followers", "the leader also learns from its followers' transitions, each with its own reward",
      "planner-shield-both", {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss",
                              "shield_penalty": 0.05, "shield_store": "both", "learn_from_followers": True}),

@@ -36,12 +36,16 @@ def weights(trainer: Trainer) -> list[torch.Tensor]:
     out = [p.detach().clone() for net in nets for p in net.parameters()]
     if trainer.followers is not None:
         out += [p.detach().clone() for p in trainer.followers.actor.parameters()]
+    for norm in (trainer.learner.obs_norm, getattr(trainer.followers, "obs_norm", None)):
+        if norm is not None:  # the running observation statistics
+            out += [torch.from_numpy(a.copy()) for a in (norm.mean, norm.var, norm.count)]
     return out
 
 
 @pytest.mark.parametrize(("sharing", "td3", "ddpg"), [
     ("shared", True, None), ("independent", False, None), ("leader-follower", False, None),
-    ("leader-follower", False, PLANNER),
+    ("leader-follower", False, PLANNER), ("leader-follower", False, {**PLANNER, "normalize_obs": True}),
+    ("independent", True, {"normalize_obs": True}),
 ])  # fmt: skip
 def test_resumed_run_equals_uninterrupted(tmp_path, sharing, td3, ddpg):
     whole = tiny_trainer(sharing, td3, ddpg=ddpg)

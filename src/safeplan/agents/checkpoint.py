@@ -72,6 +72,7 @@ def save_learner(learner: SeedBatchedDDPG, path: str | Path, layout: str = "shar
         "critic_target": learner.critic_target.state_dict(),
         "actor_opt": learner.actor_opt.state_dict(),
         "critic_opt": learner.critic_opt.state_dict(),
+        **observation_statistics(learner),
     }
     tmp = path.with_suffix(path.suffix + ".tmp")
     save_tensors(payload, tmp)
@@ -120,6 +121,7 @@ def save_actor(learner: SeedBatchedDDPG, path: str | Path, layout: str = "shared
         "version": ACTOR_VERSION,
         "meta": json.dumps(meta),
         "actor": learner.actor.state_dict(),
+        **observation_statistics(learner),
     }
     tmp = path.with_suffix(path.suffix + ".tmp")
     save_tensors(payload, tmp)
@@ -128,6 +130,12 @@ def save_actor(learner: SeedBatchedDDPG, path: str | Path, layout: str = "shared
     finally:
         tmp.unlink()
     return path
+
+
+def observation_statistics(learner: SeedBatchedDDPG) -> dict:
+    """The part of a file that holds the running observation statistics (none without
+    ``normalize_obs``): the actor reads its input through them."""
+    return {} if learner.obs_norm is None else {"obs_norm": learner.obs_norm.state_dict()}
 
 
 def export_actor(checkpoint: str | Path, path: str | Path) -> Path:
@@ -221,6 +229,16 @@ def load_learner_with_layout(
             config, int(meta["obs_dim"]), seeds, int(meta["act_dim"]), meta["squash"]
         )
         learner.actor.load_state_dict(payload["actor"])
+        if learner.obs_norm is not None:
+            if "obs_norm" not in payload:
+                raise CheckpointError(
+                    f"checkpoint {path}: trained with normalize_obs but holds no "
+                    "observation statistics"
+                )
+            try:
+                learner.obs_norm.load_state_dict(payload["obs_norm"])
+            except ValueError as err:
+                raise CheckpointError(f"checkpoint {path}: {err}") from None
         if kind == FORMAT and not actor_only:
             for name in TRAINING_PARTS:
                 getattr(learner, name).load_state_dict(payload[name])

@@ -22,6 +22,7 @@ import torch
 
 from safeplan.agents.cpu import flushed_denormals
 from safeplan.agents.networks import DRIVING_SQUASHES, Actor, Critic, action_bounds
+from safeplan.agents.normalization import RunningNormalizer
 from safeplan.envs.observation import OBSERVATIONS
 from safeplan.errors import ConfigError
 from safeplan.sim.params import check_choice, check_range, whole
@@ -79,6 +80,10 @@ class DDPGConfig:
     # what the actor and critic take in: "paper" (the env's observation) or
     # "planner-v1" (with the lane-resolved block of envs.observation.lane_features)
     observation: str = "paper"
+    # the networks take each feature less its running mean over the observations the
+    # actor has driven on, over its running standard deviation (agents/normalization.py);
+    # the statistics are kept in checkpoints and exported actors
+    normalize_obs: bool = False
     policy_delay: int = 2
     target_noise: float = 0.2
     target_noise_clip: float = 0.5
@@ -113,6 +118,11 @@ class DDPGConfig:
         check_choice("ddpg", "shield_store", self.shield_store, ("executed", "both"))
         check_choice("ddpg", "observation", self.observation, OBSERVATIONS)
         check_range("ddpg", "shield_penalty", self.shield_penalty, 0.0, 1e3)
+        if self.normalize_obs and self.action_head == "lane-keeping":
+            raise ConfigError(
+                "ddpg.normalize_obs: the lane-keeping head reads the raw lateral offset "
+                "and heading from its input; use it with normalize_obs false"
+            )
         if self.noise not in ("ou", "gaussian"):
             raise ConfigError(f"ddpg.noise: must be ou or gaussian, got {self.noise!r}")
         check_range("ddpg", "noise_sigma", self.noise_sigma, 0.0, 10.0)
@@ -141,7 +151,7 @@ class DDPGConfig:
         for width in widths:
             check_range("ddpg", "hidden", width, 1, 16_384)
         object.__setattr__(self, "hidden", widths)
-        for name in ("td3", "learn_from_followers"):
+        for name in ("td3", "learn_from_followers", "normalize_obs"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(
                     f"ddpg.{name}: must be true or false, got {getattr(self, name)!r}"
@@ -213,6 +223,7 @@ class SeedBatchedDDPG:
         self.noise_rngs = [np.random.default_rng(b) for _, b in streams]  # exploration
         self.smoothing = [torch.Generator().manual_seed(int(s) + 7_919) for s in self.seeds]
         self.updates = 0
+        self.obs_norm = RunningNormalizer(self.num_seeds, obs_dim) if config.normalize_obs else None
 
     @property
     def num_seeds(self) -> int:
@@ -238,6 +249,8 @@ class SeedBatchedDDPG:
             _copy_adam_rows(getattr(self, opt_name), getattr(one, opt_name), rows)
         one.set_random_state(self.random_state(slots))
         one.updates = self.updates
+        if self.obs_norm is not None:
+            one.obs_norm = self.obs_norm.take(slots)
         return one
 
     def single(self, slot: int) -> SeedBatchedDDPG:
@@ -263,10 +276,17 @@ class SeedBatchedDDPG:
         for gen, value in zip(self.smoothing, state["smoothing"], strict=True):
             gen.set_state(torch.tensor(value, dtype=torch.uint8))
 
+    def network_input(self, obs: np.ndarray) -> torch.Tensor:
+        """Observations (S, N, obs_dim) as the networks take them: normalised with each
+        seed's running statistics under ``normalize_obs``, as they are otherwise."""
+        if self.obs_norm is not None:
+            obs = self.obs_norm.apply(obs)
+        return torch.as_tensor(obs, dtype=torch.float32)
+
     @torch.no_grad()
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Deterministic actions (S, N, act_dim) for observations (S, N, obs_dim)."""
-        return self.actor(torch.as_tensor(obs, dtype=torch.float32)).numpy()
+        return self.actor(self.network_input(obs)).numpy()
 
     def update(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """One gradient step for every seed on its own batch (arrays (S, B, ...));
@@ -279,10 +299,10 @@ class SeedBatchedDDPG:
     @torch.no_grad()
     def _update(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         cfg = self.config
-        obs = torch.as_tensor(batch["obs"])
+        obs = self.network_input(batch["obs"])
         action = torch.as_tensor(batch["action"])
         reward = torch.as_tensor(batch["reward"])
-        next_obs = torch.as_tensor(batch["next_obs"])
+        next_obs = self.network_input(batch["next_obs"])
         terminal = torch.as_tensor(batch["terminal"])
         batch_size = obs.shape[1]
         target = reward + cfg.gamma * (1.0 - terminal) * self._target_q(next_obs)

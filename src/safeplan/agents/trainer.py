@@ -53,6 +53,7 @@ from safeplan.agents.cpu import MAX_THREADS, configure_cpu
 from safeplan.agents.ddpg import DDPGConfig, SeedBatchedDDPG
 from safeplan.agents.networks import Actor
 from safeplan.agents.noise import GaussianNoise, OUNoise
+from safeplan.agents.normalization import RunningNormalizer
 from safeplan.agents.replay import SeedReplay
 from safeplan.agents.safety import CHECKS, SafetyLayer
 from safeplan.envs import BatchedEmergencyEnv, EnvConfig
@@ -156,6 +157,10 @@ class Followers:
         self.actor = Actor(
             gens, learner.obs_dim, learner.config.hidden, learner.act_dim, learner.squash
         ).requires_grad_(False)  # the leader's network: its head too
+        # the observation statistics each AV received with the parameters (normalize_obs)
+        self.obs_norm = (
+            None if learner.obs_norm is None else RunningNormalizer(n_rows, learner.obs_dim)
+        )
         self.leader = np.zeros(layout.n_seeds * layout.m, dtype=np.int64)  # AV index per copy
         self.episode_step = np.zeros(layout.n_seeds * layout.m, dtype=np.int64)
         everyone = np.ones((layout.n_seeds * layout.m, layout.n_avs), dtype=bool)
@@ -186,6 +191,8 @@ class Followers:
         source, index = torch.as_tensor(seed_of_row), torch.as_tensor(rows)
         for p_dst, p_src in zip(self.actor.parameters(), learner.actor.parameters(), strict=True):
             p_dst.index_copy_(0, index, p_src.index_select(0, source))
+        if self.obs_norm is not None:
+            self.obs_norm.copy_rows(rows, learner.obs_norm, seed_of_row)
 
     def broadcast(
         self, learner: SeedBatchedDDPG, in_range: np.ndarray, learner_row: np.ndarray
@@ -203,8 +210,10 @@ class Followers:
     def act(self, obs: np.ndarray) -> np.ndarray:
         """(E, A, 3) deterministic actions of every AV with the parameters it holds."""
         e, a, d = obs.shape
-        rows = torch.as_tensor(obs, dtype=torch.float32).reshape(e * a, 1, d)
-        return self.actor(rows).numpy().reshape(e, a, 3)
+        rows = obs.reshape(e * a, 1, d)
+        if self.obs_norm is not None:
+            rows = self.obs_norm.apply(rows)
+        return self.actor(torch.as_tensor(rows, dtype=torch.float32)).numpy().reshape(e, a, 3)
 
     def advance(self, restarted: np.ndarray) -> None:
         self.episode_step += 1
@@ -426,6 +435,10 @@ class Trainer:
         followers act with the parameters they hold, without noise; retired seeds:
         ``RETIRED_ACTION``)."""
         lay = self.layout
+        if self.learner.obs_norm is not None:  # what the actor drives on, AVs in an episode
+            self.learner.obs_norm.update(
+                lay.to_slots(self.obs)[self.live], lay.to_slots(self.env.active)[self.live]
+            )
         if self.step_count < self.config.warmup_steps and self.config.warmup_actions == "uniform":
             explored = np.stack([
                 ACTION_LOW + (ACTION_HIGH - ACTION_LOW) * rng.random(self.action_shape[1:])
@@ -512,10 +525,14 @@ class Trainer:
                 "critic_opt",
             )
         }
+        if self.learner.obs_norm is not None:
+            tensors["obs_norm"] = self.learner.obs_norm.state_dict()
         if self.followers is not None:
             arrays["followers.leader"] = self.followers.leader
             arrays["followers.episode_step"] = self.followers.episode_step
             tensors["followers"] = self.followers.actor.state_dict()
+            if self.followers.obs_norm is not None:
+                tensors["followers_obs_norm"] = self.followers.obs_norm.state_dict()
         meta = {
             "env": env_meta,
             "learner_random": self.learner.random_state(),
@@ -556,6 +573,8 @@ class Trainer:
             getattr(self.learner, name).load_state_dict(tensors[name])
         self.learner.set_random_state(meta["learner_random"])
         self.learner.updates = int(meta["updates"])
+        if self.learner.obs_norm is not None:
+            self.learner.obs_norm.load_state_dict(tensors["obs_norm"])
         if "live" not in meta:
             for slot in np.flatnonzero(self.seed_done):
                 self._retire(int(slot))
@@ -563,6 +582,8 @@ class Trainer:
             self.followers.leader = np.array(arrays["followers.leader"], dtype=np.int64)
             self.followers.episode_step = np.array(arrays["followers.episode_step"], dtype=np.int64)
             self.followers.actor.load_state_dict(tensors["followers"])
+            if self.followers.obs_norm is not None:
+                self.followers.obs_norm.load_state_dict(tensors["followers_obs_norm"])
         self.step_count = int(meta["step_count"])
         self.grad_credit = float(meta["grad_credit"])
         self.records = [list(r) for r in meta["records"]]

@@ -116,6 +116,19 @@ def planner_ablation(d: dict) -> list[str]:
     return lines
 
 
+def planner_saturation(d: dict) -> list[str]:
+    v = d["validation"]
+    lines = [f"- `{d['actors']}` on the first state of {v['episodes']} validation episodes of "
+             f"`{v['scenario']}` from seed {v['first_seed']}; saturated: |z| > {d['saturated_beyond']}"]  # fmt: skip
+    for row in d["seeds"]:
+        a = row["accel_preactivation"]
+        lines.append(f"- seed {row['seed']}: training success {f(row['training_success_last_50'], 2)} "
+                     f"(last 50 episodes), acceleration pre-activation {a['mean']:+.1f} "
+                     f"[{a['min']:+.1f}, {a['max']:+.1f}], saturated on "
+                     f"{f(row['accel_saturated_share'], 2)} of the states")  # fmt: skip
+    return lines
+
+
 def planner_target(d: dict) -> list[str]:
     h = d["held_out"]
     lines = [f"- held out: {h['episodes']} episodes of `{h['scenario']}` from seed {h['first_seed']}, "
@@ -185,6 +198,7 @@ SUMMARIES = {
     "feasibility": ("Is the task well posed?", "python benchmarks/feasibility.py", "no-op", feasibility),
     "planner_ablation": ("The planner's ablation", "python benchmarks/planner_ablation.py", "the strong rule reference", planner_ablation),
     "planner_target": ("The planner against the strong rule", "python benchmarks/planner_target.py", "rss-idm-mobil-120", planner_target),
+    "planner_saturation": ("Where the planner's actors sit on their squash", "python benchmarks/planner_saturation.py", "", planner_saturation),
     "planner_jerk": ("Where the planner's jerk comes from", "python benchmarks/planner_jerk.py", "rss-idm-mobil-120", planner_jerk),
     "learning_curve": ("Learning curves of the presets", "python benchmarks/learning_curve.py", "no-op", learning_curve),
 }  # fmt: skip

@@ -86,6 +86,10 @@ CONFIGURATIONS = (
      "mean, over its running standard deviation)", "planner-shield-both",
      {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss", "shield_penalty": 0.05,
       "shield_store": "both", "normalize_obs": True}),
+    ("planner-preact-both", "the preset with the actor's pre-activations charged 1e-3 times their mean square "
+     "(a tanh held saturated, full brake from the first state, gets a gradient back)", "planner-shield-both",
+     {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss", "shield_penalty": 0.05,
+      "shield_store": "both", "actor_preactivation_penalty": 1e-3}),
     ("planner-shield-followers", "the leader also learns from its followers' transitions, each with its own reward",
      "planner-shield-both", {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss",
                              "shield_penalty": 0.05, "shield_store": "both", "learn_from_followers": True}),

@@ -65,6 +65,27 @@ def test_actor_loss_gradient_through_the_critic_matches_autograd(squash):
     assert all(p.grad is None for p in critic.parameters())  # the actor's loss leaves them
 
 
+@pytest.mark.parametrize("squash", ["driving", "planner"])
+def test_the_preactivation_penalty_gradient_matches_autograd(squash):
+    """DDPG's actor loss with ``actor_preactivation_penalty``: -mean Q + c mean |z|^2."""
+    penalty = 0.3
+    actor = Actor(_generators(), OBS, hidden=(16, 12), act_dim=ACT, squash=squash)
+    critic = Critic(_generators(), OBS, ACT, hidden=(16, 12))
+    with torch.no_grad():  # saturated outputs: the penalty's part is the one that is left
+        actor.out.weight.mul_(300.0)
+    obs, _ = _inputs()
+    auto_pass = actor.forward_cached(obs)
+    loss = -critic(obs, auto_pass.out)[0].mean(dim=-1) + penalty * (auto_pass.z**2).sum(-1).mean(-1)
+    loss.sum().backward()
+    auto = _grads(actor)
+    critic.zero_grad(set_to_none=True)
+    actor_pass = actor.forward_cached(obs)
+    q_first, first_pass = critic.forward_cached(obs, actor_pass.out, twins=1)
+    d_action = critic.action_gradient(first_pass, torch.full_like(q_first, -1.0 / BATCH))
+    actor.backward(actor_pass, d_action, actor_pass.z.detach() * (2.0 * penalty / BATCH))
+    _assert_close(_grads(actor), auto)
+
+
 def test_relu_masks_zero_the_gradient_of_dead_units():
     critic = Critic(_generators(), OBS, ACT, hidden=(16, 12))
     with torch.no_grad():

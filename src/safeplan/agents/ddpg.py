@@ -84,6 +84,11 @@ class DDPGConfig:
     # actor has driven on, over its running standard deviation (agents/normalization.py);
     # the statistics are kept in checkpoints and exported actors
     normalize_obs: bool = False
+    # the actor's loss also charges this times the mean square of its output layer's
+    # pre-activation: a squashed output driven deep into tanh's flat tail (full brake
+    # held from the first state) has almost no gradient left to leave it by, and the
+    # penalty gives it one (the pre-tanh mean regulariser of SAC's reference code, 1e-3)
+    actor_preactivation_penalty: float = 0.0
     policy_delay: int = 2
     target_noise: float = 0.2
     target_noise_clip: float = 0.5
@@ -118,6 +123,9 @@ class DDPGConfig:
         check_choice("ddpg", "shield_store", self.shield_store, ("executed", "both"))
         check_choice("ddpg", "observation", self.observation, OBSERVATIONS)
         check_range("ddpg", "shield_penalty", self.shield_penalty, 0.0, 1e3)
+        check_range(
+            "ddpg", "actor_preactivation_penalty", self.actor_preactivation_penalty, 0.0, 10.0
+        )
         if self.normalize_obs and self.action_head == "lane-keeping":
             raise ConfigError(
                 "ddpg.normalize_obs: the lane-keeping head reads the raw lateral offset "
@@ -314,11 +322,14 @@ class SeedBatchedDDPG:
         losses = {"critic_loss": (error * error).mean(dim=-1).sum(dim=0).numpy()}
         self.updates += 1
         if not cfg.td3 or self.updates % cfg.policy_delay == 0:
-            # actor loss per seed: -mean_b Q_1(s, mu(s)) with the critic just updated
+            # actor loss per seed: -mean_b Q_1(s, mu(s)) with the critic just updated,
+            # + penalty * mean_b |z|^2 of the pre-activation (so dL/dz = 2 penalty z / B)
             actor_pass = self.actor.forward_cached(obs)
             q_first, first_pass = self.critic.forward_cached(obs, actor_pass.out, twins=1)
             d_q = torch.full_like(q_first, -1.0 / batch_size)
-            self.actor.backward(actor_pass, self.critic.action_gradient(first_pass, d_q))
+            penalty = cfg.actor_preactivation_penalty
+            d_z = None if penalty == 0.0 else actor_pass.z * (2.0 * penalty / batch_size)
+            self.actor.backward(actor_pass, self.critic.action_gradient(first_pass, d_q), d_z)
             self.actor_opt.step()
             self._soft_update()
             losses["actor_loss"] = -q_first[0].mean(dim=-1).numpy()

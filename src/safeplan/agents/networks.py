@@ -119,6 +119,7 @@ class _Pass:
     x1: torch.Tensor
     x2: torch.Tensor
     out: torch.Tensor
+    z: torch.Tensor | None = None  # the actor output layer's pre-activation, before its squash
     # the lane-keeping head's tanh(z0): its steer less the controller's part would lose
     # it to rounding where tanh saturates
     steer_tanh: torch.Tensor | None = None
@@ -181,11 +182,14 @@ class Actor(nn.Module):
         h2 = torch.relu(self.l2(h1))
         z = self.out(h2)
         steer_tanh = torch.tanh(z[..., :1]) if self.squash == "lane-keeping" else None
-        return _Pass(obs, h1, h2, self._squash(z, obs), steer_tanh)
+        return _Pass(obs, h1, h2, self._squash(z, obs), z, steer_tanh)
 
     @torch.no_grad()
-    def backward(self, cache: _Pass, d_action: torch.Tensor) -> None:
-        """Parameter gradients from the gradient at the (squashed) action."""
+    def backward(
+        self, cache: _Pass, d_action: torch.Tensor, d_preactivation: torch.Tensor | None = None
+    ) -> None:
+        """Parameter gradients from the gradient at the (squashed) action, plus, if
+        given, a gradient at the pre-activation ``cache.z`` (a penalty on it)."""
         a = cache.out
         if self.squash == "symmetric":
             d_z = d_action * (1 - a * a)
@@ -203,6 +207,8 @@ class Actor(nn.Module):
         else:  # tanh'(z) = 1 - tanh^2 for steer, sigmoid'(z) = s (1 - s) for the rest
             slope = torch.cat([1 - a[..., :1] * a[..., :1], a[..., 1:] * (1 - a[..., 1:])], -1)
             d_z = d_action * slope
+        if d_preactivation is not None:
+            d_z = d_z + d_preactivation
         self.out.set_grads(cache.x2, d_z)
         d_h2 = _relu_backward(torch.bmm(d_z, self.out.weight.transpose(1, 2)), cache.x2)
         self.l2.set_grads(cache.x1, d_h2)

@@ -1,0 +1,100 @@
+"""Where the planner's actors sit on their squash: the output layer's pre-activation
+(z, before tanh) of each shipped planner actor on the first state of validation
+episodes (seeds 50000+, never the held-out ones), beside the seed's success over its
+last 50 training episodes (its progress.csv).
+
+tanh'(z) = 1 - tanh(z)^2 is below 1e-3 past |z| = 3.8: an actor whose acceleration
+pre-activation sits beyond that on every state brakes (or accelerates) fully whatever
+it sees, and the critic's gradient can hardly move it back.
+
+    python benchmarks/planner_saturation.py [--episodes 64]
+
+Writes benchmarks/results/planner_saturation.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import datetime
+import os
+from pathlib import Path
+
+for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(var, "1")
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from safeplan.agents.checkpoint import load_learner_with_layout  # noqa: E402
+from safeplan.agents.cpu import machine_description  # noqa: E402
+from safeplan.envs.vector_env import BatchedEmergencyEnv  # noqa: E402
+from safeplan.experiments import jsonio  # noqa: E402
+from safeplan.seeds import VALIDATION_SEED  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED = ROOT / "results" / "paper" / "runs" / "planner_1av"
+RESULTS = Path(__file__).parent / "results" / "planner_saturation.json"
+SCENARIO, N_CVS = "mixed", 2
+SATURATED = 3.8  # |z| past which tanh's slope is below 1e-3
+
+
+def training_success(progress: Path, last: int = 50) -> float:
+    rows = list(csv.DictReader(progress.open()))[-last:]
+    won = [float(r["arrived"]) > 0 and float(r["av_collided"]) == 0 for r in rows]
+    return sum(won) / len(won)
+
+
+@torch.no_grad()
+def preactivations(actor_file: Path, obs: np.ndarray) -> np.ndarray:
+    """(episodes, 3) output-layer pre-activations of the actor on these observations."""
+    learner, _ = load_learner_with_layout(actor_file, actor_only=True)
+    batch = np.repeat(obs[None], learner.num_seeds, axis=0)
+    return learner.actor.forward_cached(learner.network_input(batch)).z[0].numpy()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, default=64)
+    args = parser.parse_args()
+    env = BatchedEmergencyEnv(num_envs=args.episodes, scenario=SCENARIO, n_avs=1, n_cvs=N_CVS)
+    obs, _ = env.reset(seed=[VALIDATION_SEED + e for e in range(args.episodes)])
+    first_states = obs[:, 0]  # the one AV's observation at each episode's start
+    seeds = []
+    for folder in sorted(SHIPPED.glob("seed_*"), key=lambda p: int(p.name[5:])):
+        z = preactivations(folder / "actor.pt", first_states)
+        accel, steer = z[:, 1], z[:, 0]
+        seeds.append({
+            "seed": int(folder.name[5:]),
+            "training_success_last_50": training_success(folder / "progress.csv"),
+            "accel_preactivation": {"mean": float(accel.mean()), "min": float(accel.min()),
+                                    "max": float(accel.max())},
+            "steer_preactivation_mean": float(steer.mean()),
+            "accel_saturated_share": float((np.abs(accel) > SATURATED).mean()),
+        })  # fmt: skip
+    report = {
+        "benchmark": "planner_saturation",
+        "date": datetime.date.today().isoformat(),
+        "machine": machine_description(),
+        "command": f"python benchmarks/planner_saturation.py --episodes {args.episodes}",
+        "actors": str(SHIPPED.relative_to(ROOT)),
+        "validation": {
+            "scenario": SCENARIO,
+            "n_cvs": N_CVS,
+            "episodes": args.episodes,
+            "first_seed": VALIDATION_SEED,
+        },
+        "saturated_beyond": SATURATED,
+        "seeds": seeds,
+    }
+    RESULTS.write_text(jsonio.dumps(report, indent=2) + "\n")
+    for row in seeds:
+        a = row["accel_preactivation"]
+        print(f"seed {row['seed']}: training success {row['training_success_last_50']:.2f}, "
+              f"accel z {a['mean']:+.1f} [{a['min']:+.1f}, {a['max']:+.1f}], "
+              f"saturated on {row['accel_saturated_share']:.2f} of first states")  # fmt: skip
+    print(f"wrote {RESULTS}")
+
+
+if __name__ == "__main__":
+    main()

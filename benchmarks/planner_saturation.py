@@ -7,9 +7,10 @@ tanh'(z) = 1 - tanh(z)^2 is below 1e-3 past |z| = 3.8: an actor whose accelerati
 pre-activation sits beyond that on every state brakes (or accelerates) fully whatever
 it sees, and the critic's gradient can hardly move it back.
 
-    python benchmarks/planner_saturation.py [--episodes 64]
+    python benchmarks/planner_saturation.py [--episodes 64] [--run FOLDER --results FILE]
 
-Writes benchmarks/results/planner_saturation.json.
+``--run`` reads another 1-AV run folder (its seeds' actor.pt or final.pt). Writes
+benchmarks/results/planner_saturation.json (or ``--results``).
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ import torch  # noqa: E402
 
 from safeplan.agents.checkpoint import load_learner_with_layout  # noqa: E402
 from safeplan.agents.cpu import machine_description  # noqa: E402
+from safeplan.agents.policies import weights_file  # noqa: E402
 from safeplan.envs.vector_env import BatchedEmergencyEnv  # noqa: E402
 from safeplan.experiments import jsonio  # noqa: E402
 from safeplan.seeds import VALIDATION_SEED  # noqa: E402
@@ -56,13 +58,16 @@ def preactivations(actor_file: Path, obs: np.ndarray) -> np.ndarray:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=64)
+    parser.add_argument("--run", default=str(SHIPPED), help="a 1-AV run folder")
+    parser.add_argument("--results", default=str(RESULTS))
     args = parser.parse_args()
+    run = Path(args.run).resolve()
     env = BatchedEmergencyEnv(num_envs=args.episodes, scenario=SCENARIO, n_avs=1, n_cvs=N_CVS)
     obs, _ = env.reset(seed=[VALIDATION_SEED + e for e in range(args.episodes)])
     first_states = obs[:, 0]  # the one AV's observation at each episode's start
     seeds = []
-    for folder in sorted(SHIPPED.glob("seed_*"), key=lambda p: int(p.name[5:])):
-        z = preactivations(folder / "actor.pt", first_states)
+    for folder in sorted(run.glob("seed_*"), key=lambda p: int(p.name[5:])):
+        z = preactivations(weights_file(folder), first_states)
         accel, steer = z[:, 1], z[:, 0]
         seeds.append({
             "seed": int(folder.name[5:]),
@@ -76,8 +81,9 @@ def main() -> None:
         "benchmark": "planner_saturation",
         "date": datetime.date.today().isoformat(),
         "machine": machine_description(),
-        "command": f"python benchmarks/planner_saturation.py --episodes {args.episodes}",
-        "actors": str(SHIPPED.relative_to(ROOT)),
+        "command": f"python benchmarks/planner_saturation.py --episodes {args.episodes}"
+        + (f" --run {args.run} --results {args.results}" if run != SHIPPED else ""),
+        "actors": str(run.relative_to(ROOT)) if run.is_relative_to(ROOT) else str(run),
         "validation": {
             "scenario": SCENARIO,
             "n_cvs": N_CVS,
@@ -87,13 +93,13 @@ def main() -> None:
         "saturated_beyond": SATURATED,
         "seeds": seeds,
     }
-    RESULTS.write_text(jsonio.dumps(report, indent=2) + "\n")
+    Path(args.results).write_text(jsonio.dumps(report, indent=2) + "\n")
     for row in seeds:
         a = row["accel_preactivation"]
         print(f"seed {row['seed']}: training success {row['training_success_last_50']:.2f}, "
               f"accel z {a['mean']:+.1f} [{a['min']:+.1f}, {a['max']:+.1f}], "
               f"saturated on {row['accel_saturated_share']:.2f} of first states")  # fmt: skip
-    print(f"wrote {RESULTS}")
+    print(f"wrote {args.results}")
 
 
 if __name__ == "__main__":

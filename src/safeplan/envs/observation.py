@@ -120,7 +120,8 @@ def observe(
     loop over the env copies (:func:`observe_avs` below)."""
     road = params.road
     return observe_avs(
-        state.arrays, np.ascontiguousarray(last_action, dtype=np.float64), int(neighbours),
+        state.arrays, state.present, np.ascontiguousarray(last_action, dtype=np.float64),
+        int(neighbours),
         road.lane_width_m, road.n_lanes, road.length_m, road.width_m, params.v2v.comm_range_m,
     )  # fmt: skip
 
@@ -136,17 +137,17 @@ def _wrapped_over_pi(angle_rad: float) -> float:
 
 @njit(cache=True)
 def observe_avs(
-    s, last_action, neighbours, lane_width, n_lanes, road_length, road_width, comm_range
-):
+    s, present, last_action, neighbours, lane_width, n_lanes, road_length, road_width,
+    comm_range,
+):  # fmt: skip
     """(E, A, obs_dim) float32 observations of the AVs (the last A columns of the
-    state ``s``, its :class:`~safeplan.sim.state.StateArrays`; ``last_action`` (E, A,
+    state ``s``, its :class:`~safeplan.sim.state.StateArrays`; ``present``: ``SimState.present``; ``last_action`` (E, A,
     3)); the layout and scales are documented at the top of this module.
 
     Neighbours: the ``neighbours`` nearest present vehicles within ``comm_range``
     (centre to centre), nearest first, ties by index (a stable sort's order); empty
     slots are zeros. Every value is clipped to [-OBS_BOUND, OBS_BOUND]."""
     x, y, vx, vy, heading, accel = s.x_m, s.y_m, s.vx_mps, s.vy_mps, s.heading_rad, s.accel_mps2
-    present = s.valid & ~s.arrived
     crashed = s.crashed
     n_avs = last_action.shape[1]
     speed_scale, accel_scale, bound = SPEED_SCALE_MPS, ACCEL_SCALE_MPS2, OBS_BOUND

@@ -111,7 +111,7 @@ def refresh_surroundings(state: SimState, params: SimParams, order: np.ndarray |
     road, rss, v2v = params.road, params.rss, params.v2v
     rss_consts = tuple(float(c) for c in rss_constants(rss))
     surroundings(
-        state.arrays, road.lane_width_m, road.n_lanes, road.length_m, road.width_m,
+        state.arrays, state.present, road.lane_width_m, road.n_lanes, road.length_m, road.width_m,
         params.ttc_cap_s, rss_consts, v2v.cw_decel_threshold_mps2, v2v.cw_ttc_threshold_s,
         v2v.crashed_broadcast, v2v.comm_range_m,
     )  # fmt: skip

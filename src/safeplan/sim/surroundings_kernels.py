@@ -93,7 +93,7 @@ FREE_ROAD_GAP_M = 1.0e6  # gap used for car following when there is no leader
 
 @njit(cache=True)
 def surroundings(
-    s, lane_width, n_lanes, road_length, road_width, ttc_cap, rss_consts,
+    s, present, lane_width, n_lanes, road_length, road_width, ttc_cap, rss_consts,
     cw_decel, cw_ttc, crashed_broadcast, comm_range,
 ):  # fmt: skip
     """Refresh what ``step.refresh_surroundings`` keeps in the state ``s`` (its
@@ -101,10 +101,9 @@ def surroundings(
     positions and ``s.x_order``: leaders (:func:`leaders`), gap, TTC, headway, DRAC,
     RSS distance and violation (formulas of :mod:`safeplan.sim.metrics`, term by
     term), off-road flags and collision warnings (:func:`warnings_heard`).
-    ``rss_consts``: ``metrics.rss_constants``."""
+    ``present``: ``SimState.present``; ``rss_consts``: ``metrics.rss_constants``."""
     x, y, vx, length = s.x_m, s.y_m, s.vx_mps, s.length_m
     num_envs, num_vehicles = x.shape
-    present = s.valid & ~s.arrived
     order = s.x_order % num_vehicles  # slots, front to back
     width, heading = s.width_m, s.heading_rad
     half_y = np.empty((num_envs, num_vehicles))

@@ -27,10 +27,6 @@ class RunningNormalizer:
         self.var = np.ones((rows, dim))  # with count 0 the input passes unchanged
         self.count = np.zeros(rows)
 
-    @property
-    def rows(self) -> int:
-        return self.count.shape[0]
-
     def update(self, obs: np.ndarray, mask: np.ndarray) -> None:
         """Merge the observations ``obs`` (rows, N, dim) where ``mask`` (rows, N) holds."""
         weight = mask.astype(np.float64)[..., None]

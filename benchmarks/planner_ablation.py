@@ -90,6 +90,13 @@ CONFIGURATIONS = (
      "(a tanh held saturated, full brake from the first state, gets a gradient back)", "planner-shield-both",
      {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss", "shield_penalty": 0.05,
       "shield_store": "both", "actor_preactivation_penalty": 1e-3}),
+    ("planner-barrier-both", "the preset with the safety layer's control-barrier caps: the car is kept from "
+     "crossing the RSS distance and the speed limit, not only brought back once it has", "planner-shield-both",
+     {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss-barrier", "shield_penalty": 0.05,
+      "shield_store": "both"}),
+    ("planner-barrier-gamma", "the barrier row with gamma 0.995", "planner-barrier-both",
+     {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss-barrier", "shield_penalty": 0.05,
+      "shield_store": "both", "gamma": 0.995}),
     ("planner-shield-followers", "the leader also learns from its followers' transitions, each with its own reward",
      "planner-shield-both", {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss",
                              "shield_penalty": 0.05, "shield_store": "both", "learn_from_followers": True}),

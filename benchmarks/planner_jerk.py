@@ -1,11 +1,14 @@
 """Where the planner's jerk comes from: the shipped 1-AV planner actors on validation
 episodes (seeds 50000+, never the held-out ones), as deployed and with the actor's
 commanded acceleration rate-limited before the safety layer (which still brakes at
-once). A rate limit of J m/s^3 lets the command change by at most J * 0.1 s per step.
+once), under each of the two forms of the layer's longitudinal checks (agents/safety.py). A rate limit
+of J m/s^3 lets the command change by at most J * 0.1 s per step.
 
 If the limit cuts jerk, the jerk is the actor's: its command cycles between braking
 and full throttle at a high gain around its cruising speed. What is left under a
-tight limit comes from the safety layer's own interventions.
+tight limit comes from the safety layer's own interventions; the speed check's share
+of it shows in the barrier rows, where the car settles onto the RSS distance and the
+speed limit instead of chattering across them.
 
     python benchmarks/planner_jerk.py [--episodes 300] [--limits 10,3]
 
@@ -16,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import itertools
 import os
 import time
 from pathlib import Path
@@ -27,8 +31,8 @@ import numpy as np  # noqa: E402
 
 from safeplan.agents.cpu import machine_description  # noqa: E402
 from safeplan.agents.policies import STRONG_RULE, make_policy  # noqa: E402
-from safeplan.agents.policy import Policy, longitudinal_action  # noqa: E402
-from safeplan.agents.safety import ShieldedPolicy  # noqa: E402
+from safeplan.agents.policy import Policy, commanded_accel, longitudinal_action  # noqa: E402
+from safeplan.agents.safety import LONGITUDINAL_FORMS, SafetyLayer, SafetyParams, ShieldedPolicy  # noqa: E402
 from safeplan.experiments import jsonio  # noqa: E402
 from safeplan.experiments.evaluate import Outcomes, run_policy, seed_folders, summarize  # noqa: E402
 from safeplan.seeds import VALIDATION_SEED  # noqa: E402
@@ -62,10 +66,7 @@ class RateLimited(Policy):
 
     def act(self, obs: np.ndarray, view=None) -> np.ndarray:
         action = np.array(self.base.act(obs, view=view), dtype=np.float64)
-        accel = (
-            action[..., 1] * self.vehicle.max_accel_mps2
-            - action[..., 2] * self.vehicle.max_brake_mps2
-        )
+        accel = commanded_accel(action, self.vehicle)
         if self.previous is not None:
             step = self.limit_mps3 * DT_S
             limited = np.clip(accel, self.previous - step, self.previous + step)
@@ -75,11 +76,12 @@ class RateLimited(Policy):
         return action
 
 
-def variant(seed_folder: Path, limit_mps3: float | None) -> Policy:
+def variant(seed_folder: Path, longitudinal: str, limit_mps3: float | None) -> Policy:
+    """The learned actor, rate-limited unless ``limit_mps3`` is None, under the
+    safety layer with ``longitudinal``."""
     deployed = make_policy(str(seed_folder))  # the learned actor under its safety layer
-    if limit_mps3 is None:
-        return deployed
-    return ShieldedPolicy(RateLimited(deployed.base, limit_mps3), deployed.layer)
+    actor = deployed.base if limit_mps3 is None else RateLimited(deployed.base, limit_mps3)
+    return ShieldedPolicy(actor, SafetyLayer(SafetyParams(longitudinal=longitudinal)))
 
 
 def main() -> None:
@@ -90,12 +92,17 @@ def main() -> None:
     start = time.perf_counter()
     seeds = seed_folders(str(SHIPPED))
     rows = []
-    for limit in (None, *(float(x) for x in args.limits.split(","))):
-        runs = [run_policy(variant(folder, limit), SCENARIO, args.episodes, VALIDATION_SEED,
-                           n_avs=N_AVS, n_cvs=N_CVS) for folder in seeds]  # fmt: skip
+    limits = (None, *(float(x) for x in args.limits.split(",")))
+    for longitudinal, limit in itertools.product(LONGITUDINAL_FORMS, limits):
+        runs = [run_policy(variant(folder, longitudinal, limit), SCENARIO, args.episodes,
+                           VALIDATION_SEED, n_avs=N_AVS, n_cvs=N_CVS) for folder in seeds]  # fmt: skip
         summary = summarize(Outcomes.pooled(runs))
-        rows.append({"rate_limit_mps3": limit, **{k: summary[k] for k in METRICS}})
-        print(f"limit {limit}: " + ", ".join(f"{k} {summary[k]['value']:.3f}" for k in METRICS))
+        rows.append({"longitudinal": longitudinal, "rate_limit_mps3": limit,
+                     **{k: summary[k] for k in METRICS}})  # fmt: skip
+        print(
+            f"{longitudinal}, limit {limit}: "
+            + ", ".join(f"{k} {summary[k]['value']:.3f}" for k in METRICS)
+        )
     rule = summarize(run_policy(STRONG_RULE, SCENARIO, args.episodes, VALIDATION_SEED,
                                 n_avs=N_AVS, n_cvs=N_CVS))  # fmt: skip
     report = {

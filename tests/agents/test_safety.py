@@ -83,11 +83,93 @@ def test_a_lane_change_into_a_closing_gap_is_refused_and_into_a_free_one_allowed
     assert not fired["lateral"].any()
 
 
+BARRIER = SafetyLayer(SafetyParams(longitudinal="barrier"))
+FULL_THROTTLE = np.array([[[0.0, 1.0, 0.0]]])
+
+
+def commanded(action) -> float:
+    from safeplan.agents.policy import commanded_accel
+
+    return float(commanded_accel(action, BARRIER.vehicle)[0, 0])
+
+
+def test_the_barrier_caps_the_command_toward_the_speed_limit_before_it_is_reached():
+    limit = 120 * KMH
+    safe, fired = BARRIER.filter(FULL_THROTTLE, view(speed_mps=limit - 1.0))
+    assert fired["speed"].all() and commanded(safe) == pytest.approx(1.0)  # 1 /s x 1 m/s
+    _, fired = SafetyLayer().filter(FULL_THROTTLE, view(speed_mps=limit - 1.0))
+    assert not fired["speed"].any()  # the reactive check waits until the limit is passed
+    safe, fired = BARRIER.filter(FULL_THROTTLE, view(speed_mps=limit - 10.0))
+    np.testing.assert_array_equal(safe, FULL_THROTTLE)  # far below it: no cap binds
+    assert not any(hit.any() for hit in fired.values())
+
+
+def test_the_barrier_holds_the_car_at_the_rss_distance_behind_a_leader_at_its_speed():
+    from safeplan.sim.metrics import rss_safe_distance
+
+    d_min = float(rss_safe_distance(30.0, 30.0, BARRIER.rss))
+    at_margin = view(has_leader=True, gap_m=d_min, leader_speed_mps=30.0)
+    safe, fired = BARRIER.filter(FULL_THROTTLE, at_margin)
+    assert fired["longitudinal"].all() and commanded(safe) == pytest.approx(0.0, abs=1e-9)
+    roomy = view(has_leader=True, gap_m=d_min + 40.0, leader_speed_mps=30.0)
+    safe, fired = BARRIER.filter(FULL_THROTTLE, roomy)
+    assert not fired["longitudinal"].any() and commanded(safe) == pytest.approx(3.0)
+    closing = view(has_leader=True, gap_m=d_min + 40.0, leader_speed_mps=20.0)
+    safe, fired = BARRIER.filter(FULL_THROTTLE, closing)
+    assert fired["longitudinal"].all() and commanded(safe) < 0.0  # brakes before the margin
+
+
+def test_the_barrier_only_ever_lowers_the_commanded_acceleration():
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        action = np.array([[[0.0, *rng.uniform(0.0, 1.0, 2)]]])
+        action[0, 0, 1 + rng.integers(2)] = 0.0  # throttle or brake, as the heads give
+        scene = view(speed_mps=rng.uniform(0.0, 40.0), has_leader=True,
+                     gap_m=rng.uniform(0.0, 150.0), leader_speed_mps=rng.uniform(0.0, 40.0))  # fmt: skip
+        reactive, _ = SafetyLayer().filter(action, scene)
+        capped, fired = BARRIER.filter(action, scene)
+        assert commanded(capped) <= commanded(reactive) + 1e-12
+        assert (commanded(capped) < commanded(reactive) - 1e-12) <= bool(
+            fired["longitudinal"].any() or fired["speed"].any()
+        )
+
+
+def test_a_full_throttle_driver_under_the_barrier_neither_crashes_nor_chatters():
+    """Behind a car that brakes hard, full throttle under the reactive layer crosses
+    the RSS distance again and again; under the barrier it stays out, with a fraction
+    of the jerk."""
+    from safeplan.agents.policy import Policy
+    from safeplan.experiments.evaluate import run_policy
+
+    class FullThrottle(Policy):
+        def act(self, obs, view=None):
+            return np.broadcast_to(FULL_THROTTLE, (*obs.shape[:2], 3)).copy()
+
+    def full_throttle(layer):
+        policy = ShieldedPolicy(FullThrottle(), layer)
+        return run_policy(policy, "sudden-slowdown", 20, 50000, n_avs=1, n_cvs=2)
+
+    reactive, barrier = full_throttle(SafetyLayer()), full_throttle(BARRIER)
+    assert not barrier.collided.any()
+    assert barrier.rss_violation_s.mean() < 0.5 * reactive.rss_violation_s.mean()
+    assert barrier.jerk.mean() < 0.5 * reactive.jerk.mean()
+
+
+def test_a_learner_names_its_layer_and_is_deployed_with_it():
+    from safeplan.agents.safety import shield_layer
+
+    assert shield_layer("rss").params.longitudinal == "reactive"
+    assert shield_layer("rss-barrier").params.longitudinal == "barrier"
+    assert preset("planner", shield="rss-barrier").shield == "rss-barrier"
+
+
 def test_bad_safety_parameters_are_refused():
     with pytest.raises(ConfigError, match=r"safety\.min_ttc_s"):
         SafetyParams(min_ttc_s=-1.0)
     with pytest.raises(ConfigError, match=r"ddpg\.shield"):
         preset("default", shield="rss-shield")
+    with pytest.raises(ConfigError, match=r"safety\.longitudinal"):
+        SafetyParams(longitudinal="proactive")
     with pytest.raises(ConfigError, match="safety:NAME"):
         make_policy("safety:")
 

@@ -23,12 +23,13 @@ import torch
 from safeplan.agents.cpu import flushed_denormals
 from safeplan.agents.networks import DRIVING_SQUASHES, Actor, Critic, action_bounds
 from safeplan.agents.normalization import RunningNormalizer
+from safeplan.agents.safety import SHIELD_FORMS
 from safeplan.envs.observation import OBSERVATIONS
 from safeplan.errors import ConfigError
 from safeplan.sim.params import check_choice, check_range, whole
 
 NOISE_FLOOR = 0.1  # decayed exploration keeps a tenth of its scale
-SHIELDS = ("none", "rss")
+SHIELDS = ("none", *SHIELD_FORMS)
 
 
 @dataclass(frozen=True)
@@ -64,7 +65,9 @@ class DDPGConfig:
     # planner's acceleration); networks.py
     action_head: str = "driving"
     # the safety layer between the actor and the car, in training and deployment:
-    # "none" or "rss" (agents/safety.py); the buffer stores the action the car executed,
+    # "none", "rss" or "rss-barrier" (rss with control-barrier caps that keep the car
+    # from crossing the RSS distance and the speed limit at all; agents/safety.py); the
+    # buffer stores the action the car executed,
     # and each AV step it intervenes costs the learner ``shield_penalty`` of reward
     shield: str = "none"
     shield_penalty: float = 0.0

@@ -36,7 +36,7 @@ from safeplan.agents.policy import (
     longitudinal_action,
 )
 from safeplan.agents.rule_based import IDMMobil, RSSShield, StagedBraking
-from safeplan.agents.safety import ShieldedPolicy
+from safeplan.agents.safety import ShieldedPolicy, shield_layer
 from safeplan.envs.observation import SPEED_SCALE_MPS, lane_features
 from safeplan.errors import ConfigError
 from safeplan.sim.params import VehicleParams
@@ -248,8 +248,9 @@ def make_policy(name: str) -> Policy:
             return Long2018Policy.from_file(file)
         learner, layout = load_learner_with_layout(file, actor_only=True)
         policy = LearnedPolicy(learner, 0, layout)
-        if learner.config.shield == "rss":  # deployed as it was trained
-            return ShieldedPolicy(policy, name=f"{policy.name}+safety")
+        if learner.config.shield != "none":  # deployed as it was trained
+            layer = shield_layer(learner.config.shield)
+            return ShieldedPolicy(policy, layer, name=f"{policy.name}+safety")
         return policy
     raise ConfigError(
         f"unknown policy {name!r}; valid: {', '.join(POLICY_NAMES)} (or rss-shield:NAME, safety:NAME, "

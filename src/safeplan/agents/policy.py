@@ -9,7 +9,7 @@ import math
 import numpy as np
 
 from safeplan.envs.observation import EGO_FIELDS
-from safeplan.sim.params import GRAVITY_MPS2, VehicleParams
+from safeplan.sim.params import VehicleParams
 
 EGO_INDEX = {name: i for i, name in enumerate(EGO_FIELDS)}
 OFFSET_GAIN_RAD_PER_M = 0.05  # lane keeping: steer angle per metre off the target line
@@ -26,11 +26,17 @@ def lane_keeping_steer(
     return (angle / math.radians(vehicle.max_steer_deg)).clip(-1.0, 1.0)
 
 
+def commanded_accel(action: np.ndarray, vehicle: VehicleParams) -> np.ndarray:
+    """(...) acceleration [m/s^2] that the throttle and brake of ``action`` (..., 3)
+    command, as the car's dynamics read them (before the car's own limits)."""
+    return action[..., 1] * vehicle.max_accel_mps2 - action[..., 2] * vehicle.max_brake_mps2
+
+
 def longitudinal_action(accel_mps2: np.ndarray, vehicle: VehicleParams) -> np.ndarray:
     """(..., 3) action with throttle / brake realizing ``accel_mps2`` within limits."""
     action = np.zeros((*np.shape(accel_mps2), 3))
     action[..., 1] = np.clip(accel_mps2 / vehicle.max_accel_mps2, 0.0, 1.0)
-    action[..., 2] = np.clip(-accel_mps2 / (vehicle.friction_mu * GRAVITY_MPS2), 0.0, 1.0)
+    action[..., 2] = np.clip(-accel_mps2 / vehicle.max_brake_mps2, 0.0, 1.0)
     return action
 
 

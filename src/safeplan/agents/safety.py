@@ -21,6 +21,22 @@ Checks, each on every AV and decision step:
   sensor view gives speeds and gaps). RSS's longitudinal distance is not used
   sideways: at 30 m/s it asks for more than 130 m and would forbid every lane change
   in traffic.
+
+The two longitudinal checks come in two forms (``SafetyParams.longitudinal``):
+
+- ``reactive``: as above, they act once the distance is violated or the limit passed.
+  An actor that drives at its margins then chatters across them: full throttle into
+  the RSS distance, a brake of 4 m/s^2 or more on the next step, throttle again once
+  it is restored. Each crossing is a change of about 7 m/s^2 in a 0.1 s step.
+- ``barrier``: besides, the commanded acceleration is capped before a margin is
+  crossed, so that each margin ``h`` shrinks no faster than ``barrier_rate_per_s * h``
+  (a control barrier function, Ames et al. 2017, with the leader holding its speed).
+  For the speed margin, ``h = limit - speed`` and the cap is the cruise controller's
+  command toward the limit; for the RSS margin, ``h = gap - RSS distance`` and the cap
+  is ``(rate * h + v_leader - v) / (dRSS/dv)``. A car pressed against either margin
+  settles onto it along a first-order curve (time constant 1 s at the default rate)
+  instead of crossing it; a check fires where its cap binds or, as before, where the
+  margin is already crossed (a cut-in, a leader braking harder than assumed).
 """
 
 from __future__ import annotations
@@ -29,14 +45,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from safeplan.agents.policy import SPEED_GAIN_PER_S, Policy, lane_keeping_steer
+from safeplan.agents.policy import (
+    SPEED_GAIN_PER_S,
+    Policy,
+    commanded_accel,
+    lane_keeping_steer,
+    longitudinal_action,
+)
 from safeplan.envs.sensors import LaneView, SensorView
 from safeplan.sim.dynamics import bicycle_yaw_rate
 from safeplan.sim.metrics import rss_safe_distance
-from safeplan.sim.params import RSSParams, VehicleParams, check_range
+from safeplan.sim.params import RSSParams, VehicleParams, check_choice, check_range
 from safeplan.sim.scenarios import KMH
 
 CHECKS = ("longitudinal", "speed", "lateral")
+LONGITUDINAL_FORMS = ("reactive", "barrier")
 RSS_MARGIN = 1.5  # the distance is convex in speed: a linear estimate of the cut is short
 
 
@@ -47,8 +70,12 @@ class SafetyParams:
     edge_margin_m: float = 0.2  # kept between the box and the road's edge
     min_gap_m: float = 5.0  # bumper gap an adjacent lane must offer, ahead and behind
     min_ttc_s: float = 3.0  # ... and time to collision with either vehicle
+    longitudinal: str = "reactive"  # or "barrier"; the module's docstring
+    barrier_rate_per_s: float = SPEED_GAIN_PER_S  # how fast a margin may shrink, per s
 
     def __post_init__(self) -> None:
+        check_choice("safety", "longitudinal", self.longitudinal, LONGITUDINAL_FORMS)
+        check_range("safety", "barrier_rate_per_s", self.barrier_rate_per_s, 0.01, 100.0)
         check_range("safety", "speed_limit_kmh", self.speed_limit_kmh, 1.0, 400.0)
         check_range("safety", "lateral_horizon_s", self.lateral_horizon_s, 0.0, 10.0)
         check_range("safety", "edge_margin_m", self.edge_margin_m, 0.0, 5.0)
@@ -56,14 +83,19 @@ class SafetyParams:
         check_range("safety", "min_ttc_s", self.min_ttc_s, 0.0, 60.0)
 
 
+def rss_distance_slope_s(v_rear_mps: np.ndarray, rss: RSSParams) -> np.ndarray:
+    """How the RSS safe distance grows with the rear car's speed, d d_min / d v_r [s]."""
+    return rss.response_time_s + (v_rear_mps + rss.response_time_s * rss.accel_max_mps2) / (
+        rss.brake_min_mps2
+    )
+
+
 def rss_restoring_decel(view: SensorView, rss: RSSParams, dt_s: float) -> np.ndarray:
     """Deceleration [m/s^2] that brings the gap back to the RSS distance in one step
     (linearized in the rear speed, with a margin), at least a_brake_min."""
     v_r, v_f = np.maximum(view.vx_mps, 0.0), np.maximum(view.leader_speed_mps, 0.0)
     d_min = rss_safe_distance(v_r, v_f, rss)
-    slope = rss.response_time_s + (v_r + rss.response_time_s * rss.accel_max_mps2) / (
-        rss.brake_min_mps2
-    )
+    slope = rss_distance_slope_s(v_r, rss)
     shortfall = d_min - view.gap_m - (v_f - v_r) * dt_s  # what the step must win back [m]
     speed_cut = RSS_MARGIN * np.maximum(shortfall, 0.0) / (slope + 0.5 * dt_s)
     return np.maximum(speed_cut / dt_s, rss.brake_min_mps2)
@@ -119,19 +151,50 @@ class SafetyLayer:
         """(safe action (E, A, 3), {check: (E, A) bool where it replaced the action})."""
         safe = rss_proper_response(action, view, self.rss, self.vehicle, self.dt_s)
         fired = {"longitudinal": view.rss_violation.copy()}
-        limit_mps = self.params.speed_limit_kmh * KMH
-        over = view.vx_mps > limit_mps
-        slow_down = np.minimum(
-            SPEED_GAIN_PER_S * (view.vx_mps - limit_mps) / self.vehicle.max_brake_mps2, 1.0
-        )
-        safe[..., 1] = np.where(over, 0.0, safe[..., 1])
-        safe[..., 2] = np.where(over, np.maximum(safe[..., 2], slow_down), safe[..., 2])
-        fired["speed"] = over
+        fired["speed"] = self.brake_back(safe, view)
+        if self.params.longitudinal == "barrier":
+            rss_binds, speed_binds = self.cap_by_barriers(safe, view)
+            fired["longitudinal"] |= rss_binds
+            fired["speed"] |= speed_binds
         drifting = self.lateral_unsafe(action[..., 0], view)
         keep_lane = lane_keeping_steer(view.lateral_offset_m, view.heading_rad, self.vehicle)
         safe[..., 0] = np.where(drifting, keep_lane, safe[..., 0])
         fired["lateral"] = drifting
         return safe, fired
+
+    def brake_back(self, action: np.ndarray, view: SensorView) -> np.ndarray:
+        """Above the limit, release the throttle of ``action`` and brake back toward
+        the limit, in place; (E, A) bool where the car was over it."""
+        limit_mps = self.params.speed_limit_kmh * KMH
+        over = view.vx_mps > limit_mps
+        slow_down = np.minimum(
+            SPEED_GAIN_PER_S * (view.vx_mps - limit_mps) / self.vehicle.max_brake_mps2, 1.0
+        )
+        action[..., 1] = np.where(over, 0.0, action[..., 1])
+        action[..., 2] = np.where(over, np.maximum(action[..., 2], slow_down), action[..., 2])
+        return over
+
+    def cap_by_barriers(
+        self, action: np.ndarray, view: SensorView
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Cap the acceleration ``action`` commands so that neither the RSS margin nor
+        the speed margin shrinks faster than the barrier rate, in place; (E, A) bool
+        where each cap bound: (RSS, speed)."""
+        rate, car = self.params.barrier_rate_per_s, self.vehicle
+        v_r, v_f = np.maximum(view.vx_mps, 0.0), np.maximum(view.leader_speed_mps, 0.0)
+        rss_margin_m = view.gap_m - rss_safe_distance(v_r, v_f, self.rss)
+        rss_cap = (rate * rss_margin_m + v_f - v_r) / rss_distance_slope_s(v_r, self.rss)
+        rss_cap = np.where(view.has_leader, rss_cap, np.inf)
+        speed_cap = rate * (self.params.speed_limit_kmh * KMH - view.vx_mps)
+        accel = commanded_accel(action, car)
+        # what the car can do at all: a cap beyond full braking binds only as full braking
+        floor = -car.max_brake_mps2
+        rss_binds = accel > np.maximum(rss_cap, floor)
+        speed_binds = accel > np.maximum(speed_cap, floor)
+        capped = longitudinal_action(np.minimum(accel, np.minimum(rss_cap, speed_cap)), car)
+        binds = rss_binds | speed_binds
+        action[..., 1:] = np.where(binds[..., None], capped[..., 1:], action[..., 1:])
+        return rss_binds, speed_binds
 
     def lateral_unsafe(self, steer: np.ndarray, view: SensorView) -> np.ndarray:
         """(E, A) bool: the box, projected along the heading the commanded ``steer``
@@ -155,6 +218,18 @@ class SafetyLayer:
             into_right & ~gap_acceptable(view.right, view.vx_mps, p)
         )
         return off_road | blocked
+
+
+# a learner's ``shield`` other than "none": the layer it is trained and deployed with
+SHIELD_FORMS = {"rss": "reactive", "rss-barrier": "barrier"}
+
+
+def shield_layer(
+    shield: str, vehicle: VehicleParams | None = None, dt_s: float = 0.1
+) -> SafetyLayer:
+    """The safety layer a learner trained with ``shield`` drives under."""
+    params = SafetyParams(longitudinal=SHIELD_FORMS[shield])
+    return SafetyLayer(params, vehicle=vehicle, dt_s=dt_s)
 
 
 class ShieldedPolicy(Policy):

@@ -55,7 +55,7 @@ from safeplan.agents.networks import Actor
 from safeplan.agents.noise import GaussianNoise, OUNoise
 from safeplan.agents.normalization import RunningNormalizer
 from safeplan.agents.replay import SeedReplay
-from safeplan.agents.safety import CHECKS, SafetyLayer
+from safeplan.agents.safety import CHECKS, shield_layer
 from safeplan.envs import BatchedEmergencyEnv, EnvConfig
 from safeplan.envs.observation import lane_features, learner_obs_dim
 from safeplan.errors import ConfigError
@@ -282,9 +282,9 @@ class Trainer:
         self.records: list[list[dict]] = [[] for _ in seeds]
         self.episode_return = np.zeros((n_seeds * m, n_avs))
         self.safety = None
-        if config.shield == "rss":
+        if config.shield != "none":
             params = env_config.params
-            self.safety = SafetyLayer(vehicle=params.vehicle, dt_s=params.dt_s)
+            self.safety = shield_layer(config.shield, vehicle=params.vehicle, dt_s=params.dt_s)
         # per AV of each copy's episode: decision steps driven, and those each check fired
         self.av_steps = np.zeros((n_seeds * m, n_avs))
         self.shield_fired = {name: np.zeros((n_seeds * m, n_avs)) for name in CHECKS}

@@ -165,11 +165,12 @@ def planner_jerk(d: dict) -> list[str]:
              f"{v['n_avs']} AV, {v['n_cvs']} CVs, the {v['seeds']} shipped actors ({d['policies']}) pooled"]  # fmt: skip
     for r in d["rows"]:
         limit = (
-            "as deployed"
+            "the actor's own command"
             if r["rate_limit_mps3"] is None
             else f"command rate-limited to {r['rate_limit_mps3']:g} m/s^3"
         )
-        lines.append(f"- {limit}: jerk {f(r['jerk']['value'], 2)} m/s^3, success {f(r['success_rate']['value'], 3)}, "
+        layer = f"{r.get('longitudinal', 'reactive')} layer"
+        lines.append(f"- {layer}, {limit}: jerk {f(r['jerk']['value'], 2)} m/s^3, success {f(r['success_rate']['value'], 3)}, "
                      f"arrival {f(r['time_of_arrival']['value'])} s, safety layer acting on "
                      f"{f(r['interventions']['value'], 3)} of AV steps")  # fmt: skip
     rule = d["rss-idm-mobil-120"]

@@ -10,9 +10,9 @@ tight limit comes from the safety layer's own interventions; the speed check's s
 of it shows in the barrier rows, where the car settles onto the RSS distance and the
 speed limit instead of chattering across them.
 
-    python benchmarks/planner_jerk.py [--episodes 300] [--limits 10,3]
+    python benchmarks/planner_jerk.py [--episodes 300] [--limits 10,3] [--n-avs 1]
 
-Writes benchmarks/results/planner_jerk.json.
+Writes benchmarks/results/planner_jerk.json (planner_jerk_2av.json with --n-avs 2).
 """
 
 from __future__ import annotations
@@ -39,9 +39,9 @@ from safeplan.seeds import VALIDATION_SEED  # noqa: E402
 from safeplan.sim.params import VehicleParams  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-SHIPPED = ROOT / "results" / "paper" / "runs" / "planner_1av"
-RESULTS = Path(__file__).parent / "results" / "planner_jerk.json"
-SCENARIO, N_AVS, N_CVS, DT_S = "mixed", 1, 2, 0.1
+SHIPPED = ROOT / "results" / "paper" / "runs"  # planner_1av, planner_2av
+RESULTS = Path(__file__).parent / "results"  # planner_jerk.json, planner_jerk_2av.json
+SCENARIO, N_CVS, DT_S = "mixed", 2, 0.1
 METRICS = ("success_rate", "collision_rate", "time_of_arrival", "jerk", "interventions")
 
 
@@ -88,14 +88,22 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=300)
     parser.add_argument("--limits", default="10,3", help="rate limits [m/s^3], comma-separated")
+    parser.add_argument(
+        "--n-avs",
+        type=int,
+        choices=(1, 2),
+        default=1,
+        help="the shipped planner_1av or planner_2av",
+    )
     args = parser.parse_args()
     start = time.perf_counter()
-    seeds = seed_folders(str(SHIPPED))
+    shipped = SHIPPED / f"planner_{args.n_avs}av"
+    seeds = seed_folders(str(shipped))
     rows = []
     limits = (None, *(float(x) for x in args.limits.split(",")))
     for longitudinal, limit in itertools.product(LONGITUDINAL_FORMS, limits):
         runs = [run_policy(variant(folder, longitudinal, limit), SCENARIO, args.episodes,
-                           VALIDATION_SEED, n_avs=N_AVS, n_cvs=N_CVS) for folder in seeds]  # fmt: skip
+                           VALIDATION_SEED, n_avs=args.n_avs, n_cvs=N_CVS) for folder in seeds]  # fmt: skip
         summary = summarize(Outcomes.pooled(runs))
         rows.append({"longitudinal": longitudinal, "rate_limit_mps3": limit,
                      **{k: summary[k] for k in METRICS}})  # fmt: skip
@@ -104,21 +112,23 @@ def main() -> None:
             + ", ".join(f"{k} {summary[k]['value']:.3f}" for k in METRICS)
         )
     rule = summarize(run_policy(STRONG_RULE, SCENARIO, args.episodes, VALIDATION_SEED,
-                                n_avs=N_AVS, n_cvs=N_CVS))  # fmt: skip
+                                n_avs=args.n_avs, n_cvs=N_CVS))  # fmt: skip
     report = {
         "benchmark": "planner_jerk",
         "date": datetime.date.today().isoformat(),
         "machine": machine_description(),
-        "command": f"python benchmarks/planner_jerk.py --episodes {args.episodes} --limits {args.limits}",
-        "policies": str(SHIPPED.relative_to(ROOT)),
-        "validation": {"scenario": SCENARIO, "n_avs": N_AVS, "n_cvs": N_CVS,
+        "command": f"python benchmarks/planner_jerk.py --episodes {args.episodes} --limits {args.limits}"
+                   + (f" --n-avs {args.n_avs}" if args.n_avs != 1 else ""),
+        "policies": str(shipped.relative_to(ROOT)),
+        "validation": {"scenario": SCENARIO, "n_avs": args.n_avs, "n_cvs": N_CVS,
                        "episodes": args.episodes, "first_seed": VALIDATION_SEED, "seeds": len(seeds)},
         "rows": rows,
         STRONG_RULE: {k: rule[k] for k in METRICS if k in rule},
         "wall_s": round(time.perf_counter() - start, 1),
     }  # fmt: skip
-    RESULTS.write_text(jsonio.dumps(report, indent=2) + "\n")
-    print(f"wrote {RESULTS}")
+    name = "planner_jerk.json" if args.n_avs == 1 else f"planner_jerk_{args.n_avs}av.json"
+    (RESULTS / name).write_text(jsonio.dumps(report, indent=2) + "\n")
+    print(f"wrote {RESULTS / name}")
 
 
 if __name__ == "__main__":

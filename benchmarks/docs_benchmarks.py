@@ -173,6 +173,10 @@ def planner_jerk(d: dict) -> list[str]:
         lines.append(f"- {layer}, {limit}: jerk {f(r['jerk']['value'], 2)} m/s^3, success {f(r['success_rate']['value'], 3)}, "
                      f"arrival {f(r['time_of_arrival']['value'])} s, safety layer acting on "
                      f"{f(r['interventions']['value'], 3)} of AV steps")  # fmt: skip
+    for form, checks in d.get("switching", {}).items():
+        lines.append(f"- {form} layer, steps where a check switched on or off (share of AV steps, "
+                     "share of the jerk): " + ", ".join(
+                         f"{name} {f(c['steps'], 3)}, {f(c['jerk'], 3)}" for name, c in checks.items()))  # fmt: skip
     rule = d["rss-idm-mobil-120"]
     lines.append(f"- `rss-idm-mobil-120`: jerk {f(rule['jerk']['value'], 2)} m/s^3, success "
                  f"{f(rule['success_rate']['value'], 3)}")  # fmt: skip

@@ -32,7 +32,15 @@ import numpy as np  # noqa: E402
 from safeplan.agents.cpu import machine_description  # noqa: E402
 from safeplan.agents.policies import STRONG_RULE, make_policy  # noqa: E402
 from safeplan.agents.policy import Policy, commanded_accel, longitudinal_action  # noqa: E402
-from safeplan.agents.safety import LONGITUDINAL_FORMS, SafetyLayer, SafetyParams, ShieldedPolicy  # noqa: E402
+from safeplan.agents.safety import (  # noqa: E402
+    CHECKS,
+    LONGITUDINAL_FORMS,
+    SafetyLayer,
+    SafetyParams,
+    ShieldedPolicy,
+)
+from safeplan.envs import EmergencyCore, EnvConfig  # noqa: E402
+from safeplan.envs.sensors import sense  # noqa: E402
 from safeplan.experiments import jsonio  # noqa: E402
 from safeplan.experiments.evaluate import Outcomes, run_policy, seed_folders, summarize  # noqa: E402
 from safeplan.seeds import VALIDATION_SEED  # noqa: E402
@@ -84,6 +92,36 @@ def variant(seed_folder: Path, longitudinal: str, limit_mps3: float | None) -> P
     return ShieldedPolicy(actor, SafetyLayer(SafetyParams(longitudinal=longitudinal)))
 
 
+def switching_shares(policies: list[ShieldedPolicy], episodes: int, n_avs: int) -> dict:
+    """For each check of the layer: the share of the AV steps on which it switched on or
+    off (acted on this step and not the one before, or the reverse), and those steps'
+    share of the summed |jerk|, pooled over ``policies``."""
+    switched_steps = dict.fromkeys(CHECKS, 0.0)
+    switched_jerk = dict.fromkeys(CHECKS, 0.0)
+    total_steps = total_jerk = 0.0
+    for policy in policies:
+        config = EnvConfig.make(SCENARIO, n_avs=n_avs, n_cvs=N_CVS)
+        core = EmergencyCore(config, num_envs=episodes, seed=VALIDATION_SEED)
+        obs = core.observe()
+        policy.reset(obs, view=sense(core.state, config.params))
+        before = None  # each check's firing on the step before
+        while not core.episode_over.all():
+            active = core.active.copy()
+            action = policy.act(obs, view=sense(core.state, config.params))
+            fired = {name: policy.last_fired[name].copy() for name in CHECKS}
+            obs, _, _, _, info = core.step(action)
+            jerk = np.where(active, np.abs(info["jerk"]), 0.0)
+            total_steps, total_jerk = total_steps + active.sum(), total_jerk + jerk.sum()
+            if before is not None:
+                for name in CHECKS:
+                    switched = active & (fired[name] != before[name])
+                    switched_steps[name] += switched.sum()
+                    switched_jerk[name] += jerk[switched].sum()
+            before = fired
+    return {name: {"steps": switched_steps[name] / total_steps,
+                   "jerk": switched_jerk[name] / total_jerk} for name in CHECKS}  # fmt: skip
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=300)
@@ -111,6 +149,12 @@ def main() -> None:
             f"{longitudinal}, limit {limit}: "
             + ", ".join(f"{k} {summary[k]['value']:.3f}" for k in METRICS)
         )
+    switching = {}
+    for longitudinal in LONGITUDINAL_FORMS:
+        policies = [variant(folder, longitudinal, None) for folder in seeds]
+        switching[longitudinal] = switching_shares(policies, args.episodes, args.n_avs)
+        print(f"{longitudinal}: switching " + ", ".join(
+            f"{k} steps {v['steps']:.3f} jerk {v['jerk']:.3f}" for k, v in switching[longitudinal].items()))  # fmt: skip
     rule = summarize(run_policy(STRONG_RULE, SCENARIO, args.episodes, VALIDATION_SEED,
                                 n_avs=args.n_avs, n_cvs=N_CVS))  # fmt: skip
     report = {
@@ -123,6 +167,9 @@ def main() -> None:
         "validation": {"scenario": SCENARIO, "n_avs": args.n_avs, "n_cvs": N_CVS,
                        "episodes": args.episodes, "first_seed": VALIDATION_SEED, "seeds": len(seeds)},
         "rows": rows,
+        # the actor's own command, each form of the layer: per check, the share of AV
+        # steps on which it switched on or off, and their share of the summed |jerk|
+        "switching": switching,
         STRONG_RULE: {k: rule[k] for k in METRICS if k in rule},
         "wall_s": round(time.perf_counter() - start, 1),
     }  # fmt: skip

@@ -97,6 +97,10 @@ CONFIGURATIONS = (
     ("planner-barrier-gamma", "the barrier row with gamma 0.995", "planner-barrier-both",
      {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss-barrier", "shield_penalty": 0.05,
       "shield_store": "both", "gamma": 0.995}),
+    ("planner-barrier-obs", "the barrier row with the planner's observation (planner-v1): the lanes beside it, "
+     "gaps and TTC", "planner-barrier-both",
+     {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss-barrier", "shield_penalty": 0.05,
+      "shield_store": "both", "observation": "planner-v1"}),
     ("planner-shield-followers", "the leader also learns from its followers' transitions, each with its own reward",
      "planner-shield-both", {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss",
                              "shield_penalty": 0.05, "shield_store": "both", "learn_from_followers": True}),

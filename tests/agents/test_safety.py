@@ -155,14 +155,6 @@ def test_a_full_throttle_driver_under_the_barrier_neither_crashes_nor_chatters()
     assert barrier.jerk.mean() < 0.5 * reactive.jerk.mean()
 
 
-def test_a_learner_names_its_layer_and_is_deployed_with_it():
-    from safeplan.agents.safety import shield_layer
-
-    assert shield_layer("rss").params.longitudinal == "reactive"
-    assert shield_layer("rss-barrier").params.longitudinal == "barrier"
-    assert preset("planner", shield="rss-barrier").shield == "rss-barrier"
-
-
 def test_bad_safety_parameters_are_refused():
     with pytest.raises(ConfigError, match=r"safety\.min_ttc_s"):
         SafetyParams(min_ttc_s=-1.0)
@@ -194,17 +186,21 @@ def test_in_training_the_buffer_stores_the_action_the_car_executed():
     assert replaced.sum() == trainer.shield_fired["lateral"].sum()  # one stored row per AV step
 
 
-def test_a_shielded_run_logs_its_interventions_and_is_deployed_with_its_layer(tmp_path):
+@pytest.mark.parametrize(("shield", "form"), [("rss", "reactive"), ("rss-barrier", "barrier")])
+def test_a_shielded_run_logs_its_interventions_and_is_deployed_with_its_layer(
+    tmp_path, shield, form
+):
     from safeplan.experiments.evaluate import evaluate, format_text
     from safeplan.experiments.train import TrainSpec, run_training
 
     spec = TrainSpec(scenario="sudden-slowdown", n_avs=1, episodes=2, seeds=(0,),
-                     ddpg={"shield": "rss", "hidden": (16, 16), "warmup_steps": 5})  # fmt: skip
+                     ddpg={"shield": shield, "hidden": (16, 16), "warmup_steps": 5})  # fmt: skip
     run_training(tmp_path / "run", spec)
     header = (tmp_path / "run" / "seed_0" / "progress.csv").read_text().splitlines()[0]
     assert "shield_longitudinal" in header and "shield_lateral" in header
     policy = make_policy(str(tmp_path / "run" / "seed_0"))
     assert isinstance(policy, ShieldedPolicy) and policy.name.endswith("+safety")
+    assert policy.layer.params.longitudinal == form
     result = evaluate([str(tmp_path / "run"), "idm-mobil"], "sudden-slowdown", 20, 50000, n_avs=1)
     group = result["groups"][str(tmp_path / "run")]
     assert 0.0 <= group["pooled"]["interventions"]["value"] <= 1.0

@@ -181,7 +181,7 @@ def _draw_marks(
     if state.is_av[env, v]:
         k = int(v - (state.num_vehicles - state.n_avs))  # AVs fill the last slots
         speed_kmh = 3.6 * float(state.speed_mps[env, v])
-        label = f"AV{k} {speed_kmh:.0f} km/h" + (" safety" if safety else "")
+        label = f"AV{k}: {speed_kmh:.0f} km/h" + (", safety" if safety else "")
         draw.text((c - 32, r - 30 - 14 * stagger), label, fill=SAFETY if safety else TEXT, font=_font(13),
                   stroke_width=2, stroke_fill=PANEL)  # fmt: skip
 

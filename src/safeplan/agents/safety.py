@@ -82,6 +82,15 @@ class SafetyParams:
         check_range("safety", "min_gap_m", self.min_gap_m, 0.0, 200.0)
         check_range("safety", "min_ttc_s", self.min_ttc_s, 0.0, 60.0)
 
+    @property
+    def speed_limit_mps(self) -> float:
+        return self.speed_limit_kmh * KMH
+
+
+def rss_speeds(view: SensorView) -> tuple[np.ndarray, np.ndarray]:
+    """(rear, leader) along-road speeds [m/s] as RSS reads them: never backwards."""
+    return np.maximum(view.vx_mps, 0.0), np.maximum(view.leader_speed_mps, 0.0)
+
 
 def rss_distance_slope_s(v_rear_mps: np.ndarray, rss: RSSParams) -> np.ndarray:
     """How the RSS safe distance grows with the rear car's speed, d d_min / d v_r [s]."""
@@ -93,7 +102,7 @@ def rss_distance_slope_s(v_rear_mps: np.ndarray, rss: RSSParams) -> np.ndarray:
 def rss_restoring_decel(view: SensorView, rss: RSSParams, dt_s: float) -> np.ndarray:
     """Deceleration [m/s^2] that brings the gap back to the RSS distance in one step
     (linearized in the rear speed, with a margin), at least a_brake_min."""
-    v_r, v_f = np.maximum(view.vx_mps, 0.0), np.maximum(view.leader_speed_mps, 0.0)
+    v_r, v_f = rss_speeds(view)
     d_min = rss_safe_distance(v_r, v_f, rss)
     slope = rss_distance_slope_s(v_r, rss)
     shortfall = d_min - view.gap_m - (v_f - v_r) * dt_s  # what the step must win back [m]
@@ -165,7 +174,7 @@ class SafetyLayer:
     def brake_back(self, action: np.ndarray, view: SensorView) -> np.ndarray:
         """Above the limit, release the throttle of ``action`` and brake back toward
         the limit, in place; (E, A) bool where the car was over it."""
-        limit_mps = self.params.speed_limit_kmh * KMH
+        limit_mps = self.params.speed_limit_mps
         over = view.vx_mps > limit_mps
         slow_down = np.minimum(
             SPEED_GAIN_PER_S * (view.vx_mps - limit_mps) / self.vehicle.max_brake_mps2, 1.0
@@ -181,11 +190,11 @@ class SafetyLayer:
         the speed margin shrinks faster than the barrier rate, in place; (E, A) bool
         where each cap bound: (RSS, speed)."""
         rate, car = self.params.barrier_rate_per_s, self.vehicle
-        v_r, v_f = np.maximum(view.vx_mps, 0.0), np.maximum(view.leader_speed_mps, 0.0)
+        v_r, v_f = rss_speeds(view)
         rss_margin_m = view.gap_m - rss_safe_distance(v_r, v_f, self.rss)
         rss_cap = (rate * rss_margin_m + v_f - v_r) / rss_distance_slope_s(v_r, self.rss)
         rss_cap = np.where(view.has_leader, rss_cap, np.inf)
-        speed_cap = rate * (self.params.speed_limit_kmh * KMH - view.vx_mps)
+        speed_cap = rate * (self.params.speed_limit_mps - view.vx_mps)
         accel = commanded_accel(action, car)
         # what the car can do at all: a cap beyond full braking binds only as full braking
         floor = -car.max_brake_mps2

@@ -1,0 +1,115 @@
+"""A candidate planner configuration read with the target's tests, on validation
+episodes: how a change to the ``planner`` preset is decided without the held-out ones.
+
+Two finished run folders (``--candidate``, and ``--against``: usually the preset's
+shipped actors, ``results/paper/runs/planner_1av``) and the strong rule reference drive
+the same validation episodes of ``mixed`` with 2 CVs (seeds 50000+, apart from training
+and held-out ones). The report holds, as ``planner_target.py`` does on held-out
+episodes:
+
+- each run against the rule: the target's paired tests (collision, success, arrival
+  time, jerk; learned AV-episodes of all seeds minus the rule's, an episode one
+  cluster, 95% t interval over episodes) and whether its training failures fall;
+- the candidate against the other run, with the same paired tests.
+
+    python benchmarks/planner_check.py --candidate RUN --against RUN [--n-avs 1] [--episodes 2000]
+
+Writes benchmarks/results/planner_check.json (planner_check_2av.json with --n-avs 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import time
+from pathlib import Path
+
+from planner_target import (
+    N_CVS,
+    SCENARIO,
+    SUMMARY,
+    evaluate_group,
+    failures_fall,
+    target_tests,
+    trained_config,
+)
+from safeplan.agents.cpu import machine_description
+from safeplan.agents.policies import STRONG_RULE
+from safeplan.experiments import jsonio
+from safeplan.experiments.evaluate import run_policy, seed_folders, summarize
+from safeplan.seeds import VALIDATION_SEED
+
+RESULTS = Path(__file__).parent / "results" / "planner_check.json"
+
+
+def seeds_of(folder: Path) -> list[int]:
+    return json.loads((folder / "train.json").read_text())["seeds"]
+
+
+def read_run(folder: Path, outcomes, rule, n_avs: int) -> dict:
+    seeds = seeds_of(folder)
+    return {
+        "folder": str(folder),
+        "seeds": seeds,
+        "ddpg": trained_config(folder, seeds[0]),
+        "validation": {k: v for k, v in summarize(outcomes).items() if k in SUMMARY},
+        "against_rule": target_tests(outcomes, rule),
+        "training_failures_fall": failures_fall(folder, seeds, n_avs),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--candidate", required=True, help="run folder of the candidate")
+    parser.add_argument("--against", required=True, help="run folder it is read against")
+    parser.add_argument("--n-avs", type=int, default=1)
+    parser.add_argument("--episodes", type=int, default=2000)
+    parser.add_argument("--results", help="where the result goes (default: see above)")
+    args = parser.parse_args()
+    folders = {"candidate": Path(args.candidate), "against": Path(args.against)}
+    for role, folder in folders.items():
+        if seed_folders(str(folder)) is None or not (folder / "train.json").is_file():
+            parser.error(f"--{role} {folder}: not a finished multi-seed run folder")
+    start = time.perf_counter()
+    rule = run_policy(STRONG_RULE, SCENARIO, args.episodes, VALIDATION_SEED, n_avs=args.n_avs,
+                      n_cvs=N_CVS)  # fmt: skip
+    outcomes = {
+        role: evaluate_group(folder, args.episodes, args.n_avs, first_seed=VALIDATION_SEED)
+        for role, folder in folders.items()
+    }
+    report = {
+        "benchmark": "planner_check",
+        "date": datetime.date.today().isoformat(),
+        "machine": machine_description(),
+        "command": f"python benchmarks/planner_check.py --candidate {args.candidate} "
+                   f"--against {args.against} --n-avs {args.n_avs} --episodes {args.episodes}"
+                   + (f" --results {args.results}" if args.results else ""),
+        "validation": {"scenario": SCENARIO, "n_avs": args.n_avs, "n_cvs": N_CVS,
+                       "episodes": args.episodes, "first_seed": VALIDATION_SEED},
+        STRONG_RULE: {k: v for k, v in summarize(rule).items() if k in SUMMARY},
+        **{role: read_run(folders[role], outcomes[role], rule, args.n_avs) for role in folders},
+        "candidate_against": target_tests(outcomes["candidate"], outcomes["against"]),
+        "wall_s": round(time.perf_counter() - start, 1),
+    }  # fmt: skip
+    default = (
+        RESULTS if args.n_avs == 1 else RESULTS.with_name(f"planner_check_{args.n_avs}av.json")
+    )
+    results = Path(args.results) if args.results else default
+    results.parent.mkdir(parents=True, exist_ok=True)
+    results.write_text(jsonio.dumps(report, indent=2) + "\n")
+    for role in folders:
+        print(role, describe(report[role]["against_rule"]), "vs rule")
+    print("candidate", describe(report["candidate_against"]), "vs against")
+    print(f"wrote {results}")
+
+
+def describe(tests: dict) -> str:
+    return " ".join(
+        f"{k} {v['value']:+.3f} [{v['low']:+.3f}, {v['high']:+.3f}]{'' if v['holds'] else ' NO'}"
+        for k, v in tests.items()
+    )
+
+
+if __name__ == "__main__":
+    main()

@@ -162,12 +162,12 @@ def planner_target(d: dict) -> list[str]:
 def planner_jerk(d: dict) -> list[str]:
     v = d["validation"]
     lines = [f"- validation: {v['episodes']} episodes of `{v['scenario']}` from seed {v['first_seed']}, "
-             f"{v['n_avs']} AV, {v['n_cvs']} CVs, the {v['seeds']} shipped actors ({d['policies']}) pooled"]  # fmt: skip
+             f"{v['n_avs']} AV, {v['n_cvs']} CVs, the {v['seeds']} actors of {d['policies']} pooled"]  # fmt: skip
     for r in d["rows"]:
         limit = (
             "the actor's own command"
-            if r["rate_limit_mps3"] is None
-            else f"command rate-limited to {r['rate_limit_mps3']:g} m/s^3"
+            if r["command_jerk_mps3"] is None
+            else f"comfort limit {r['command_jerk_mps3']:g} m/s^3"
         )
         layer = f"{r.get('longitudinal', 'reactive')} layer"
         lines.append(f"- {layer}, {limit}: jerk {f(r['jerk']['value'], 2)} m/s^3, success {f(r['success_rate']['value'], 3)}, "

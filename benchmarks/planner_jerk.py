@@ -1,8 +1,8 @@
-"""Where the planner's jerk comes from: the shipped 1-AV planner actors on validation
-episodes (seeds 50000+, never the held-out ones), as deployed and with the actor's
-commanded acceleration rate-limited before the safety layer (which still brakes at
-once), under each of the two forms of the layer's longitudinal checks (agents/safety.py). A rate limit
-of J m/s^3 lets the command change by at most J * 0.1 s per step.
+"""Where the planner's jerk comes from: a run folder's actors (by default the shipped
+planner's) on validation episodes (seeds 50000+, never the held-out ones), as deployed
+and under the safety layer's comfort limit (agents/safety.py; the layer's checks still
+brake at once), under each of the two forms of the layer's longitudinal checks. A limit
+of J m/s^3 keeps the actor's command within J * 0.1 s of the car's acceleration.
 
 If the limit cuts jerk, the jerk is the actor's: its command cycles between braking
 and full throttle at a high gain around its cruising speed. What is left under a
@@ -11,8 +11,11 @@ of it shows in the barrier rows, where the car settles onto the RSS distance and
 speed limit instead of chattering across them.
 
     python benchmarks/planner_jerk.py [--episodes 300] [--limits 10,3] [--n-avs 1]
+        [--run FOLDER --results FILE]
 
 Writes benchmarks/results/planner_jerk.json (planner_jerk_2av.json with --n-avs 2).
+``--run`` reads another run folder's actors (with ``--n-avs`` its AV count), and
+``--results`` writes elsewhere.
 """
 
 from __future__ import annotations
@@ -31,7 +34,6 @@ import numpy as np  # noqa: E402
 
 from safeplan.agents.cpu import machine_description  # noqa: E402
 from safeplan.agents.policies import STRONG_RULE, make_policy  # noqa: E402
-from safeplan.agents.policy import Policy, commanded_accel, longitudinal_action  # noqa: E402
 from safeplan.agents.safety import (  # noqa: E402
     CHECKS,
     LONGITUDINAL_FORMS,
@@ -44,52 +46,20 @@ from safeplan.envs.sensors import sense  # noqa: E402
 from safeplan.experiments import jsonio  # noqa: E402
 from safeplan.experiments.evaluate import Outcomes, run_policy, seed_folders, summarize  # noqa: E402
 from safeplan.seeds import VALIDATION_SEED  # noqa: E402
-from safeplan.sim.params import VehicleParams  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "results" / "paper" / "runs"  # planner_1av, planner_2av
 RESULTS = Path(__file__).parent / "results"  # planner_jerk.json, planner_jerk_2av.json
-SCENARIO, N_CVS, DT_S = "mixed", 2, 0.1
+SCENARIO, N_CVS = "mixed", 2
 METRICS = ("success_rate", "collision_rate", "time_of_arrival", "jerk", "interventions")
 
 
-class RateLimited(Policy):
-    """``base`` with its commanded acceleration [m/s^2] changing by at most
-    ``limit_mps3 * DT_S`` per step; the steer passes unchanged."""
-
-    needs_view = True
-
-    def __init__(self, base: Policy, limit_mps3: float, vehicle: VehicleParams | None = None):
-        self.base, self.limit_mps3 = base, limit_mps3
-        self.vehicle = vehicle or VehicleParams()
-        self.name = f"{base.name}, rate-limited to {limit_mps3:g} m/s^3"
-        self.previous: np.ndarray | None = None  # (E, A) last command [m/s^2]; None: none yet
-
-    def reset(self, obs, env_mask=None, view=None) -> None:
-        self.base.reset(obs, env_mask, view=view)
-        if env_mask is None or self.previous is None:
-            self.previous = None
-        else:
-            self.previous[np.asarray(env_mask, dtype=bool)] = np.nan  # a new episode: free
-
-    def act(self, obs: np.ndarray, view=None) -> np.ndarray:
-        action = np.array(self.base.act(obs, view=view), dtype=np.float64)
-        accel = commanded_accel(action, self.vehicle)
-        if self.previous is not None:
-            step = self.limit_mps3 * DT_S
-            limited = np.clip(accel, self.previous - step, self.previous + step)
-            accel = np.where(np.isnan(self.previous), accel, limited)
-        self.previous = accel
-        action[..., 1:] = longitudinal_action(accel, self.vehicle)[..., 1:]
-        return action
-
-
-def variant(seed_folder: Path, longitudinal: str, limit_mps3: float | None) -> Policy:
-    """The learned actor, rate-limited unless ``limit_mps3`` is None, under the
-    safety layer with ``longitudinal``."""
+def variant(seed_folder: Path, longitudinal: str, limit_mps3: float | None) -> ShieldedPolicy:
+    """The learned actor under the safety layer with ``longitudinal`` and, unless
+    ``limit_mps3`` is None, the layer's comfort limit on its command."""
     deployed = make_policy(str(seed_folder))  # the learned actor under its safety layer
-    actor = deployed.base if limit_mps3 is None else RateLimited(deployed.base, limit_mps3)
-    return ShieldedPolicy(actor, SafetyLayer(SafetyParams(longitudinal=longitudinal)))
+    params = SafetyParams(longitudinal=longitudinal, command_jerk_mps3=limit_mps3 or 0.0)
+    return ShieldedPolicy(deployed.base, SafetyLayer(params))
 
 
 def switching_shares(policies: list[ShieldedPolicy], episodes: int, n_avs: int) -> dict:
@@ -131,19 +101,23 @@ def main() -> None:
         type=int,
         choices=(1, 2),
         default=1,
-        help="the shipped planner_1av or planner_2av",
+        help="the shipped planner_1av or planner_2av, or the AV count of --run",
     )
+    parser.add_argument("--run", help="a run folder (default: the shipped planner's)")
+    parser.add_argument("--results", help="where the result goes (default: see above)")
     args = parser.parse_args()
     start = time.perf_counter()
-    shipped = SHIPPED / f"planner_{args.n_avs}av"
-    seeds = seed_folders(str(shipped))
+    folder = Path(args.run) if args.run else SHIPPED / f"planner_{args.n_avs}av"
+    seeds = seed_folders(str(folder))
+    if seeds is None:
+        parser.error(f"--run {folder}: not a multi-seed run folder")
     rows = []
     limits = (None, *(float(x) for x in args.limits.split(",")))
     for longitudinal, limit in itertools.product(LONGITUDINAL_FORMS, limits):
         runs = [run_policy(variant(folder, longitudinal, limit), SCENARIO, args.episodes,
                            VALIDATION_SEED, n_avs=args.n_avs, n_cvs=N_CVS) for folder in seeds]  # fmt: skip
         summary = summarize(Outcomes.pooled(runs))
-        rows.append({"longitudinal": longitudinal, "rate_limit_mps3": limit,
+        rows.append({"longitudinal": longitudinal, "command_jerk_mps3": limit,
                      **{k: summary[k] for k in METRICS}})  # fmt: skip
         print(
             f"{longitudinal}, limit {limit}: "
@@ -162,8 +136,10 @@ def main() -> None:
         "date": datetime.date.today().isoformat(),
         "machine": machine_description(),
         "command": f"python benchmarks/planner_jerk.py --episodes {args.episodes} --limits {args.limits}"
-                   + (f" --n-avs {args.n_avs}" if args.n_avs != 1 else ""),
-        "policies": str(shipped.relative_to(ROOT)),
+                   + (f" --n-avs {args.n_avs}" if args.n_avs != 1 else "")
+                   + (f" --run {args.run}" if args.run else "")
+                   + (f" --results {args.results}" if args.results else ""),
+        "policies": str(folder.resolve().relative_to(ROOT) if folder.resolve().is_relative_to(ROOT) else folder),
         "validation": {"scenario": SCENARIO, "n_avs": args.n_avs, "n_cvs": N_CVS,
                        "episodes": args.episodes, "first_seed": VALIDATION_SEED, "seeds": len(seeds)},
         "rows": rows,
@@ -174,8 +150,9 @@ def main() -> None:
         "wall_s": round(time.perf_counter() - start, 1),
     }  # fmt: skip
     name = "planner_jerk.json" if args.n_avs == 1 else f"planner_jerk_{args.n_avs}av.json"
-    (RESULTS / name).write_text(jsonio.dumps(report, indent=2) + "\n")
-    print(f"wrote {RESULTS / name}")
+    results = Path(args.results) if args.results else RESULTS / name
+    results.write_text(jsonio.dumps(report, indent=2) + "\n")
+    print(f"wrote {results}")
 
 
 if __name__ == "__main__":

@@ -29,7 +29,7 @@ def view(
     lane=1, offset_m=0.0, heading_deg=0.0, speed_mps=30.0, left=None, right=None, **fields
 ) -> SensorView:
     base = dict(speed_mps=speed_mps, vx_mps=speed_mps, lane=lane, lateral_offset_m=offset_m,
-                heading_rad=np.radians(heading_deg), gap_m=NO_GAP_M, leader_speed_mps=speed_mps,
+                heading_rad=np.radians(heading_deg), accel_mps2=0.0, gap_m=NO_GAP_M, leader_speed_mps=speed_mps,
                 has_leader=False, ttc_s=np.inf, rss_violation=False, cw_received=False)  # fmt: skip
     base.update(fields)
     arrays = {k: np.full(ONE, v) for k, v in base.items()}
@@ -155,6 +155,27 @@ def test_a_full_throttle_driver_under_the_barrier_neither_crashes_nor_chatters()
     assert barrier.jerk.mean() < 0.5 * reactive.jerk.mean()
 
 
+def test_the_comfort_limit_keeps_the_drivers_command_near_the_cars_acceleration():
+    layer = SafetyLayer(SafetyParams(longitudinal="barrier", command_jerk_mps3=3.0))
+    step_mps2 = 3.0 * layer.dt_s
+    for accel_now in (-2.0, 0.0, 1.5):
+        safe, fired = layer.filter(FULL_THROTTLE, view(accel_mps2=accel_now))
+        assert commanded(safe) == pytest.approx(accel_now + step_mps2)
+        assert not any(hit.any() for hit in fired.values())  # comfort, not an intervention
+    full_brake = np.array([[[0.0, 0.0, 1.0]]])
+    safe, _ = layer.filter(full_brake, view(accel_mps2=1.0))
+    assert commanded(safe) == pytest.approx(1.0 - step_mps2)
+
+
+def test_the_comfort_limit_never_limits_the_checks_braking():
+    layer = SafetyLayer(SafetyParams(longitudinal="barrier", command_jerk_mps3=1.0))
+    closing = view(speed_mps=30.0, has_leader=True, gap_m=20.0, leader_speed_mps=15.0,
+                   rss_violation=True, accel_mps2=1.0)  # fmt: skip
+    safe, fired = layer.filter(FULL_THROTTLE, closing)
+    assert fired["longitudinal"].all()
+    assert commanded(safe) <= -layer.rss.brake_min_mps2  # far past 1.0 - 0.1 m/s^2
+
+
 def test_bad_safety_parameters_are_refused():
     with pytest.raises(ConfigError, match=r"safety\.min_ttc_s"):
         SafetyParams(min_ttc_s=-1.0)
@@ -162,6 +183,10 @@ def test_bad_safety_parameters_are_refused():
         preset("default", shield="rss-shield")
     with pytest.raises(ConfigError, match=r"safety\.longitudinal"):
         SafetyParams(longitudinal="proactive")
+    with pytest.raises(ConfigError, match=r"safety\.command_jerk_mps3"):
+        SafetyParams(command_jerk_mps3=-1.0)
+    with pytest.raises(ConfigError, match=r"ddpg\.shield_jerk_mps3: a limit of the safety layer"):
+        preset("default", shield_jerk_mps3=3.0)
     with pytest.raises(ConfigError, match="safety:NAME"):
         make_policy("safety:")
 
@@ -186,21 +211,26 @@ def test_in_training_the_buffer_stores_the_action_the_car_executed():
     assert replaced.sum() == trainer.shield_fired["lateral"].sum()  # one stored row per AV step
 
 
-@pytest.mark.parametrize(("shield", "form"), [("rss", "reactive"), ("rss-barrier", "barrier")])
+@pytest.mark.parametrize(
+    ("shield", "form", "jerk_mps3"),
+    [("rss", "reactive", 0.0), ("rss-barrier", "barrier", 0.0), ("rss-barrier", "barrier", 3.0)],
+)
 def test_a_shielded_run_logs_its_interventions_and_is_deployed_with_its_layer(
-    tmp_path, shield, form
+    tmp_path, shield, form, jerk_mps3
 ):
     from safeplan.experiments.evaluate import evaluate, format_text
     from safeplan.experiments.train import TrainSpec, run_training
 
     spec = TrainSpec(scenario="sudden-slowdown", n_avs=1, episodes=2, seeds=(0,),
-                     ddpg={"shield": shield, "hidden": (16, 16), "warmup_steps": 5})  # fmt: skip
+                     ddpg={"shield": shield, "shield_jerk_mps3": jerk_mps3, "hidden": (16, 16),
+                           "warmup_steps": 5})  # fmt: skip
     run_training(tmp_path / "run", spec)
     header = (tmp_path / "run" / "seed_0" / "progress.csv").read_text().splitlines()[0]
     assert "shield_longitudinal" in header and "shield_lateral" in header
     policy = make_policy(str(tmp_path / "run" / "seed_0"))
     assert isinstance(policy, ShieldedPolicy) and policy.name.endswith("+safety")
     assert policy.layer.params.longitudinal == form
+    assert policy.layer.params.command_jerk_mps3 == jerk_mps3
     result = evaluate([str(tmp_path / "run"), "idm-mobil"], "sudden-slowdown", 20, 50000, n_avs=1)
     group = result["groups"][str(tmp_path / "run")]
     assert 0.0 <= group["pooled"]["interventions"]["value"] <= 1.0

@@ -71,6 +71,9 @@ class DDPGConfig:
     # and each AV step it intervenes costs the learner ``shield_penalty`` of reward
     shield: str = "none"
     shield_penalty: float = 0.0
+    # the layer's comfort limit [m/s^3]: the actor's commanded acceleration stays within
+    # this times dt of the car's acceleration now (0: none; agents/safety.py)
+    shield_jerk_mps3: float = 0.0
     # what the buffer learns from where the layer acted: "executed" (the action the car
     # executed, its reward less the penalty) or "both" (that action with its reward, and
     # the actor's own action with the reward less the penalty: Alshiekh et al., AAAI
@@ -126,6 +129,9 @@ class DDPGConfig:
         check_choice("ddpg", "shield_store", self.shield_store, ("executed", "both"))
         check_choice("ddpg", "observation", self.observation, OBSERVATIONS)
         check_range("ddpg", "shield_penalty", self.shield_penalty, 0.0, 1e3)
+        check_range("ddpg", "shield_jerk_mps3", self.shield_jerk_mps3, 0.0, 1000.0)
+        if self.shield_jerk_mps3 > 0.0 and self.shield == "none":
+            raise ConfigError("ddpg.shield_jerk_mps3: a limit of the safety layer; set a shield")
         check_range(
             "ddpg", "actor_preactivation_penalty", self.actor_preactivation_penalty, 0.0, 10.0
         )

@@ -37,6 +37,12 @@ The two longitudinal checks come in two forms (``SafetyParams.longitudinal``):
   settles onto it along a first-order curve (time constant 1 s at the default rate)
   instead of crossing it; a check fires where its cap binds or, as before, where the
   margin is already crossed (a cut-in, a leader braking harder than assumed).
+
+A comfort limit may come first (``SafetyParams.command_jerk_mps3``, 0: none): the
+driver's commanded acceleration is kept within ``command_jerk_mps3 * dt`` of the car's
+acceleration now, so the driver's own command never jerks harder than that. The checks
+above act on the limited command and their braking is never limited. The limit is not
+a safety check: it does not count as an intervention.
 """
 
 from __future__ import annotations
@@ -72,10 +78,12 @@ class SafetyParams:
     min_ttc_s: float = 3.0  # ... and time to collision with either vehicle
     longitudinal: str = "reactive"  # or "barrier"; the module's docstring
     barrier_rate_per_s: float = SPEED_GAIN_PER_S  # how fast a margin may shrink, per s
+    command_jerk_mps3: float = 0.0  # the comfort limit on the driver's command; 0: none
 
     def __post_init__(self) -> None:
         check_choice("safety", "longitudinal", self.longitudinal, LONGITUDINAL_FORMS)
         check_range("safety", "barrier_rate_per_s", self.barrier_rate_per_s, 0.01, 100.0)
+        check_range("safety", "command_jerk_mps3", self.command_jerk_mps3, 0.0, 1000.0)
         check_range("safety", "speed_limit_kmh", self.speed_limit_kmh, 1.0, 400.0)
         check_range("safety", "lateral_horizon_s", self.lateral_horizon_s, 0.0, 10.0)
         check_range("safety", "edge_margin_m", self.edge_margin_m, 0.0, 5.0)
@@ -158,6 +166,8 @@ class SafetyLayer:
         self, action: np.ndarray, view: SensorView
     ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """(safe action (E, A, 3), {check: (E, A) bool where it replaced the action})."""
+        if self.params.command_jerk_mps3 > 0.0:
+            action = self.limit_jerk(action, view)
         safe = rss_proper_response(action, view, self.rss, self.vehicle, self.dt_s)
         fired = {"longitudinal": view.rss_violation.copy()}
         fired["speed"] = self.brake_back(safe, view)
@@ -170,6 +180,16 @@ class SafetyLayer:
         safe[..., 0] = np.where(drifting, keep_lane, safe[..., 0])
         fired["lateral"] = drifting
         return safe, fired
+
+    def limit_jerk(self, action: np.ndarray, view: SensorView) -> np.ndarray:
+        """``action`` with its commanded acceleration within ``command_jerk_mps3 * dt``
+        of the car's acceleration now; the steer passes unchanged."""
+        step_mps2 = self.params.command_jerk_mps3 * self.dt_s
+        accel = commanded_accel(action, self.vehicle)
+        limited = np.clip(accel, view.accel_mps2 - step_mps2, view.accel_mps2 + step_mps2)
+        action = np.array(action, dtype=np.float64)
+        action[..., 1:] = longitudinal_action(limited, self.vehicle)[..., 1:]
+        return action
 
     def brake_back(self, action: np.ndarray, view: SensorView) -> np.ndarray:
         """Above the limit, release the throttle of ``action`` and brake back toward
@@ -234,10 +254,14 @@ SHIELD_FORMS = {"rss": "reactive", "rss-barrier": "barrier"}
 
 
 def shield_layer(
-    shield: str, vehicle: VehicleParams | None = None, dt_s: float = 0.1
+    shield: str,
+    vehicle: VehicleParams | None = None,
+    dt_s: float = 0.1,
+    command_jerk_mps3: float = 0.0,
 ) -> SafetyLayer:
-    """The safety layer a learner trained with ``shield`` drives under."""
-    params = SafetyParams(longitudinal=SHIELD_FORMS[shield])
+    """The safety layer a learner trained with ``shield`` (and its comfort limit)
+    drives under."""
+    params = SafetyParams(longitudinal=SHIELD_FORMS[shield], command_jerk_mps3=command_jerk_mps3)
     return SafetyLayer(params, vehicle=vehicle, dt_s=dt_s)
 
 

@@ -41,6 +41,7 @@ class SensorView:
     lane: np.ndarray  # int
     lateral_offset_m: np.ndarray  # from the own lane's centre, left positive
     heading_rad: np.ndarray
+    accel_mps2: np.ndarray  # the car's acceleration now, along its heading
     gap_m: np.ndarray  # bumper gap to the leader (NO_GAP_M: none seen)
     leader_speed_mps: np.ndarray  # along-road speed of the leader (own speed: none)
     has_leader: np.ndarray
@@ -71,6 +72,7 @@ def sense(state: SimState, params: SimParams) -> SensorView:
         lane=lane,
         lateral_offset_m=lateral_offset(y, road),
         heading_rad=state.heading_rad[:, av].copy(),
+        accel_mps2=state.accel_mps2[:, av].copy(),
         gap_m=np.where(has, state.gap_m[:, av], NO_GAP_M),
         leader_speed_mps=np.where(has, lead_vx, vx),
         has_leader=has,

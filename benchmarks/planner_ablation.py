@@ -101,10 +101,11 @@ CONFIGURATIONS = (
      "gaps and TTC", "planner-barrier-both",
      {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss-barrier", "shield_penalty": 0.05,
       "shield_store": "both", "observation": "planner-v1"}),
-    ("planner-barrier-obs-jerk3", "the barrier and planner-v1 row with the layer's comfort limit in the loop: the "
-     "actor's command stays within 3 m/s^3 x 0.1 s of the car's acceleration", "planner-barrier-obs",
+    ("planner-barrier-obs-comfort", "the barrier and planner-v1 row with the layer's comfort limit in the loop: "
+     "the actor's command builds up at most 1 m/s^3 from the car's acceleration, and releases at most 5 m/s^3",
+     "planner-barrier-obs",
      {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss-barrier", "shield_penalty": 0.05,
-      "shield_store": "both", "observation": "planner-v1", "shield_jerk_mps3": 3.0}),
+      "shield_store": "both", "observation": "planner-v1", "shield_jerk_mps3": 1.0, "shield_release_mps3": 5.0}),
     ("planner-shield-followers", "the leader also learns from its followers' transitions, each with its own reward",
      "planner-shield-both", {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss",
                              "shield_penalty": 0.05, "shield_store": "both", "learn_from_followers": True}),

@@ -167,6 +167,19 @@ def test_the_comfort_limit_keeps_the_drivers_command_near_the_cars_acceleration(
     assert commanded(safe) == pytest.approx(1.0 - step_mps2)
 
 
+def test_the_comfort_limit_releases_at_its_own_rate_and_only_back_to_coasting():
+    params = SafetyParams(longitudinal="barrier", command_jerk_mps3=3.0, command_release_mps3=10.0)
+    layer = SafetyLayer(params)
+    full_brake = np.array([[[0.0, 0.0, 1.0]]])
+    # braking released by 1.0 m/s^2 a step, to coasting, and only then built up by 0.3
+    for accel_now, expected in ((-5.0, -4.0), (-0.5, 0.0), (-0.1, 0.2)):
+        safe, _ = layer.filter(FULL_THROTTLE, view(accel_mps2=accel_now))
+        assert commanded(safe) == pytest.approx(expected)
+    for accel_now, expected in ((2.5, 1.5), (0.5, 0.0), (0.1, -0.2)):  # the mirror image
+        safe, _ = layer.filter(full_brake, view(accel_mps2=accel_now))
+        assert commanded(safe) == pytest.approx(expected)
+
+
 def test_the_comfort_limit_never_limits_the_checks_braking():
     layer = SafetyLayer(SafetyParams(longitudinal="barrier", command_jerk_mps3=1.0))
     closing = view(speed_mps=30.0, has_leader=True, gap_m=20.0, leader_speed_mps=15.0,
@@ -187,6 +200,10 @@ def test_bad_safety_parameters_are_refused():
         SafetyParams(command_jerk_mps3=-1.0)
     with pytest.raises(ConfigError, match=r"ddpg\.shield_jerk_mps3: a limit of the safety layer"):
         preset("default", shield_jerk_mps3=3.0)
+    with pytest.raises(ConfigError, match=r"ddpg\.shield_release_mps3: a rate of the comfort"):
+        preset("default", shield="rss", shield_release_mps3=3.0)
+    with pytest.raises(ConfigError, match=r"safety\.command_release_mps3: a rate of the comfort"):
+        SafetyParams(command_release_mps3=3.0)
     with pytest.raises(ConfigError, match="safety:NAME"):
         make_policy("safety:")
 
@@ -213,7 +230,7 @@ def test_in_training_the_buffer_stores_the_action_the_car_executed():
 
 @pytest.mark.parametrize(
     ("shield", "form", "jerk_mps3"),
-    [("rss", "reactive", 0.0), ("rss-barrier", "barrier", 0.0), ("rss-barrier", "barrier", 3.0)],
+    [("rss", "reactive", 0.0), ("rss-barrier", "barrier", 0.0), ("rss-barrier", "barrier", 2.0)],
 )
 def test_a_shielded_run_logs_its_interventions_and_is_deployed_with_its_layer(
     tmp_path, shield, form, jerk_mps3
@@ -223,7 +240,7 @@ def test_a_shielded_run_logs_its_interventions_and_is_deployed_with_its_layer(
 
     spec = TrainSpec(scenario="sudden-slowdown", n_avs=1, episodes=2, seeds=(0,),
                      ddpg={"shield": shield, "shield_jerk_mps3": jerk_mps3, "hidden": (16, 16),
-                           "warmup_steps": 5})  # fmt: skip
+                           "shield_release_mps3": 2.5 * jerk_mps3, "warmup_steps": 5})  # fmt: skip
     run_training(tmp_path / "run", spec)
     header = (tmp_path / "run" / "seed_0" / "progress.csv").read_text().splitlines()[0]
     assert "shield_longitudinal" in header and "shield_lateral" in header
@@ -231,6 +248,7 @@ def test_a_shielded_run_logs_its_interventions_and_is_deployed_with_its_layer(
     assert isinstance(policy, ShieldedPolicy) and policy.name.endswith("+safety")
     assert policy.layer.params.longitudinal == form
     assert policy.layer.params.command_jerk_mps3 == jerk_mps3
+    assert policy.layer.params.command_release_mps3 == 2.5 * jerk_mps3
     result = evaluate([str(tmp_path / "run"), "idm-mobil"], "sudden-slowdown", 20, 50000, n_avs=1)
     group = result["groups"][str(tmp_path / "run")]
     assert 0.0 <= group["pooled"]["interventions"]["value"] <= 1.0

@@ -71,9 +71,12 @@ class DDPGConfig:
     # and each AV step it intervenes costs the learner ``shield_penalty`` of reward
     shield: str = "none"
     shield_penalty: float = 0.0
-    # the layer's comfort limit [m/s^3]: the actor's commanded acceleration stays within
-    # this times dt of the car's acceleration now (0: none; agents/safety.py)
+    # the layer's comfort limit [m/s^3]: the actor's commanded acceleration moves from
+    # the car's acceleration now by at most this times dt a step away from coasting, and
+    # by at most shield_release_mps3 times dt back toward it (0: none, and the same
+    # rate back; agents/safety.py)
     shield_jerk_mps3: float = 0.0
+    shield_release_mps3: float = 0.0
     # what the buffer learns from where the layer acted: "executed" (the action the car
     # executed, its reward less the penalty) or "both" (that action with its reward, and
     # the actor's own action with the reward less the penalty: Alshiekh et al., AAAI
@@ -129,9 +132,13 @@ class DDPGConfig:
         check_choice("ddpg", "shield_store", self.shield_store, ("executed", "both"))
         check_choice("ddpg", "observation", self.observation, OBSERVATIONS)
         check_range("ddpg", "shield_penalty", self.shield_penalty, 0.0, 1e3)
-        check_range("ddpg", "shield_jerk_mps3", self.shield_jerk_mps3, 0.0, 1000.0)
-        if self.shield_jerk_mps3 > 0.0 and self.shield == "none":
-            raise ConfigError("ddpg.shield_jerk_mps3: a limit of the safety layer; set a shield")
+        for name in ("shield_jerk_mps3", "shield_release_mps3"):
+            check_range("ddpg", name, getattr(self, name), 0.0, 1000.0)
+            if getattr(self, name) > 0.0 and self.shield == "none":
+                raise ConfigError(f"ddpg.{name}: a limit of the safety layer; set a shield")
+        if self.shield_release_mps3 > 0.0 and self.shield_jerk_mps3 == 0.0:
+            raise ConfigError("ddpg.shield_release_mps3: a rate of the comfort limit; set "
+                              "shield_jerk_mps3 too")  # fmt: skip
         check_range(
             "ddpg", "actor_preactivation_penalty", self.actor_preactivation_penalty, 0.0, 10.0
         )

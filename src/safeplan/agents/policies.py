@@ -249,9 +249,7 @@ def make_policy(name: str) -> Policy:
         learner, layout = load_learner_with_layout(file, actor_only=True)
         policy = LearnedPolicy(learner, 0, layout)
         if learner.config.shield != "none":  # deployed as it was trained
-            layer = shield_layer(
-                learner.config.shield, command_jerk_mps3=learner.config.shield_jerk_mps3
-            )
+            layer = shield_layer(learner.config)
             return ShieldedPolicy(policy, layer, name=f"{policy.name}+safety")
         return policy
     raise ConfigError(

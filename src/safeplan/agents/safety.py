@@ -39,15 +39,19 @@ The two longitudinal checks come in two forms (``SafetyParams.longitudinal``):
   margin is already crossed (a cut-in, a leader braking harder than assumed).
 
 A comfort limit may come first (``SafetyParams.command_jerk_mps3``, 0: none): the
-driver's commanded acceleration is kept within ``command_jerk_mps3 * dt`` of the car's
-acceleration now, so the driver's own command never jerks harder than that. The checks
-above act on the limited command and their braking is never limited. The limit is not
-a safety check: it does not count as an intervention.
+driver's commanded acceleration moves away from coasting (0 m/s^2), to brake or to
+accelerate harder, by at most ``command_jerk_mps3 * dt`` a step from the car's
+acceleration now, and back toward coasting by at most ``command_release_mps3 * dt``
+(0: as fast as the other way). A brake released as slowly as it is applied keeps the
+car braking for seconds after the reason is gone, so the release has a rate of its
+own. The checks above act on the limited command and their braking is never limited.
+The limit is not a safety check: it does not count as an intervention.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -59,10 +63,14 @@ from safeplan.agents.policy import (
     longitudinal_action,
 )
 from safeplan.envs.sensors import LaneView, SensorView
+from safeplan.errors import ConfigError
 from safeplan.sim.dynamics import bicycle_yaw_rate
 from safeplan.sim.metrics import rss_safe_distance
 from safeplan.sim.params import RSSParams, VehicleParams, check_choice, check_range
 from safeplan.sim.scenarios import KMH
+
+if TYPE_CHECKING:
+    from safeplan.agents.ddpg import DDPGConfig
 
 CHECKS = ("longitudinal", "speed", "lateral")
 LONGITUDINAL_FORMS = ("reactive", "barrier")
@@ -79,11 +87,17 @@ class SafetyParams:
     longitudinal: str = "reactive"  # or "barrier"; the module's docstring
     barrier_rate_per_s: float = SPEED_GAIN_PER_S  # how fast a margin may shrink, per s
     command_jerk_mps3: float = 0.0  # the comfort limit on the driver's command; 0: none
+    command_release_mps3: float = 0.0  # ... back toward coasting; 0: command_jerk_mps3
 
     def __post_init__(self) -> None:
         check_choice("safety", "longitudinal", self.longitudinal, LONGITUDINAL_FORMS)
         check_range("safety", "barrier_rate_per_s", self.barrier_rate_per_s, 0.01, 100.0)
         check_range("safety", "command_jerk_mps3", self.command_jerk_mps3, 0.0, 1000.0)
+        check_range("safety", "command_release_mps3", self.command_release_mps3, 0.0, 1000.0)
+        if self.command_release_mps3 > 0.0 and self.command_jerk_mps3 == 0.0:
+            raise ConfigError(
+                "safety.command_release_mps3: a rate of the comfort limit; set command_jerk_mps3 too"
+            )
         check_range("safety", "speed_limit_kmh", self.speed_limit_kmh, 1.0, 400.0)
         check_range("safety", "lateral_horizon_s", self.lateral_horizon_s, 0.0, 10.0)
         check_range("safety", "edge_margin_m", self.edge_margin_m, 0.0, 5.0)
@@ -182,11 +196,18 @@ class SafetyLayer:
         return safe, fired
 
     def limit_jerk(self, action: np.ndarray, view: SensorView) -> np.ndarray:
-        """``action`` with its commanded acceleration within ``command_jerk_mps3 * dt``
-        of the car's acceleration now; the steer passes unchanged."""
-        step_mps2 = self.params.command_jerk_mps3 * self.dt_s
-        accel = commanded_accel(action, self.vehicle)
-        limited = np.clip(accel, view.accel_mps2 - step_mps2, view.accel_mps2 + step_mps2)
+        """``action`` with its commanded acceleration moved from the car's acceleration
+        now by at most the comfort limit's steps; the steer passes unchanged."""
+        p, now = self.params, view.accel_mps2
+        away_mps2 = p.command_jerk_mps3 * self.dt_s
+        back_mps2 = (p.command_release_mps3 or p.command_jerk_mps3) * self.dt_s
+        # braking (now < 0): up by the release step, but never past coasting unless the
+        # away step reaches further; accelerating (now > 0): the mirror image
+        low = np.where(now > 0.0, np.minimum(now - away_mps2, np.maximum(now - back_mps2, 0.0)),
+                       now - away_mps2)  # fmt: skip
+        high = np.where(now < 0.0, np.maximum(now + away_mps2, np.minimum(now + back_mps2, 0.0)),
+                        now + away_mps2)  # fmt: skip
+        limited = np.clip(commanded_accel(action, self.vehicle), low, high)
         action = np.array(action, dtype=np.float64)
         action[..., 1:] = longitudinal_action(limited, self.vehicle)[..., 1:]
         return action
@@ -254,14 +275,15 @@ SHIELD_FORMS = {"rss": "reactive", "rss-barrier": "barrier"}
 
 
 def shield_layer(
-    shield: str,
-    vehicle: VehicleParams | None = None,
-    dt_s: float = 0.1,
-    command_jerk_mps3: float = 0.0,
+    config: DDPGConfig, vehicle: VehicleParams | None = None, dt_s: float = 0.1
 ) -> SafetyLayer:
-    """The safety layer a learner trained with ``shield`` (and its comfort limit)
-    drives under."""
-    params = SafetyParams(longitudinal=SHIELD_FORMS[shield], command_jerk_mps3=command_jerk_mps3)
+    """The safety layer a learner with ``config`` (its ``shield``, not "none", and its
+    comfort limit) is trained and deployed under."""
+    params = SafetyParams(
+        longitudinal=SHIELD_FORMS[config.shield],
+        command_jerk_mps3=config.shield_jerk_mps3,
+        command_release_mps3=config.shield_release_mps3,
+    )
     return SafetyLayer(params, vehicle=vehicle, dt_s=dt_s)
 
 

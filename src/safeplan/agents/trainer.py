@@ -284,9 +284,7 @@ class Trainer:
         self.safety = None
         if config.shield != "none":
             params = env_config.params
-            self.safety = shield_layer(
-                config.shield, params.vehicle, params.dt_s, config.shield_jerk_mps3
-            )
+            self.safety = shield_layer(config, params.vehicle, params.dt_s)
         # per AV of each copy's episode: decision steps driven, and those each check fired
         self.av_steps = np.zeros((n_seeds * m, n_avs))
         self.shield_fired = {name: np.zeros((n_seeds * m, n_avs)) for name in CHECKS}

@@ -167,7 +167,8 @@ def planner_jerk(d: dict) -> list[str]:
         limit = (
             "the actor's own command"
             if r["command_jerk_mps3"] is None
-            else f"comfort limit {r['command_jerk_mps3']:g} m/s^3"
+            else f"comfort limit {r['command_jerk_mps3']:g} m/s^3 "
+            f"(release {r.get('command_release_mps3') or r['command_jerk_mps3']:g})"
         )
         layer = f"{r.get('longitudinal', 'reactive')} layer"
         lines.append(f"- {layer}, {limit}: jerk {f(r['jerk']['value'], 2)} m/s^3, success {f(r['success_rate']['value'], 3)}, "

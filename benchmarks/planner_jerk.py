@@ -54,11 +54,18 @@ SCENARIO, N_CVS = "mixed", 2
 METRICS = ("success_rate", "collision_rate", "time_of_arrival", "jerk", "interventions")
 
 
-def variant(seed_folder: Path, longitudinal: str, limit_mps3: float | None) -> ShieldedPolicy:
+def variant(
+    seed_folder: Path, longitudinal: str, limit_mps3: float | None, release_mps3: float = 0.0
+) -> ShieldedPolicy:
     """The learned actor under the safety layer with ``longitudinal`` and, unless
-    ``limit_mps3`` is None, the layer's comfort limit on its command."""
+    ``limit_mps3`` is None, the layer's comfort limit on its command (releasing at
+    ``release_mps3``, 0: as fast as it builds up)."""
     deployed = make_policy(str(seed_folder))  # the learned actor under its safety layer
-    params = SafetyParams(longitudinal=longitudinal, command_jerk_mps3=limit_mps3 or 0.0)
+    params = SafetyParams(
+        longitudinal=longitudinal,
+        command_jerk_mps3=limit_mps3 or 0.0,
+        command_release_mps3=release_mps3 if limit_mps3 else 0.0,
+    )
     return ShieldedPolicy(deployed.base, SafetyLayer(params))
 
 
@@ -95,7 +102,10 @@ def switching_shares(policies: list[ShieldedPolicy], episodes: int, n_avs: int) 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=300)
-    parser.add_argument("--limits", default="10,3", help="rate limits [m/s^3], comma-separated")
+    parser.add_argument("--limits", default="10,3", help="comfort limits [m/s^3], comma-separated")
+    parser.add_argument(
+        "--release", type=float, default=0.0, help="their release rate [m/s^3]; 0: the limit's"
+    )
     parser.add_argument(
         "--n-avs",
         type=int,
@@ -114,10 +124,11 @@ def main() -> None:
     rows = []
     limits = (None, *(float(x) for x in args.limits.split(",")))
     for longitudinal, limit in itertools.product(LONGITUDINAL_FORMS, limits):
-        runs = [run_policy(variant(folder, longitudinal, limit), SCENARIO, args.episodes,
+        runs = [run_policy(variant(folder, longitudinal, limit, args.release), SCENARIO, args.episodes,
                            VALIDATION_SEED, n_avs=args.n_avs, n_cvs=N_CVS) for folder in seeds]  # fmt: skip
         summary = summarize(Outcomes.pooled(runs))
         rows.append({"longitudinal": longitudinal, "command_jerk_mps3": limit,
+                     "command_release_mps3": (args.release or limit) if limit else None,
                      **{k: summary[k] for k in METRICS}})  # fmt: skip
         print(
             f"{longitudinal}, limit {limit}: "
@@ -136,6 +147,7 @@ def main() -> None:
         "date": datetime.date.today().isoformat(),
         "machine": machine_description(),
         "command": f"python benchmarks/planner_jerk.py --episodes {args.episodes} --limits {args.limits}"
+                   + (f" --release {args.release:g}" if args.release else "")
                    + (f" --n-avs {args.n_avs}" if args.n_avs != 1 else "")
                    + (f" --run {args.run}" if args.run else "")
                    + (f" --results {args.results}" if args.results else ""),

@@ -78,8 +78,9 @@ def trained_config(folder: Path, seed: int) -> dict:
     """The DDPG settings a run folder was trained with (its seed's ``config.json``):
     a finished folder is reused as it is, so this says what it holds."""
     resolved = json.loads((folder / f"seed_{seed}" / "config.json").read_text())["ddpg"]
-    return {k: resolved[k] for k in ("action_head", "observation", "shield", "shield_penalty",
-                                     "shield_store", "learn_from_followers")}  # fmt: skip
+    keys = ("action_head", "observation", "shield", "shield_penalty", "shield_store",
+            "learn_from_followers", "shield_jerk_mps3", "shield_release_mps3")  # fmt: skip
+    return {k: resolved[k] for k in keys if k in resolved}  # a field newer than the run: absent
 
 
 def per_episode(values: np.ndarray) -> np.ndarray:

@@ -29,15 +29,15 @@ from planner_target import (
     N_CVS,
     SCENARIO,
     SUMMARY,
-    evaluate_group,
     failures_fall,
+    seed_runs,
     target_tests,
     trained_config,
 )
 from safeplan.agents.cpu import machine_description
 from safeplan.agents.policies import STRONG_RULE
 from safeplan.experiments import jsonio
-from safeplan.experiments.evaluate import run_policy, seed_folders, summarize
+from safeplan.experiments.evaluate import Outcomes, run_policy, seed_folders, summarize
 from safeplan.seeds import VALIDATION_SEED
 
 RESULTS = Path(__file__).parent / "results" / "planner_check.json"
@@ -47,13 +47,14 @@ def seeds_of(folder: Path) -> list[int]:
     return json.loads((folder / "train.json").read_text())["seeds"]
 
 
-def read_run(folder: Path, outcomes, rule, n_avs: int) -> dict:
-    seeds = seeds_of(folder)
+def read_run(folder: Path, runs: list[Outcomes], rule: Outcomes, n_avs: int) -> dict:
+    seeds, outcomes = seeds_of(folder), Outcomes.pooled(runs)
     return {
         "folder": str(folder),
         "seeds": seeds,
         "ddpg": trained_config(folder, seeds[0]),
         "validation": {k: v for k, v in summarize(outcomes).items() if k in SUMMARY},
+        "success_by_seed": [summarize(run)["success_rate"]["value"] for run in runs],
         "against_rule": target_tests(outcomes, rule),
         "training_failures_fall": failures_fall(folder, seeds, n_avs),
     }
@@ -74,10 +75,11 @@ def main() -> None:
     start = time.perf_counter()
     rule = run_policy(STRONG_RULE, SCENARIO, args.episodes, VALIDATION_SEED, n_avs=args.n_avs,
                       n_cvs=N_CVS)  # fmt: skip
-    outcomes = {
-        role: evaluate_group(folder, args.episodes, args.n_avs, first_seed=VALIDATION_SEED)
+    runs = {
+        role: seed_runs(folder, args.episodes, args.n_avs, first_seed=VALIDATION_SEED)
         for role, folder in folders.items()
     }
+    outcomes = {role: Outcomes.pooled(by_seed) for role, by_seed in runs.items()}
     report = {
         "benchmark": "planner_check",
         "date": datetime.date.today().isoformat(),
@@ -88,7 +90,7 @@ def main() -> None:
         "validation": {"scenario": SCENARIO, "n_avs": args.n_avs, "n_cvs": N_CVS,
                        "episodes": args.episodes, "first_seed": VALIDATION_SEED},
         STRONG_RULE: {k: v for k, v in summarize(rule).items() if k in SUMMARY},
-        **{role: read_run(folders[role], outcomes[role], rule, args.n_avs) for role in folders},
+        **{role: read_run(folders[role], runs[role], rule, args.n_avs) for role in folders},
         "candidate_against": target_tests(outcomes["candidate"], outcomes["against"]),
         "wall_s": round(time.perf_counter() - start, 1),
     }  # fmt: skip
@@ -100,6 +102,7 @@ def main() -> None:
     results.write_text(jsonio.dumps(report, indent=2) + "\n")
     for role in folders:
         print(role, describe(report[role]["against_rule"]), "vs rule")
+        print("  success by seed", " ".join(f"{v:.3f}" for v in report[role]["success_by_seed"]))
     print("candidate", describe(report["candidate_against"]), "vs against")
     print(f"wrote {results}")
 

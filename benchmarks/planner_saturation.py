@@ -30,6 +30,7 @@ import torch  # noqa: E402
 from safeplan.agents.checkpoint import load_learner_with_layout  # noqa: E402
 from safeplan.agents.cpu import machine_description  # noqa: E402
 from safeplan.agents.policies import weights_file  # noqa: E402
+from safeplan.envs.observation import learner_observation  # noqa: E402
 from safeplan.envs.vector_env import BatchedEmergencyEnv  # noqa: E402
 from safeplan.experiments import jsonio  # noqa: E402
 from safeplan.seeds import VALIDATION_SEED  # noqa: E402
@@ -64,10 +65,14 @@ def main() -> None:
     run = Path(args.run).resolve()
     env = BatchedEmergencyEnv(num_envs=args.episodes, scenario=SCENARIO, n_avs=1, n_cvs=N_CVS)
     obs, _ = env.reset(seed=[VALIDATION_SEED + e for e in range(args.episodes)])
-    first_states = obs[:, 0]  # the one AV's observation at each episode's start
+    view = env.sensor_view()
     seeds = []
     for folder in sorted(run.glob("seed_*"), key=lambda p: int(p.name[5:])):
-        z = preactivations(weights_file(folder), first_states)
+        file = weights_file(folder)
+        observation = load_learner_with_layout(file, actor_only=True)[0].config.observation
+        # the one AV's observation at each episode's start, as the learner takes it in
+        first_states = learner_observation(obs, view, observation)[:, 0]
+        z = preactivations(file, first_states)
         accel, steer = z[:, 1], z[:, 0]
         seeds.append({
             "seed": int(folder.name[5:]),

@@ -137,13 +137,17 @@ def failures_fall(folder: Path, seeds: list[int], n_avs: int) -> dict:
     }
 
 
-def evaluate_group(
+def seed_runs(
     folder: Path, episodes: int, n_avs: int, scenario: str = SCENARIO, first_seed: int = EVAL_SEED
-) -> Outcomes:
-    """Every seed of a run folder on the same episodes, pooled."""
-    runs = [run_policy(make_policy(str(seed)), scenario, episodes, first_seed, n_avs=n_avs, n_cvs=N_CVS)
+) -> list[Outcomes]:
+    """Every seed of a run folder on the same episodes, in seed order."""
+    return [run_policy(make_policy(str(seed)), scenario, episodes, first_seed, n_avs=n_avs, n_cvs=N_CVS)
             for seed in seed_folders(str(folder))]  # fmt: skip
-    return Outcomes.pooled(runs)
+
+
+def evaluate_group(folder: Path, episodes: int, n_avs: int, scenario: str = SCENARIO) -> Outcomes:
+    """Every seed of a run folder on the same held-out episodes, pooled."""
+    return Outcomes.pooled(seed_runs(folder, episodes, n_avs, scenario))
 
 
 def every_scenario(folder: Path, episodes: int, n_avs: int) -> dict:

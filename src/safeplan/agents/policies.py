@@ -37,7 +37,7 @@ from safeplan.agents.policy import (
 )
 from safeplan.agents.rule_based import IDMMobil, RSSShield, StagedBraking
 from safeplan.agents.safety import ShieldedPolicy, shield_layer
-from safeplan.envs.observation import SPEED_SCALE_MPS, lane_features
+from safeplan.envs.observation import SPEED_SCALE_MPS, learner_observation
 from safeplan.errors import ConfigError
 from safeplan.sim.params import VehicleParams
 
@@ -115,12 +115,11 @@ class LearnedPolicy(Policy):
             )
 
     def act(self, obs: np.ndarray, view=None) -> np.ndarray:
-        if self.observation != "paper":
-            if view is None:
-                raise ValueError(
-                    f"{self.name}: the {self.observation} observation needs the sensor view"
-                )
-            obs = np.concatenate([obs, lane_features(view)], axis=-1)
+        if self.observation != "paper" and view is None:
+            raise ValueError(
+                f"{self.name}: the {self.observation} observation needs the sensor view"
+            )
+        obs = learner_observation(obs, view, self.observation)
         if obs.shape[-1] != self.learner.obs_dim:
             raise ConfigError(
                 f"{self.name}: observations have {obs.shape[-1]} floats, the policy was "

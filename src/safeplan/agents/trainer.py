@@ -57,7 +57,7 @@ from safeplan.agents.normalization import RunningNormalizer
 from safeplan.agents.replay import SeedReplay
 from safeplan.agents.safety import CHECKS, shield_layer
 from safeplan.envs import BatchedEmergencyEnv, EnvConfig
-from safeplan.envs.observation import lane_features, learner_obs_dim
+from safeplan.envs.observation import learner_obs_dim, learner_observation
 from safeplan.errors import ConfigError
 from safeplan.seeds import AGENT_SEED_STRIDE, ENV_SEED_STRIDE
 from safeplan.sim.params import check_range, whole
@@ -406,9 +406,8 @@ class Trainer:
     def _observed(self, env_obs: np.ndarray) -> np.ndarray:
         """What the learner takes in: the env's observation, and with the planner's
         observation its lane-resolved block (of the state the env is now in)."""
-        if self.config.observation == "paper":
-            return env_obs
-        return np.concatenate([env_obs, lane_features(self.env.sensor_view())], axis=-1)
+        view = None if self.config.observation == "paper" else self.env.sensor_view()
+        return learner_observation(env_obs, view, self.config.observation)
 
     def _shielded(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(the action the car executes, (E, A) whether the safety layer changed it);

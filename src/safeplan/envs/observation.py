@@ -81,6 +81,18 @@ def learner_obs_dim(neighbours: int, observation: str) -> int:
     return obs_dim(neighbours) + (LANE_FEATURES_SIZE if observation == "planner-v1" else 0)
 
 
+def learner_observation(
+    env_obs: np.ndarray, view: SensorView | None, observation: str
+) -> np.ndarray:
+    """What a learner with ``observation`` takes in: the env's observation (E, A, D),
+    and with "planner-v1" the lane-resolved block of the sensor ``view`` appended."""
+    if observation == "paper":
+        return env_obs
+    if view is None:
+        raise ValueError(f"the {observation} observation needs the sensor view")
+    return np.concatenate([env_obs, lane_features(view)], axis=-1)
+
+
 def _inverse_ttc(gap_m: np.ndarray, closing_mps: np.ndarray) -> np.ndarray:
     rate = np.maximum(closing_mps, 0.0) / np.maximum(gap_m, 0.1)
     return np.minimum(rate, INV_TTC_MAX_PER_S)

@@ -106,6 +106,11 @@ CONFIGURATIONS = (
      "planner-barrier-obs",
      {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss-barrier", "shield_penalty": 0.05,
       "shield_store": "both", "observation": "planner-v1", "shield_jerk_mps3": 1.0, "shield_release_mps3": 5.0}),
+    ("planner-barrier-obs-preact", "the barrier and planner-v1 row with the actor's pre-activations charged 1e-3 "
+     "times their mean square (a seed held at full brake from the first state gets a gradient back)",
+     "planner-barrier-obs",
+     {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss-barrier", "shield_penalty": 0.05,
+      "shield_store": "both", "observation": "planner-v1", "actor_preactivation_penalty": 1e-3}),
     ("planner-shield-followers", "the leader also learns from its followers' transitions, each with its own reward",
      "planner-shield-both", {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss",
                              "shield_penalty": 0.05, "shield_store": "both", "learn_from_followers": True}),

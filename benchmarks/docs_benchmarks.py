@@ -34,6 +34,11 @@ def f(x: float, digits: int = 1) -> str:
     return f"{x:,.{digits}f}"
 
 
+def cell(m: dict) -> str:
+    """A value with its 95% interval."""
+    return f"{f(m['value'], 3)} [{f(m['low'], 3)}, {f(m['high'], 3)}]"
+
+
 def sim_throughput(d: dict) -> list[str]:
     return [f"- {c['num_envs']} envs x {c['num_vehicles']} vehicles: {f(c['vehicle_steps_per_s'], 0)} "
             "vehicle-steps/s" for c in d["cases"]]  # fmt: skip
@@ -97,7 +102,6 @@ def planner_ablation(d: dict) -> list[str]:
     v = d["validation"]
     lines = [f"- validation: {v['episodes']} episodes of `{v['scenario']}` from seed {v['first_seed']}, "
              f"{v['n_avs']} AV, {v['n_cvs']} CVs; pooled over the seeds' episodes, 95% intervals"]  # fmt: skip
-    cell = lambda m: f"{f(m['value'], 3)} [{f(m['low'], 3)}, {f(m['high'], 3)}]"  # noqa: E731
     for r in d["rows"]:
         p = r["pooled"]
         against = f" (against {r['against']})" if r["against"] else ""
@@ -134,7 +138,6 @@ def planner_target(d: dict) -> list[str]:
     lines = [f"- held out: {h['episodes']} episodes of `{h['scenario']}` from seed {h['first_seed']}, "
              f"{h['n_cvs']} CVs; differences are learned minus `rss-idm-mobil-120`, paired per episode, "
              f"95% intervals; target met: **{d['target_met']}**"]  # fmt: skip
-    cell = lambda m: f"{f(m['value'], 3)} [{f(m['low'], 3)}, {f(m['high'], 3)}]"  # noqa: E731
     for row in d["rows"]:
         rule = row["rss-idm-mobil-120"]
         lines.append(f"- {row['n_avs']} AV, `rss-idm-mobil-120`: success {cell(rule['success_rate'])}, "
@@ -184,6 +187,27 @@ def planner_jerk(d: dict) -> list[str]:
     return lines
 
 
+def planner_check(d: dict) -> list[str]:
+    v = d["validation"]
+    lines = [f"- validation: {v['episodes']} episodes of `{v['scenario']}` from seed {v['first_seed']}, "
+             f"{v['n_avs']} AV, {v['n_cvs']} CVs, every seed on the same episodes"]  # fmt: skip
+
+    def tests(against: dict) -> str:
+        return ", ".join(f"{k} {cell(t)}" for k, t in against.items())
+
+    for role in ("candidate", "against"):
+        run, m = d[role], d[role]["validation"]
+        lines.append(f"- {role} `{run['folder']}` ({len(run['seeds'])} seeds, {run['ddpg']}): success "
+                     f"{cell(m['success_rate'])}, by seed {' '.join(f(x, 2) for x in run['success_by_seed'])}; "
+                     f"collision {f(m['collision_rate']['value'], 3)}, arrival {f(m['time_of_arrival']['value'])} s, "
+                     f"jerk {f(m['jerk']['value'], 2)} m/s^3; against the rule: {tests(run['against_rule'])}")  # fmt: skip
+    lines.append(f"- candidate against the other: {tests(d['candidate_against'])}")
+    rule = d["rss-idm-mobil-120"]
+    lines.append(f"- `rss-idm-mobil-120`: success {f(rule['success_rate']['value'], 3)}, arrival "
+                 f"{f(rule['time_of_arrival']['value'])} s, jerk {f(rule['jerk']['value'], 2)} m/s^3")  # fmt: skip
+    return lines
+
+
 def generic(d: dict) -> list[str]:
     """Top-level numbers of a file without a summary of its own."""
     lines = []
@@ -205,6 +229,7 @@ SUMMARIES = {
     "planner_ablation": ("The planner's ablation", "python benchmarks/planner_ablation.py", "the strong rule reference", planner_ablation),
     "planner_target": ("The planner against the strong rule", "python benchmarks/planner_target.py", "rss-idm-mobil-120", planner_target),
     "planner_saturation": ("Where the planner's actors sit on their squash", "python benchmarks/planner_saturation.py", "", planner_saturation),
+    "planner_check": ("A candidate planner configuration on validation episodes", "python benchmarks/planner_check.py", "the strong rule reference", planner_check),
     "planner_jerk": ("Where the planner's jerk comes from", "python benchmarks/planner_jerk.py", "rss-idm-mobil-120", planner_jerk),
     "learning_curve": ("Learning curves of the presets", "python benchmarks/learning_curve.py", "no-op", learning_curve),
 }  # fmt: skip

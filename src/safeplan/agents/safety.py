@@ -51,7 +51,7 @@ The limit is not a safety check: it does not count as an intervention.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 
@@ -68,9 +68,6 @@ from safeplan.sim.dynamics import bicycle_yaw_rate
 from safeplan.sim.metrics import rss_safe_distance
 from safeplan.sim.params import RSSParams, VehicleParams, check_choice, check_range
 from safeplan.sim.scenarios import KMH
-
-if TYPE_CHECKING:
-    from safeplan.agents.ddpg import DDPGConfig
 
 CHECKS = ("longitudinal", "speed", "lateral")
 LONGITUDINAL_FORMS = ("reactive", "barrier")
@@ -274,8 +271,16 @@ class SafetyLayer:
 SHIELD_FORMS = {"rss": "reactive", "rss-barrier": "barrier"}
 
 
+class ShieldSettings(Protocol):
+    """What of a learner's configuration (``ddpg.DDPGConfig``) sets its layer."""
+
+    shield: str
+    shield_jerk_mps3: float
+    shield_release_mps3: float
+
+
 def shield_layer(
-    config: DDPGConfig, vehicle: VehicleParams | None = None, dt_s: float = 0.1
+    config: ShieldSettings, vehicle: VehicleParams | None = None, dt_s: float = 0.1
 ) -> SafetyLayer:
     """The safety layer a learner with ``config`` (its ``shield``, not "none", and its
     comfort limit) is trained and deployed under."""

@@ -2,7 +2,9 @@
 planner's) on validation episodes (seeds 50000+, never the held-out ones), as deployed
 and under the safety layer's comfort limit (agents/safety.py; the layer's checks still
 brake at once), under each of the two forms of the layer's longitudinal checks. A limit
-of J m/s^3 keeps the actor's command within J * 0.1 s of the car's acceleration.
+of J m/s^3 moves the actor's command from the car's acceleration by at most J * 0.1 s
+a step, and back toward coasting by at most R * 0.1 s with ``--release R`` (by default
+R = J).
 
 If the limit cuts jerk, the jerk is the actor's: its command cycles between braking
 and full throttle at a high gain around its cruising speed. What is left under a
@@ -10,8 +12,8 @@ tight limit comes from the safety layer's own interventions; the speed check's s
 of it shows in the barrier rows, where the car settles onto the RSS distance and the
 speed limit instead of chattering across them.
 
-    python benchmarks/planner_jerk.py [--episodes 300] [--limits 10,3] [--n-avs 1]
-        [--run FOLDER --results FILE]
+    python benchmarks/planner_jerk.py [--episodes 300] [--limits 10,3] [--release R]
+        [--n-avs 1] [--run FOLDER --results FILE]
 
 Writes benchmarks/results/planner_jerk.json (planner_jerk_2av.json with --n-avs 2).
 ``--run`` reads another run folder's actors (with ``--n-avs`` its AV count), and

@@ -49,9 +49,9 @@ def training_success(progress: Path, last: int = 50) -> float:
 
 
 @torch.no_grad()
-def preactivations(actor_file: Path, obs: np.ndarray) -> np.ndarray:
-    """(episodes, 3) output-layer pre-activations of the actor on these observations."""
-    learner, _ = load_learner_with_layout(actor_file, actor_only=True)
+def preactivations(learner, obs: np.ndarray) -> np.ndarray:
+    """(episodes, 3) output-layer pre-activations of the learner's actor on these
+    observations."""
     batch = np.repeat(obs[None], learner.num_seeds, axis=0)
     return learner.actor.forward_cached(learner.network_input(batch)).z[0].numpy()
 
@@ -68,11 +68,10 @@ def main() -> None:
     view = env.sensor_view()
     seeds = []
     for folder in sorted(run.glob("seed_*"), key=lambda p: int(p.name[5:])):
-        file = weights_file(folder)
-        observation = load_learner_with_layout(file, actor_only=True)[0].config.observation
+        learner, _ = load_learner_with_layout(weights_file(folder), actor_only=True)
         # the one AV's observation at each episode's start, as the learner takes it in
-        first_states = learner_observation(obs, view, observation)[:, 0]
-        z = preactivations(file, first_states)
+        first_states = learner_observation(obs, view, learner.config.observation)[:, 0]
+        z = preactivations(learner, first_states)
         accel, steer = z[:, 1], z[:, 0]
         seeds.append({
             "seed": int(folder.name[5:]),

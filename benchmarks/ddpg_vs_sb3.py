@@ -80,6 +80,8 @@ def run_sb3(env_id: str, seed: int, batch: int, steps: int, flush_denormals: boo
     from stable_baselines3.common.evaluation import evaluate_policy
     from stable_baselines3.common.noise import NormalActionNoise
 
+    from sb3_long2018 import silent_logger
+
     env = gym.make(env_id)
     low, high = env.action_space.low, env.action_space.high
     noise = NormalActionNoise(np.zeros(low.shape), 0.1 * (high - low) / 2)
@@ -87,6 +89,7 @@ def run_sb3(env_id: str, seed: int, batch: int, steps: int, flush_denormals: boo
                  learning_starts=WARMUP, batch_size=batch, tau=0.005, gamma=0.99,
                  train_freq=1, gradient_steps=1, action_noise=noise,
                  policy_kwargs={"net_arch": [400, 300]}, seed=seed, device="cpu")  # fmt: skip
+    model.set_logger(silent_logger())
     start_wall, start_cpu = time.perf_counter(), time.process_time()
     with flushed_denormals() if flush_denormals else contextlib.nullcontext():
         model.learn(total_timesteps=steps)

@@ -28,6 +28,7 @@ import numpy as np
 from stable_baselines3 import PPO
 from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 
@@ -212,7 +213,7 @@ def make_ppo(adapter: AVVecEnv, config: Long2018Config, seed: int, learning_rate
     with warnings.catch_warnings():
         # SB3 warns when minibatches do not tile the rollout; ours draw from live entries
         warnings.filterwarnings("ignore", message=".*mini-batch size.*")
-        return PPO(
+        model = PPO(
             "MlpPolicy", adapter, learning_rate=learning_rate, n_steps=n_steps,
             batch_size=config.batch_size, n_epochs=config.n_epochs, gamma=config.gamma,
             gae_lambda=config.gae_lambda, clip_range=config.clip_range,
@@ -227,6 +228,14 @@ def make_ppo(adapter: AVVecEnv, config: Long2018Config, seed: int, learning_rate
             },
             seed=seed, device="cpu", verbose=0,
         )  # fmt: skip
+    model.set_logger(silent_logger())
+    return model
+
+
+def silent_logger() -> Logger:
+    """A logger that writes nothing: without one, every ``learn`` makes an empty
+    ``SB3-<date>`` folder in the system's temporary folder."""
+    return Logger(folder=None, output_formats=[])
 
 
 def stage_meta(stage: Stage, adapter: AVVecEnv, model: PPO) -> dict:

@@ -28,12 +28,14 @@ def test_sb3_check_env_passes():
 @pytest.mark.parametrize("algo", ["PPO", "DDPG"])
 def test_sb3_learns_a_few_steps(algo):
     import torch
+    from benchmarks.sb3_long2018 import silent_logger
 
     torch.set_num_threads(1)
     env = gym.make("safeplan/SuddenSlowdown-v0")
     cls = getattr(sb3, algo)
     kwargs = {"n_steps": 128, "batch_size": 64} if algo == "PPO" else {"learning_starts": 100}
     model = cls("MlpPolicy", env, seed=0, device="cpu", **kwargs)
+    model.set_logger(silent_logger())
     before = [p.detach().clone() for p in model.policy.parameters()]
     model.learn(total_timesteps=500)
     assert model.num_timesteps >= 500

@@ -43,8 +43,6 @@ from safeplan.agents.safety import (  # noqa: E402
     SafetyParams,
     ShieldedPolicy,
 )
-from safeplan.envs import EmergencyCore, EnvConfig  # noqa: E402
-from safeplan.envs.sensors import sense  # noqa: E402
 from safeplan.experiments import jsonio  # noqa: E402
 from safeplan.experiments.evaluate import Outcomes, run_policy, seed_folders, summarize  # noqa: E402
 from safeplan.seeds import VALIDATION_SEED  # noqa: E402
@@ -71,34 +69,38 @@ def variant(
     return ShieldedPolicy(deployed.base, SafetyLayer(params))
 
 
-def switching_shares(policies: list[ShieldedPolicy], episodes: int, n_avs: int) -> dict:
+class Switching:
     """For each check of the layer: the share of the AV steps on which it switched on or
     off (acted on this step and not the one before, or the reverse), and those steps'
-    share of the summed |jerk|, pooled over ``policies``."""
-    switched_steps = dict.fromkeys(CHECKS, 0.0)
-    switched_jerk = dict.fromkeys(CHECKS, 0.0)
-    total_steps = total_jerk = 0.0
-    for policy in policies:
-        config = EnvConfig.make(SCENARIO, n_avs=n_avs, n_cvs=N_CVS)
-        core = EmergencyCore(config, num_envs=episodes, seed=VALIDATION_SEED)
-        obs = core.observe()
-        policy.reset(obs, view=sense(core.state, config.params))
-        before = None  # each check's firing on the step before
-        while not core.episode_over.all():
-            active = core.active.copy()
-            action = policy.act(obs, view=sense(core.state, config.params))
-            fired = {name: policy.last_fired[name].copy() for name in CHECKS}
-            obs, _, _, _, info = core.step(action)
-            jerk = np.where(active, np.abs(info["jerk"]), 0.0)
-            total_steps, total_jerk = total_steps + active.sum(), total_jerk + jerk.sum()
-            if before is not None:
-                for name in CHECKS:
-                    switched = active & (fired[name] != before[name])
-                    switched_steps[name] += switched.sum()
-                    switched_jerk[name] += jerk[switched].sum()
-            before = fired
-    return {name: {"steps": switched_steps[name] / total_steps,
-                   "jerk": switched_jerk[name] / total_jerk} for name in CHECKS}  # fmt: skip
+    share of the summed |jerk|, pooled over the policies it watches (``run_policy``'s
+    ``on_step``, one policy at a time)."""
+
+    def __init__(self) -> None:
+        self.switched_steps = dict.fromkeys(CHECKS, 0.0)
+        self.switched_jerk = dict.fromkeys(CHECKS, 0.0)
+        self.total_steps = self.total_jerk = 0.0
+        self.policy: ShieldedPolicy | None = None
+        self.before: dict | None = None  # each check's firing on the step before
+
+    def watch(self, policy: ShieldedPolicy) -> Switching:
+        self.policy, self.before = policy, None
+        return self
+
+    def __call__(self, active: np.ndarray, info: dict) -> None:
+        fired = {name: self.policy.last_fired[name].copy() for name in CHECKS}
+        jerk = np.where(active, np.abs(info["jerk"]), 0.0)
+        self.total_steps += active.sum()
+        self.total_jerk += jerk.sum()
+        if self.before is not None:
+            for name in CHECKS:
+                switched = active & (fired[name] != self.before[name])
+                self.switched_steps[name] += switched.sum()
+                self.switched_jerk[name] += jerk[switched].sum()
+        self.before = fired
+
+    def shares(self) -> dict:
+        return {name: {"steps": self.switched_steps[name] / self.total_steps,
+                       "jerk": self.switched_jerk[name] / self.total_jerk} for name in CHECKS}  # fmt: skip
 
 
 def main() -> None:
@@ -123,11 +125,20 @@ def main() -> None:
     seeds = seed_folders(str(folder))
     if seeds is None:
         parser.error(f"--run {folder}: not a multi-seed run folder")
-    rows = []
+    rows, switching = [], {}
     limits = (None, *(float(x) for x in args.limits.split(",")))
     for longitudinal, limit in itertools.product(LONGITUDINAL_FORMS, limits):
-        runs = [run_policy(variant(folder, longitudinal, limit, args.release), SCENARIO, args.episodes,
-                           VALIDATION_SEED, n_avs=args.n_avs, n_cvs=N_CVS) for folder in seeds]  # fmt: skip
+        counter = Switching()  # read on the actor's own command: the rows with no limit
+        runs = []
+        for seed_folder in seeds:
+            policy = variant(seed_folder, longitudinal, limit, args.release)
+            on_step = counter.watch(policy) if limit is None else None
+            runs.append(run_policy(policy, SCENARIO, args.episodes, VALIDATION_SEED,
+                                   on_step=on_step, n_avs=args.n_avs, n_cvs=N_CVS))  # fmt: skip
+        if limit is None:
+            switching[longitudinal] = counter.shares()
+            print(f"{longitudinal}: switching " + ", ".join(
+                f"{k} steps {v['steps']:.3f} jerk {v['jerk']:.3f}" for k, v in switching[longitudinal].items()))  # fmt: skip
         summary = summarize(Outcomes.pooled(runs))
         rows.append({"longitudinal": longitudinal, "command_jerk_mps3": limit,
                      "command_release_mps3": (args.release or limit) if limit else None,
@@ -136,12 +147,6 @@ def main() -> None:
             f"{longitudinal}, limit {limit}: "
             + ", ".join(f"{k} {summary[k]['value']:.3f}" for k in METRICS)
         )
-    switching = {}
-    for longitudinal in LONGITUDINAL_FORMS:
-        policies = [variant(folder, longitudinal, None) for folder in seeds]
-        switching[longitudinal] = switching_shares(policies, args.episodes, args.n_avs)
-        print(f"{longitudinal}: switching " + ", ".join(
-            f"{k} steps {v['steps']:.3f} jerk {v['jerk']:.3f}" for k, v in switching[longitudinal].items()))  # fmt: skip
     rule = summarize(run_policy(STRONG_RULE, SCENARIO, args.episodes, VALIDATION_SEED,
                                 n_avs=args.n_avs, n_cvs=N_CVS))  # fmt: skip
     report = {

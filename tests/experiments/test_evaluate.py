@@ -141,3 +141,18 @@ def test_reward_overrides_reach_the_return_and_a_bad_one_is_one_line():
         out = subprocess.run([sys.executable, "-m", "safeplan.cli", *base, "--reward", bad],
                              capture_output=True, text=True, timeout=60)  # fmt: skip
         assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1, out.stderr
+
+
+def test_on_step_sees_every_step_with_the_avs_driving_when_it_began():
+    """``run_policy``'s hook: one call per step, whose jerk, summed over the AVs that
+    were driving, is the jerk the outcomes average."""
+    from safeplan.experiments.evaluate import run_policy
+
+    calls = []
+    outcomes = run_policy("idm-mobil", "sudden-slowdown", 3, 0,
+                          on_step=lambda active, info: calls.append((active.copy(), info["jerk"].copy())),
+                          n_avs=2)  # fmt: skip
+    assert calls and all(active.shape == (3, 2) for active, _ in calls)
+    summed = sum(np.where(active, jerk, 0.0) for active, jerk in calls)
+    steps = sum(active.astype(float) for active, _ in calls)
+    assert np.allclose(summed / np.maximum(steps, 1.0), outcomes.jerk)

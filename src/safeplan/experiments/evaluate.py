@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -103,10 +104,11 @@ class Outcomes:
 
 def run_policy(
     policy, scenario: str, episodes: int, seed: int, reward: RewardConfig | None = None,
-    **fields: Any,
+    on_step: Callable[[np.ndarray, dict], None] | None = None, **fields: Any,
 ) -> Outcomes:  # fmt: skip
     """``episodes`` episodes of one policy (a name or a Policy), batched: env copy e is
-    episode e."""
+    episode e. ``on_step(active, info)``, if given, sees each step's info and which
+    AVs were driving when it began (the policy still holds that step's decision)."""
     check_range("evaluate", "episodes", episodes, 1, MAX_EPISODES)
     config = EnvConfig.make(scenario, reward=reward, **fields)
     core = EmergencyCore(config, num_envs=episodes, seed=seed)
@@ -126,6 +128,8 @@ def run_policy(
         if intervened is not None:
             intervened_steps += intervened & active
         obs, reward_now, terminated, _, info = core.step(action)
+        if on_step is not None:
+            on_step(active, info)
         own_return += reward_now - info["reward_terms"]["shared"]
         jerk_sum += np.where(active, info["jerk"], 0.0)
         driving_steps += active

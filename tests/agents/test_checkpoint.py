@@ -118,6 +118,21 @@ def test_an_observation_this_safeplan_does_not_build_is_refused_in_one_line(tmp_
     assert load_learner(path).config.observation == "paper"
 
 
+def test_a_setting_this_safeplan_does_not_know_is_refused_in_one_line(tmp_path):
+    import json
+
+    path = save_learner(
+        SeedBatchedDDPG(preset("default", hidden=(8, 8)), 78, seeds=[0]), tmp_path / "c.pt"
+    )
+    payload = torch.load(path, weights_only=True)
+    meta = json.loads(payload["meta"])
+    meta["config"]["shield_from_the_future"] = 1.0  # as a newer safeplan may write
+    torch.save({**payload, "meta": json.dumps(meta)}, path)
+    with pytest.raises(CheckpointError, match=r"'shield_from_the_future' is unknown.*newer") as err:
+        load_learner(path)
+    assert "\n" not in str(err.value)
+
+
 def test_an_exported_actor_acts_as_the_checkpoint_and_is_refused_for_training(tmp_path):
     learner = trained_learner()
     checkpoint = save_learner(learner, tmp_path / "final.pt")

@@ -184,6 +184,18 @@ def check_observation(path: Path, config: dict) -> None:
         )
 
 
+def check_settings(path: Path, config: dict) -> None:
+    """A checkpoint's DDPG settings are all ones this safeplan knows (a newer safeplan
+    may write one it does not: it would be dropped, and the learner rebuilt without it)."""
+    known = {f.name for f in dataclasses.fields(DDPGConfig)}
+    unknown = sorted(set(config) - known)
+    if unknown:
+        raise CheckpointError(
+            f"checkpoint {path}: setting {unknown[0][:40]!r} is unknown to this safeplan "
+            "(written by a newer one?); update safeplan to read it"
+        )
+
+
 def load_learner_with_layout(
     path: str | Path, actor_only: bool = False
 ) -> tuple[SeedBatchedDDPG, str]:
@@ -216,6 +228,7 @@ def load_learner_with_layout(
     try:
         meta = json.loads(payload["meta"])
         check_observation(path, meta["config"])
+        check_settings(path, meta["config"])
         config = DDPGConfig(
             **{k: tuple(v) if k == "hidden" else v for k, v in meta["config"].items()}
         )

@@ -202,6 +202,12 @@ def test_bad_safety_parameters_are_refused():
         preset("default", shield_jerk_mps3=3.0)
     with pytest.raises(ConfigError, match=r"ddpg\.shield_release_mps3: a rate of the comfort"):
         preset("default", shield="rss", shield_release_mps3=3.0)
+    with pytest.raises(ConfigError, match=r"ddpg\.shield_jerk_deployed_only: says where"):
+        preset("default", shield="rss", shield_jerk_deployed_only=True)
+    with pytest.raises(
+        ConfigError, match=r"ddpg\.shield_jerk_deployed_only: must be true or false"
+    ):
+        preset("default", shield="rss", shield_jerk_mps3=1.0, shield_jerk_deployed_only="yes")
     with pytest.raises(ConfigError, match=r"safety\.command_release_mps3: a rate of the comfort"):
         SafetyParams(command_release_mps3=3.0)
     with pytest.raises(ConfigError, match="safety:NAME"):
@@ -228,19 +234,29 @@ def test_in_training_the_buffer_stores_the_action_the_car_executed():
     assert replaced.sum() == trainer.shield_fired["lateral"].sum()  # one stored row per AV step
 
 
+def test_a_comfort_limit_for_deployment_only_is_not_in_the_training_layer():
+    trainer = shielded_trainer(shield_jerk_mps3=2.0, shield_release_mps3=5.0,
+                               shield_jerk_deployed_only=True)  # fmt: skip
+    assert trainer.safety.params.command_jerk_mps3 == 0.0
+    assert trainer.safety.params.command_release_mps3 == 0.0
+    assert shielded_trainer(shield_jerk_mps3=2.0).safety.params.command_jerk_mps3 == 2.0
+
+
 @pytest.mark.parametrize(
-    ("shield", "form", "jerk_mps3"),
-    [("rss", "reactive", 0.0), ("rss-barrier", "barrier", 0.0), ("rss-barrier", "barrier", 2.0)],
-)
+    ("shield", "form", "jerk_mps3", "deployed_only"),
+    [("rss", "reactive", 0.0, False), ("rss-barrier", "barrier", 0.0, False),
+     ("rss-barrier", "barrier", 2.0, False), ("rss-barrier", "barrier", 2.0, True)],
+)  # fmt: skip
 def test_a_shielded_run_logs_its_interventions_and_is_deployed_with_its_layer(
-    tmp_path, shield, form, jerk_mps3
+    tmp_path, shield, form, jerk_mps3, deployed_only
 ):
     from safeplan.experiments.evaluate import evaluate, format_text
     from safeplan.experiments.train import TrainSpec, run_training
 
     spec = TrainSpec(scenario="sudden-slowdown", n_avs=1, episodes=2, seeds=(0,),
                      ddpg={"shield": shield, "shield_jerk_mps3": jerk_mps3, "hidden": (16, 16),
-                           "shield_release_mps3": 2.5 * jerk_mps3, "warmup_steps": 5})  # fmt: skip
+                           "shield_release_mps3": 2.5 * jerk_mps3, "warmup_steps": 5,
+                           "shield_jerk_deployed_only": deployed_only})  # fmt: skip
     run_training(tmp_path / "run", spec)
     header = (tmp_path / "run" / "seed_0" / "progress.csv").read_text().splitlines()[0]
     assert "shield_longitudinal" in header and "shield_lateral" in header

@@ -77,6 +77,10 @@ class DDPGConfig:
     # rate back; agents/safety.py)
     shield_jerk_mps3: float = 0.0
     shield_release_mps3: float = 0.0
+    # the comfort limit in deployment only (evaluate, render): the actor learns without
+    # it, so its critic's actions are the ones the car executes, and the deployed car
+    # still drives with it (measured against the limit in training: docs/decisions.md)
+    shield_jerk_deployed_only: bool = False
     # what the buffer learns from where the layer acted: "executed" (the action the car
     # executed, its reward less the penalty) or "both" (that action with its reward, and
     # the actor's own action with the reward less the penalty: Alshiekh et al., AAAI
@@ -139,6 +143,9 @@ class DDPGConfig:
         if self.shield_release_mps3 > 0.0 and self.shield_jerk_mps3 == 0.0:
             raise ConfigError("ddpg.shield_release_mps3: a rate of the comfort limit; set "
                               "shield_jerk_mps3 too")  # fmt: skip
+        if self.shield_jerk_deployed_only and self.shield_jerk_mps3 == 0.0:
+            raise ConfigError("ddpg.shield_jerk_deployed_only: says where the comfort limit "
+                              "applies; set shield_jerk_mps3 too")  # fmt: skip
         check_range(
             "ddpg", "actor_preactivation_penalty", self.actor_preactivation_penalty, 0.0, 10.0
         )
@@ -175,7 +182,7 @@ class DDPGConfig:
         for width in widths:
             check_range("ddpg", "hidden", width, 1, 16_384)
         object.__setattr__(self, "hidden", widths)
-        for name in ("td3", "learn_from_followers", "normalize_obs"):
+        for name in ("td3", "learn_from_followers", "normalize_obs", "shield_jerk_deployed_only"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(
                     f"ddpg.{name}: must be true or false, got {getattr(self, name)!r}"

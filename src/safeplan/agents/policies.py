@@ -247,8 +247,8 @@ def make_policy(name: str) -> Policy:
             return Long2018Policy.from_file(file)
         learner, layout = load_learner_with_layout(file, actor_only=True)
         policy = LearnedPolicy(learner, 0, layout)
-        if learner.config.shield != "none":  # deployed as it was trained
-            layer = shield_layer(learner.config)
+        if learner.config.shield != "none":  # deployed under the layer it was trained with
+            layer = shield_layer(learner.config, deployed=True)
             return ShieldedPolicy(policy, layer, name=f"{policy.name}+safety")
         return policy
     raise ConfigError(

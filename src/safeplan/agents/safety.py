@@ -277,17 +277,24 @@ class ShieldSettings(Protocol):
     shield: str
     shield_jerk_mps3: float
     shield_release_mps3: float
+    shield_jerk_deployed_only: bool
 
 
 def shield_layer(
-    config: ShieldSettings, vehicle: VehicleParams | None = None, dt_s: float = 0.1
+    config: ShieldSettings,
+    vehicle: VehicleParams | None = None,
+    dt_s: float = 0.1,
+    *,
+    deployed: bool,
 ) -> SafetyLayer:
     """The safety layer a learner with ``config`` (its ``shield``, not "none", and its
-    comfort limit) is trained and deployed under."""
+    comfort limit) is trained under (``deployed`` false) or deployed under (true): the
+    same layer, but for a comfort limit that applies in deployment only."""
+    limited = deployed or not config.shield_jerk_deployed_only
     params = SafetyParams(
         longitudinal=SHIELD_FORMS[config.shield],
-        command_jerk_mps3=config.shield_jerk_mps3,
-        command_release_mps3=config.shield_release_mps3,
+        command_jerk_mps3=config.shield_jerk_mps3 if limited else 0.0,
+        command_release_mps3=config.shield_release_mps3 if limited else 0.0,
     )
     return SafetyLayer(params, vehicle=vehicle, dt_s=dt_s)
 

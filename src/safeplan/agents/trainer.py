@@ -284,7 +284,7 @@ class Trainer:
         self.safety = None
         if config.shield != "none":
             params = env_config.params
-            self.safety = shield_layer(config, params.vehicle, params.dt_s)
+            self.safety = shield_layer(config, params.vehicle, params.dt_s, deployed=False)
         # per AV of each copy's episode: decision steps driven, and those each check fired
         self.av_steps = np.zeros((n_seeds * m, n_avs))
         self.shield_fired = {name: np.zeros((n_seeds * m, n_avs)) for name in CHECKS}

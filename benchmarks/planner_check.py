@@ -13,6 +13,11 @@ episodes:
 - the candidate against the other run, with the same paired tests.
 
     python benchmarks/planner_check.py --candidate RUN --against RUN [--n-avs 1] [--episodes 2000]
+        [--candidate-comfort J,R] [--results FILE]
+
+``--candidate-comfort J,R`` deploys the candidate with the layer's comfort limit
+(``ddpg.shield_jerk_deployed_only``): a run trained without the limit is read as the
+configuration that adds it at deployment.
 
 Writes benchmarks/results/planner_check.json (planner_check_2av.json with --n-avs 2).
 """
@@ -23,6 +28,7 @@ import argparse
 import datetime
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from planner_target import (
@@ -35,7 +41,8 @@ from planner_target import (
     trained_config,
 )
 from safeplan.agents.cpu import machine_description
-from safeplan.agents.policies import STRONG_RULE
+from safeplan.agents.policies import STRONG_RULE, make_policy
+from safeplan.agents.safety import ShieldedPolicy
 from safeplan.experiments import jsonio
 from safeplan.experiments.evaluate import Outcomes, run_policy, seed_folders, summarize
 from safeplan.seeds import VALIDATION_SEED
@@ -47,12 +54,30 @@ def seeds_of(folder: Path) -> list[int]:
     return json.loads((folder / "train.json").read_text())["seeds"]
 
 
-def read_run(folder: Path, runs: list[Outcomes], rule: Outcomes, n_avs: int) -> dict:
+def with_comfort(jerk_mps3: float, release_mps3: float) -> Callable[[str], ShieldedPolicy]:
+    """Builds a seed's policy as deployed, with the layer's comfort limit set."""
+
+    def deploy(seed_folder: str) -> ShieldedPolicy:
+        policy = make_policy(seed_folder)
+        if not isinstance(policy, ShieldedPolicy):
+            raise SystemExit(f"--candidate-comfort: {seed_folder} has no safety layer to limit")
+        return policy.with_layer(command_jerk_mps3=jerk_mps3, command_release_mps3=release_mps3)
+
+    return deploy
+
+
+def read_run(
+    folder: Path, runs: list[Outcomes], rule: Outcomes, n_avs: int, comfort: tuple | None = None
+) -> dict:
     seeds, outcomes = seeds_of(folder), Outcomes.pooled(runs)
     return {
         "folder": str(folder),
         "seeds": seeds,
         "ddpg": trained_config(folder, seeds[0]),
+        # a comfort limit set at deployment (--candidate-comfort), none if None
+        "deployed_comfort_mps3": None
+        if comfort is None
+        else {"jerk": comfort[0], "release": comfort[1]},
         "validation": {k: v for k, v in summarize(outcomes).items() if k in SUMMARY},
         "success_by_seed": [summarize(run)["success_rate"]["value"] for run in runs],
         "against_rule": target_tests(outcomes, rule),
@@ -66,8 +91,22 @@ def main() -> None:
     parser.add_argument("--against", required=True, help="run folder it is read against")
     parser.add_argument("--n-avs", type=int, default=1)
     parser.add_argument("--episodes", type=int, default=2000)
+    parser.add_argument(
+        "--candidate-comfort",
+        metavar="J,R",
+        help="deploy the candidate with the layer's comfort limit J m/s^3, releasing at R "
+        "(as ddpg.shield_jerk_deployed_only does, on a run trained without it)",
+    )
     parser.add_argument("--results", help="where the result goes (default: see above)")
     args = parser.parse_args()
+    comfort = None
+    if args.candidate_comfort:
+        try:
+            comfort = tuple(float(x) for x in args.candidate_comfort.split(","))
+        except ValueError:
+            comfort = ()
+        if len(comfort) != 2:
+            parser.error(f"--candidate-comfort: give J,R in m/s^3, got {args.candidate_comfort!r}")
     folders = {"candidate": Path(args.candidate), "against": Path(args.against)}
     for role, folder in folders.items():
         if seed_folders(str(folder)) is None or not (folder / "train.json").is_file():
@@ -75,10 +114,15 @@ def main() -> None:
     start = time.perf_counter()
     rule = run_policy(STRONG_RULE, SCENARIO, args.episodes, VALIDATION_SEED, n_avs=args.n_avs,
                       n_cvs=N_CVS)  # fmt: skip
-    runs = {
-        role: seed_runs(folder, args.episodes, args.n_avs, first_seed=VALIDATION_SEED)
-        for role, folder in folders.items()
+    deploy = {
+        "candidate": with_comfort(*comfort) if comfort else make_policy,
+        "against": make_policy,
     }
+    runs = {
+        role: seed_runs(folder, args.episodes, args.n_avs, first_seed=VALIDATION_SEED,
+                        deploy=deploy[role])
+        for role, folder in folders.items()
+    }  # fmt: skip
     outcomes = {role: Outcomes.pooled(by_seed) for role, by_seed in runs.items()}
     report = {
         "benchmark": "planner_check",
@@ -86,11 +130,13 @@ def main() -> None:
         "machine": machine_description(),
         "command": f"python benchmarks/planner_check.py --candidate {args.candidate} "
                    f"--against {args.against} --n-avs {args.n_avs} --episodes {args.episodes}"
+                   + (f" --candidate-comfort {args.candidate_comfort}" if comfort else "")
                    + (f" --results {args.results}" if args.results else ""),
         "validation": {"scenario": SCENARIO, "n_avs": args.n_avs, "n_cvs": N_CVS,
                        "episodes": args.episodes, "first_seed": VALIDATION_SEED},
         STRONG_RULE: {k: v for k, v in summarize(rule).items() if k in SUMMARY},
-        **{role: read_run(folders[role], runs[role], rule, args.n_avs) for role in folders},
+        **{role: read_run(folders[role], runs[role], rule, args.n_avs,
+                          comfort if role == "candidate" else None) for role in folders},
         "candidate_against": target_tests(outcomes["candidate"], outcomes["against"]),
         "wall_s": round(time.perf_counter() - start, 1),
     }  # fmt: skip

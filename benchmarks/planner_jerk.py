@@ -13,7 +13,7 @@ of it shows in the barrier rows, where the car settles onto the RSS distance and
 speed limit instead of chattering across them.
 
     python benchmarks/planner_jerk.py [--episodes 300] [--limits 10,3] [--release R]
-        [--n-avs 1] [--run FOLDER --results FILE]
+        [--n-avs 1] [--forms reactive,barrier] [--run FOLDER --results FILE]
 
 Writes benchmarks/results/planner_jerk.json (planner_jerk_2av.json with --n-avs 2).
 ``--run`` reads another run folder's actors (with ``--n-avs`` its AV count), and
@@ -39,8 +39,6 @@ from safeplan.agents.policies import STRONG_RULE, make_policy  # noqa: E402
 from safeplan.agents.safety import (  # noqa: E402
     CHECKS,
     LONGITUDINAL_FORMS,
-    SafetyLayer,
-    SafetyParams,
     ShieldedPolicy,
 )
 from safeplan.experiments import jsonio  # noqa: E402
@@ -61,12 +59,11 @@ def variant(
     ``limit_mps3`` is None, the layer's comfort limit on its command (releasing at
     ``release_mps3``, 0: as fast as it builds up)."""
     deployed = make_policy(str(seed_folder))  # the learned actor under its safety layer
-    params = SafetyParams(
+    return deployed.with_layer(
         longitudinal=longitudinal,
         command_jerk_mps3=limit_mps3 or 0.0,
         command_release_mps3=release_mps3 if limit_mps3 else 0.0,
     )
-    return ShieldedPolicy(deployed.base, SafetyLayer(params))
 
 
 class Switching:
@@ -117,6 +114,11 @@ def main() -> None:
         default=1,
         help="the shipped planner_1av or planner_2av, or the AV count of --run",
     )
+    parser.add_argument(
+        "--forms",
+        default=",".join(LONGITUDINAL_FORMS),
+        help="the layer's longitudinal forms to read, comma-separated (default: all)",
+    )
     parser.add_argument("--run", help="a run folder (default: the shipped planner's)")
     parser.add_argument("--results", help="where the result goes (default: see above)")
     args = parser.parse_args()
@@ -125,9 +127,15 @@ def main() -> None:
     seeds = seed_folders(str(folder))
     if seeds is None:
         parser.error(f"--run {folder}: not a multi-seed run folder")
+    forms = args.forms.split(",")
+    unknown = sorted(set(forms) - set(LONGITUDINAL_FORMS))
+    if unknown:
+        parser.error(
+            f"--forms: unknown form {unknown[0]!r}; valid: {', '.join(LONGITUDINAL_FORMS)}"
+        )
     rows, switching = [], {}
     limits = (None, *(float(x) for x in args.limits.split(",")))
-    for longitudinal, limit in itertools.product(LONGITUDINAL_FORMS, limits):
+    for longitudinal, limit in itertools.product(forms, limits):
         counter = Switching()  # read on the actor's own command: the rows with no limit
         runs = []
         for seed_folder in seeds:
@@ -156,6 +164,7 @@ def main() -> None:
         "command": f"python benchmarks/planner_jerk.py --episodes {args.episodes} --limits {args.limits}"
                    + (f" --release {args.release:g}" if args.release else "")
                    + (f" --n-avs {args.n_avs}" if args.n_avs != 1 else "")
+                   + (f" --forms {args.forms}" if forms != list(LONGITUDINAL_FORMS) else "")
                    + (f" --run {args.run}" if args.run else "")
                    + (f" --results {args.results}" if args.results else ""),
         "policies": str(folder.resolve().relative_to(ROOT) if folder.resolve().is_relative_to(ROOT) else folder),

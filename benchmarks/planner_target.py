@@ -31,6 +31,7 @@ import json
 import math
 import os
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
@@ -40,6 +41,7 @@ import numpy as np  # noqa: E402
 
 from safeplan.agents.cpu import machine_description  # noqa: E402
 from safeplan.agents.policies import STRONG_RULE, make_policy  # noqa: E402
+from safeplan.agents.policy import Policy  # noqa: E402
 from safeplan.experiments import jsonio  # noqa: E402
 from safeplan.experiments.evaluate import (  # noqa: E402
     Outcomes,
@@ -138,10 +140,12 @@ def failures_fall(folder: Path, seeds: list[int], n_avs: int) -> dict:
 
 
 def seed_runs(
-    folder: Path, episodes: int, n_avs: int, scenario: str = SCENARIO, first_seed: int = EVAL_SEED
-) -> list[Outcomes]:
-    """Every seed of a run folder on the same episodes, in seed order."""
-    return [run_policy(make_policy(str(seed)), scenario, episodes, first_seed, n_avs=n_avs, n_cvs=N_CVS)
+    folder: Path, episodes: int, n_avs: int, scenario: str = SCENARIO, first_seed: int = EVAL_SEED,
+    deploy: Callable[[str], Policy] = make_policy,
+) -> list[Outcomes]:  # fmt: skip
+    """Every seed of a run folder on the same episodes, in seed order, each seed's
+    policy as ``deploy`` builds it from the seed's folder."""
+    return [run_policy(deploy(str(seed)), scenario, episodes, first_seed, n_avs=n_avs, n_cvs=N_CVS)
             for seed in seed_folders(str(folder))]  # fmt: skip
 
 

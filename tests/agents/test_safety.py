@@ -295,3 +295,16 @@ def test_a_planner_observation_policy_is_given_the_sensor_view(tmp_path):
     assert policy.needs_view and policy.learner.obs_dim == 78 + 22
     out = run_policy(policy, "sudden-slowdown", 5, 50000, n_avs=1)
     assert out.collided.shape == (5, 1)
+
+
+def test_with_layer_changes_the_layer_and_keeps_the_driver():
+    policy = make_policy("safety:idm-mobil")
+    limited = policy.with_layer(command_jerk_mps3=1.0, command_release_mps3=5.0)
+    assert limited.base is policy.base and limited.name == policy.name
+    assert (limited.layer.params.command_jerk_mps3, limited.layer.params.command_release_mps3) == (
+        1.0,
+        5.0,
+    )
+    assert policy.layer.params.command_jerk_mps3 == 0.0  # the original is left as it was
+    with pytest.raises(ConfigError, match=r"safety\.command_release_mps3"):
+        policy.with_layer(command_release_mps3=5.0)

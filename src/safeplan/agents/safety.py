@@ -50,7 +50,7 @@ The limit is not a safety check: it does not count as an intervention.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Protocol
 
 import numpy as np
@@ -311,6 +311,13 @@ class ShieldedPolicy(Policy):
         self.name = name or f"safety:{base.name}"
         self.last_fired: dict[str, np.ndarray] = {}
         self.last_intervened: np.ndarray | None = None
+
+    def with_layer(self, **changes) -> ShieldedPolicy:
+        """The same driver under its layer with some of the layer's ``SafetyParams``
+        changed (e.g. a comfort limit on a run trained without one)."""
+        layer = SafetyLayer(replace(self.layer.params, **changes), self.layer.rss,
+                            self.layer.vehicle, self.layer.dt_s)  # fmt: skip
+        return ShieldedPolicy(self.base, layer, self.name)
 
     def reset(self, obs, env_mask=None, view: SensorView | None = None) -> None:
         self.base.reset(obs, env_mask, view=view)

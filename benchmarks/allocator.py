@@ -80,10 +80,10 @@ def main() -> None:
     ratios = [
         d["ms_per_step"] / k["ms_per_step"] for d, k in zip(by["default"], by["kept"], strict=True)
     ]
-    from safeplan.agents.cpu import machine_description  # torch only after the children ran
+    from report import header  # torch only after the children ran
 
     summary = {
-        "machine": machine_description(),
+        **header("allocator"),
         "case": f"Pendulum-v1, {SEEDS} seeds at once, batch {BATCH}, 1 thread, CPU time",
         "speedup_kept_vs_default_per_pair": ratios,
         "speedup_median": float(np.median(ratios)),

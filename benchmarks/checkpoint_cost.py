@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from safeplan.agents.cpu import machine_description
+from report import header
 from safeplan.agents.trainer import Trainer
 from safeplan.experiments.train import TrainSpec
 
@@ -72,7 +72,7 @@ def main() -> None:
     rows = {"savez_compressed": measure(arrays, np.savez_compressed),
             "savez": measure(arrays, np.savez)}  # fmt: skip
     ratio = rows["savez_compressed"]["write_s"] / rows["savez"]["write_s"]
-    result = {"machine": machine_description(), "seeds": SEEDS, "n_avs": 2,
+    result = {**header("checkpoint_cost"), "seeds": SEEDS, "n_avs": 2,
               "arrays_mb": raw_mb, "rows": rows, "write_ratio_compressed_over_raw": ratio}  # fmt: skip
     print(json.dumps(result, indent=2))
     RESULTS.write_text(json.dumps(result, indent=2) + "\n")

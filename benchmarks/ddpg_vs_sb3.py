@@ -36,7 +36,8 @@ import numpy as np
 import torch
 
 import safeplan  # noqa: F401  (registers safeplan/ ids)
-from safeplan.agents.cpu import flushed_denormals, machine_description
+from report import header
+from safeplan.agents.cpu import flushed_denormals
 from safeplan.agents.ddpg import preset
 from safeplan.agents.gym_trainer import GymTrainer
 from update_step import bmm_seconds  # a sibling script: benchmarks/ is on sys.path
@@ -210,7 +211,7 @@ def main() -> None:
         rows += compare(env_id, steps, [int(batch)], args.throughput_steps)
     path = RESULTS.with_name(f"ddpg_vs_sb3{'_' + args.tag if args.tag else ''}.json")
     path.parent.mkdir(exist_ok=True)
-    path.write_text(json.dumps({"machine": machine_description(), "torch": torch.__version__,
+    path.write_text(json.dumps({**header("ddpg_vs_sb3"), "torch": torch.__version__,
                                 "torch_threads": 1, "rows": rows}, indent=2) + "\n")  # fmt: skip
     print(f"wrote {path}")
 

@@ -12,7 +12,6 @@ Writes benchmarks/results/feasibility.json.
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import os
 import time
@@ -21,7 +20,7 @@ from pathlib import Path
 for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(var, "1")
 
-from safeplan.agents.cpu import machine_description  # noqa: E402
+from report import header  # noqa: E402
 from safeplan.agents.policies import STRONG_RULE  # noqa: E402
 from safeplan.experiments.evaluate import run_policy, summarize  # noqa: E402
 from safeplan.seeds import EVAL_SEED  # noqa: E402
@@ -71,10 +70,7 @@ def main() -> None:
                 sweep.append({"scenario": scenario, "n_avs": n_avs, "duration_s": duration,
                               "arrival_rate": swept["arrival_rate"]})  # fmt: skip
     result = {
-        "benchmark": "feasibility",
-        "date": datetime.date.today().isoformat(),
-        "machine": machine_description(),
-        "command": "python benchmarks/feasibility.py",
+        **header("feasibility"),
         "held_out": {
             "episodes": args.episodes,
             "first_seed": EVAL_SEED,

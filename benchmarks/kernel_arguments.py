@@ -10,7 +10,6 @@ from the instance). The kernel reads two of the arrays, so the figure is the cal
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import time
 from collections import namedtuple
@@ -20,7 +19,7 @@ import numpy as np
 from numba import njit, types
 from numba.experimental import structref
 
-from safeplan.agents.cpu import machine_description
+from report import header
 
 RESULTS = Path(__file__).parent / "results" / "kernel_arguments.json"
 N_ARRAYS = 20
@@ -83,10 +82,7 @@ def main() -> None:
             rounds[name].append(cost_us(kernel, call_args, args.calls))
     best = {name: min(times) for name, times in rounds.items()}
     result = {
-        "benchmark": "kernel_arguments",
-        "date": datetime.date.today().isoformat(),
-        "machine": machine_description(),
-        "command": f"python benchmarks/kernel_arguments.py --calls {args.calls}",
+        **header("kernel_arguments"),
         "arrays": N_ARRAYS,
         "us_per_call": best,
         "relative_to_flat": {name: best[name] / best["flat"] for name in best},

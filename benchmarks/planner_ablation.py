@@ -21,7 +21,6 @@ Writes benchmarks/results/planner_ablation.json.
 from __future__ import annotations
 
 import argparse
-import datetime
 import os
 import time
 from pathlib import Path
@@ -29,7 +28,7 @@ from pathlib import Path
 for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(var, "1")
 
-from safeplan.agents.cpu import machine_description  # noqa: E402
+from report import header  # noqa: E402
 from safeplan.agents.policies import STRONG_RULE  # noqa: E402
 from safeplan.experiments import jsonio  # noqa: E402
 from safeplan.experiments.evaluate import evaluate  # noqa: E402
@@ -174,13 +173,7 @@ def main() -> None:
                              if k in group["across_seeds"]},
         })  # fmt: skip
     report = {
-        "benchmark": "planner_ablation",
-        "date": datetime.date.today().isoformat(),
-        "machine": machine_description(),
-        "command": f"python benchmarks/planner_ablation.py --seeds {args.seeds} --episodes {args.episodes} "
-                   f"--n-avs {args.n_avs} --eval-episodes {args.eval_episodes}"
-                   + (f" --rows {args.rows}" if args.rows else "")
-                   + (f" --results {args.results}" if args.results else ""),
+        **header("planner_ablation"),
         "validation": {"scenario": SCENARIO, "n_avs": args.n_avs, "n_cvs": N_CVS,
                        "episodes": args.eval_episodes, "first_seed": VALIDATION_SEED},
         "rows": rows,

@@ -25,7 +25,6 @@ Writes benchmarks/results/planner_check.json (planner_check_2av.json with --n-av
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import time
 from collections.abc import Callable
@@ -40,7 +39,7 @@ from planner_target import (
     target_tests,
     trained_config,
 )
-from safeplan.agents.cpu import machine_description
+from report import header
 from safeplan.agents.policies import STRONG_RULE, make_policy
 from safeplan.agents.safety import ShieldedPolicy
 from safeplan.experiments import jsonio
@@ -125,13 +124,7 @@ def main() -> None:
     }  # fmt: skip
     outcomes = {role: Outcomes.pooled(by_seed) for role, by_seed in runs.items()}
     report = {
-        "benchmark": "planner_check",
-        "date": datetime.date.today().isoformat(),
-        "machine": machine_description(),
-        "command": f"python benchmarks/planner_check.py --candidate {args.candidate} "
-                   f"--against {args.against} --n-avs {args.n_avs} --episodes {args.episodes}"
-                   + (f" --candidate-comfort {args.candidate_comfort}" if comfort else "")
-                   + (f" --results {args.results}" if args.results else ""),
+        **header("planner_check"),
         "validation": {"scenario": SCENARIO, "n_avs": args.n_avs, "n_cvs": N_CVS,
                        "episodes": args.episodes, "first_seed": VALIDATION_SEED},
         STRONG_RULE: {k: v for k, v in summarize(rule).items() if k in SUMMARY},

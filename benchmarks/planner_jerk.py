@@ -23,7 +23,6 @@ Writes benchmarks/results/planner_jerk.json (planner_jerk_2av.json with --n-avs 
 from __future__ import annotations
 
 import argparse
-import datetime
 import itertools
 import os
 import time
@@ -34,7 +33,7 @@ for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import numpy as np  # noqa: E402
 
-from safeplan.agents.cpu import machine_description  # noqa: E402
+from report import header  # noqa: E402
 from safeplan.agents.policies import STRONG_RULE, make_policy  # noqa: E402
 from safeplan.agents.safety import (  # noqa: E402
     CHECKS,
@@ -158,15 +157,7 @@ def main() -> None:
     rule = summarize(run_policy(STRONG_RULE, SCENARIO, args.episodes, VALIDATION_SEED,
                                 n_avs=args.n_avs, n_cvs=N_CVS))  # fmt: skip
     report = {
-        "benchmark": "planner_jerk",
-        "date": datetime.date.today().isoformat(),
-        "machine": machine_description(),
-        "command": f"python benchmarks/planner_jerk.py --episodes {args.episodes} --limits {args.limits}"
-                   + (f" --release {args.release:g}" if args.release else "")
-                   + (f" --n-avs {args.n_avs}" if args.n_avs != 1 else "")
-                   + (f" --forms {args.forms}" if forms != list(LONGITUDINAL_FORMS) else "")
-                   + (f" --run {args.run}" if args.run else "")
-                   + (f" --results {args.results}" if args.results else ""),
+        **header("planner_jerk"),
         "policies": str(folder.resolve().relative_to(ROOT) if folder.resolve().is_relative_to(ROOT) else folder),
         "validation": {"scenario": SCENARIO, "n_avs": args.n_avs, "n_cvs": N_CVS,
                        "episodes": args.episodes, "first_seed": VALIDATION_SEED, "seeds": len(seeds)},

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import datetime
 import os
 from pathlib import Path
 
@@ -27,8 +26,8 @@ for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
+from report import header  # noqa: E402
 from safeplan.agents.checkpoint import load_learner_with_layout  # noqa: E402
-from safeplan.agents.cpu import machine_description  # noqa: E402
 from safeplan.agents.policies import weights_file  # noqa: E402
 from safeplan.envs.observation import learner_observation  # noqa: E402
 from safeplan.envs.vector_env import BatchedEmergencyEnv  # noqa: E402
@@ -82,11 +81,7 @@ def main() -> None:
             "accel_saturated_share": float((np.abs(accel) > SATURATED).mean()),
         })  # fmt: skip
     report = {
-        "benchmark": "planner_saturation",
-        "date": datetime.date.today().isoformat(),
-        "machine": machine_description(),
-        "command": f"python benchmarks/planner_saturation.py --episodes {args.episodes}"
-        + (f" --run {args.run} --results {args.results}" if run != SHIPPED else ""),
+        **header("planner_saturation"),
         "actors": str(run.relative_to(ROOT)) if run.is_relative_to(ROOT) else str(run),
         "validation": {
             "scenario": SCENARIO,

@@ -26,7 +26,6 @@ Writes benchmarks/results/planner_target.json.
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import math
 import os
@@ -39,7 +38,7 @@ for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import numpy as np  # noqa: E402
 
-from safeplan.agents.cpu import machine_description  # noqa: E402
+from report import header  # noqa: E402
 from safeplan.agents.policies import STRONG_RULE, make_policy  # noqa: E402
 from safeplan.agents.policy import Policy  # noqa: E402
 from safeplan.experiments import jsonio  # noqa: E402
@@ -219,11 +218,7 @@ def main() -> None:
         row[name]["training_failures_fall"]["holds"] for row in rows for name, _ in CONFIGURATIONS
     )
     report = {
-        "benchmark": "planner_target",
-        "date": datetime.date.today().isoformat(),
-        "machine": machine_description(),
-        "command": f"python benchmarks/planner_target.py --seeds {args.seeds} --episodes {args.episodes} "
-                   f"--eval-episodes {args.eval_episodes} --n-avs {args.n_avs}",
+        **header("planner_target"),
         "held_out": {"scenario": SCENARIO, "n_cvs": N_CVS, "episodes": args.eval_episodes, "first_seed": EVAL_SEED},
         "collision_margin": COLLISION_MARGIN,
         "rows": rows,

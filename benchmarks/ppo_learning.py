@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from safeplan.agents.cpu import machine_description
+from report import header
 from safeplan.agents.long2018 import Long2018Policy
 from safeplan.agents.ppo import train_long2018
 from safeplan.envs import EnvConfig
@@ -131,7 +131,7 @@ def main() -> None:
     rng = np.random.default_rng(STATS_SEED)
     batched_m, sb3_m = metrics(batched), metrics(sb3)
     result = {
-        "machine": machine_description(), "torch": torch.__version__, "n_avs": args.n_avs,
+        **header("ppo_learning"), "torch": torch.__version__, "n_avs": args.n_avs,
         "episodes_per_seed": args.episodes, "seeds": seeds, "envs_per_seed": ENVS_PER_SEED,
         "eval_episodes": args.eval_episodes, "wall_s": time.perf_counter() - start,
         "comparison": {name: compare(batched_m[name], sb3_m[name], rng) for name in batched_m},

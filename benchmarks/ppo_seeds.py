@@ -21,7 +21,7 @@ from pathlib import Path
 import torch
 import torch._dynamo  # fused Adam imports it on first use: here, out of the timing
 
-from safeplan.agents.cpu import machine_description
+from report import header
 from safeplan.agents.ppo import train_long2018
 from safeplan.envs import EnvConfig
 from sb3_long2018 import train_sb3_long2018
@@ -50,7 +50,7 @@ def main() -> None:
     batched_transitions = [state.meta["num_timesteps"] for state, _ in runs]
     sb3_rate, batched_rate = sb3_transitions / sb3_s, sum(batched_transitions) / batched_s
     result = {
-        "machine": machine_description(), "torch": torch.__version__, "n_avs": args.n_avs,
+        **header("ppo_seeds"), "torch": torch.__version__, "n_avs": args.n_avs,
         "episodes_per_seed": args.episodes,
         "sb3": {"seeds": args.sb3_seeds, "wall_s": sb3_s, "transitions": sb3_transitions,
                 "transitions_per_s": sb3_rate},

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from safeplan.agents.cpu import machine_description
+from report import header
 from safeplan.experiments.train import TrainSpec, run_training
 
 RESULTS = Path(__file__).parent / "results" / "train_workers.json"
@@ -82,7 +82,7 @@ def main() -> None:
     wall = {name: float(np.median([r["wall_s"] for r in rows])) for name, rows in runs.items()}
     speedup = {name: wall["one process"] / wall[name] for name in SETUPS}
     result = {
-        "machine": machine_description(), "cpus": os.cpu_count(), "episodes": args.episodes,
+        **header("train_workers"), "cpus": os.cpu_count(), "episodes": args.episodes,
         "seeds": 10, "scenario": "mixed, 2 AVs, 2 CVs", "runs": runs,
         "median_wall_s": wall, "speedup_over_one_process": speedup,
         "threads_2_same_actors_as_1_thread": same_bits(weights["one process"],

@@ -25,7 +25,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from safeplan.agents.cpu import flushed_denormals, machine_description
+from report import header
+from safeplan.agents.cpu import flushed_denormals
 from safeplan.agents.ddpg import SeedBatchedDDPG, preset
 
 OBS_DIM = 78
@@ -151,7 +152,7 @@ def main() -> None:
             rows.append(row)
             print(json.dumps(row))
     RESULTS.parent.mkdir(exist_ok=True)
-    RESULTS.write_text(json.dumps({"machine": machine_description(), "torch": torch.__version__,
+    RESULTS.write_text(json.dumps({**header("update_step"), "torch": torch.__version__,
                                    "unit": "ms per update (all seeds): CPU and wall", "rows": rows}, indent=2) + "\n")  # fmt: skip
     print(f"wrote {RESULTS}")
 

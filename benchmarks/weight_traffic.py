@@ -18,7 +18,7 @@ from pathlib import Path
 
 import torch
 
-from safeplan.agents.cpu import machine_description
+from report import header
 from safeplan.agents.ddpg import SeedBatchedDDPG, preset
 
 RESULTS = Path(__file__).parent / "results" / "weight_traffic.json"
@@ -70,7 +70,7 @@ def main() -> None:
             print(json.dumps(row))
     torch.set_num_threads(1)
     RESULTS.parent.mkdir(exist_ok=True)
-    RESULTS.write_text(json.dumps({"machine": machine_description(), "torch": torch.__version__,
+    RESULTS.write_text(json.dumps({**header("weight_traffic"), "torch": torch.__version__,
                                    "seeds": SEEDS, "rows": rows}, indent=2) + "\n")  # fmt: skip
     print(f"wrote {RESULTS}")
 

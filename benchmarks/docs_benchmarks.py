@@ -197,7 +197,13 @@ def planner_check(d: dict) -> list[str]:
 
     for role in ("candidate", "against"):
         run, m = d[role], d[role]["validation"]
-        lines.append(f"- {role} `{run['folder']}` ({len(run['seeds'])} seeds, {run['ddpg']}): success "
+        comfort = run.get("deployed_comfort_mps3")
+        deployed = (
+            f", deployed with the comfort limit {comfort['jerk']:g} m/s^3 (release {comfort['release']:g})"
+            if comfort
+            else ""
+        )
+        lines.append(f"- {role} `{run['folder']}` ({len(run['seeds'])} seeds, {run['ddpg']}{deployed}): success "
                      f"{cell(m['success_rate'])}, by seed {' '.join(f(x, 2) for x in run['success_by_seed'])}; "
                      f"collision {f(m['collision_rate']['value'], 3)}, arrival {f(m['time_of_arrival']['value'])} s, "
                      f"jerk {f(m['jerk']['value'], 2)} m/s^3; against the rule: {tests(run['against_rule'])}")  # fmt: skip
@@ -205,6 +211,20 @@ def planner_check(d: dict) -> list[str]:
     rule = d["rss-idm-mobil-120"]
     lines.append(f"- `rss-idm-mobil-120`: success {f(rule['success_rate']['value'], 3)}, arrival "
                  f"{f(rule['time_of_arrival']['value'])} s, jerk {f(rule['jerk']['value'], 2)} m/s^3")  # fmt: skip
+    return lines
+
+
+def planner_failures(d: dict) -> list[str]:
+    v = d["validation"]
+    lines = [f"- validation: {v['episodes']} episodes of `{v['scenario']}` from seed {v['first_seed']}, "
+             f"{v['n_avs']} AV, {v['n_cvs']} CVs; shares of each AV's episodes, averaged over "
+             f"{len(d['seeds'])} seeds; stopped: below {d['stopped_below_mps']} m/s at the end, "
+             f"at full brake: acceleration pre-activation below -{d['saturated_beyond']}"]  # fmt: skip
+    for av, row in enumerate(d["pooled_by_av"]):
+        lines.append(f"- AV {av}: success {f(row['success'], 3)}, collision {f(row['collision'], 3)}, "
+                     f"off-road {f(row['off_road'], 3)}, stopped {f(row['stopped'], 3)} (behind a stopped "
+                     f"car {f(row['stopped_behind_stopped_car'], 3)}, at full brake "
+                     f"{f(row['stopped_at_full_brake'], 3)}), moving but not arrived {f(row['moving'], 3)}")  # fmt: skip
     return lines
 
 
@@ -230,6 +250,7 @@ SUMMARIES = {
     "planner_target": ("The planner against the strong rule", "python benchmarks/planner_target.py", "rss-idm-mobil-120", planner_target),
     "planner_saturation": ("Where the planner's actors sit on their squash", "python benchmarks/planner_saturation.py", "", planner_saturation),
     "planner_check": ("A candidate planner configuration on validation episodes", "python benchmarks/planner_check.py", "the strong rule reference", planner_check),
+    "planner_failures": ("How the planner's AVs fail", "python benchmarks/planner_failures.py", "", planner_failures),
     "planner_jerk": ("Where the planner's jerk comes from", "python benchmarks/planner_jerk.py", "rss-idm-mobil-120", planner_jerk),
     "learning_curve": ("Learning curves of the presets", "python benchmarks/learning_curve.py", "no-op", learning_curve),
 }  # fmt: skip

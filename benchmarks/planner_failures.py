@@ -1,0 +1,158 @@
+"""How a run's AVs fail on validation episodes (seeds 50000+, never the held-out ones):
+each AV-episode that does not succeed is a collision, off the road, or a car that
+never arrives. A car that never arrives is either stopped at the end of the episode
+(below 0.5 m/s) or still moving, too slow to reach the road's end in time. For the
+stopped ones the report says whether the actor's acceleration pre-activation on its
+last state sat beyond tanh's saturation toward braking (z < -3.8, where tanh's
+slope is below 1e-3): a car held at full brake where the critic's gradient can hardly
+move it (``benchmarks/planner_saturation.py`` reads the same on first states); and
+whether a stopped car sits in its own lane within 100 m behind it (a car that would
+have to change lanes to go on) or its lane ahead is clear.
+
+Each seed of the run folder is read as it is deployed (under the layer it was trained
+with, if any), and each AV
+by its index (with leader-follower sharing, AV 0 is the first leader chosen and AV 1
+drives behind it at the start).
+
+    python benchmarks/planner_failures.py --run FOLDER [--n-avs 1] [--episodes 1000]
+        [--results FILE]
+
+Writes benchmarks/results/planner_failures.json (planner_failures_2av.json with
+--n-avs 2), or ``--results``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from pathlib import Path
+
+for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(var, "1")
+
+import numpy as np  # noqa: E402
+
+from planner_saturation import SATURATED, preactivations  # noqa: E402
+from report import header  # noqa: E402
+from safeplan.agents.policies import make_policy  # noqa: E402
+from safeplan.agents.policy import Policy  # noqa: E402
+from safeplan.envs.observation import learner_observation  # noqa: E402
+from safeplan.experiments import jsonio  # noqa: E402
+from safeplan.experiments.evaluate import run_policy, seed_folders  # noqa: E402
+from safeplan.seeds import VALIDATION_SEED  # noqa: E402
+
+RESULTS = Path(__file__).parent / "results"  # planner_failures.json, planner_failures_2av.json
+SCENARIO, N_CVS = "mixed", 2
+STOPPED_MPS = 0.5  # below this at the end of the episode, a car that never arrived is stopped
+BLOCKED_WITHIN_M = 100.0  # a stopped leader this close in the own lane blocks the lane
+ACCEL = 1  # the planner head's acceleration output (0: steer; the third is unused)
+
+
+class LastState(Policy):
+    """A deployed learned policy that also keeps, for each AV, its speed and its
+    actor's acceleration pre-activation on the last step it drove (``run_policy``'s
+    ``on_step`` says which AVs drove)."""
+
+    needs_view = True
+
+    def __init__(self, deployed, episodes: int, n_avs: int):
+        self.deployed = deployed
+        self.learner = getattr(deployed, "base", deployed).learner  # under its layer, or bare
+        self.name = deployed.name
+        self.speed_mps = np.zeros((episodes, n_avs))
+        self.accel_z = np.zeros((episodes, n_avs))
+        self.blocked = np.zeros((episodes, n_avs), dtype=bool)
+        self._now: tuple[np.ndarray, ...] | None = None
+
+    def reset(self, obs, env_mask=None, view=None) -> None:
+        self.deployed.reset(obs, env_mask, view=view)
+
+    def act(self, obs: np.ndarray, view=None) -> np.ndarray:
+        taken_in = learner_observation(obs, view, self.learner.config.observation)
+        flat = taken_in.reshape(-1, taken_in.shape[-1])
+        z = preactivations(self.learner, flat)[:, ACCEL].reshape(obs.shape[:2])
+        blocked = (view.has_leader & (view.gap_m < BLOCKED_WITHIN_M)
+                   & (view.leader_speed_mps < STOPPED_MPS))  # fmt: skip
+        self._now = (view.vx_mps.copy(), z, blocked)
+        return self.deployed.act(obs, view=view)
+
+    def on_step(self, active: np.ndarray, info: dict) -> None:
+        speed, z, blocked = self._now
+        self.speed_mps = np.where(active, speed, self.speed_mps)
+        self.accel_z = np.where(active, z, self.accel_z)
+        self.blocked = np.where(active, blocked, self.blocked)
+
+
+def shares(counts: dict[str, int], total: int) -> dict[str, float]:
+    return {name: count / total for name, count in counts.items()}
+
+
+def seed_failures(seed_folder: Path, episodes: int, n_avs: int) -> dict:
+    """Each AV index's AV-episodes by outcome, as shares of its episodes."""
+    policy = LastState(make_policy(str(seed_folder)), episodes, n_avs)
+    outcomes = run_policy(policy, SCENARIO, episodes, VALIDATION_SEED, on_step=policy.on_step,
+                          n_avs=n_avs, n_cvs=N_CVS)  # fmt: skip
+    collided = outcomes.collided.astype(bool)
+    off_road = outcomes.off_road & ~collided
+    arrived = np.isfinite(outcomes.arrival_s) & ~collided & ~off_road
+    never = ~arrived & ~collided & ~off_road
+    stopped = never & (policy.speed_mps < STOPPED_MPS)
+    held = stopped & (policy.accel_z < -SATURATED)
+    blocked = stopped & policy.blocked
+    by_av = []
+    for av in range(n_avs):
+        counts = {"success": arrived[:, av].sum(), "collision": collided[:, av].sum(),
+                  "off_road": off_road[:, av].sum(), "stopped": stopped[:, av].sum(),
+                  "stopped_behind_stopped_car": blocked[:, av].sum(),
+                  "stopped_at_full_brake": held[:, av].sum(),
+                  "moving": (never & ~stopped)[:, av].sum()}  # fmt: skip
+        by_av.append(shares({k: int(v) for k, v in counts.items()}, episodes))
+    return {"seed": int(seed_folder.name.removeprefix("seed_")), "by_av": by_av}
+
+
+def pooled(seeds: list[dict], n_avs: int) -> list[dict]:
+    """Each AV index's shares averaged over the seeds (each seed the same episodes)."""
+    keys = seeds[0]["by_av"][0]
+    return [{k: float(np.mean([s["by_av"][av][k] for s in seeds])) for k in keys}
+            for av in range(n_avs)]  # fmt: skip
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--run", required=True, help="a multi-seed DDPG run folder")
+    parser.add_argument("--n-avs", type=int, choices=(1, 2), default=1)
+    parser.add_argument("--episodes", type=int, default=1000)
+    parser.add_argument("--results", help="where the result goes (default: see above)")
+    args = parser.parse_args()
+    folders = seed_folders(args.run)
+    if folders is None:
+        parser.error(f"--run {args.run}: not a multi-seed run folder")
+    start = time.perf_counter()
+    seeds = [seed_failures(folder, args.episodes, args.n_avs) for folder in folders]
+    report = {
+        **header("planner_failures"),
+        "validation": {
+            "scenario": SCENARIO,
+            "n_avs": args.n_avs,
+            "n_cvs": N_CVS,
+            "episodes": args.episodes,
+            "first_seed": VALIDATION_SEED,
+        },
+        "stopped_below_mps": STOPPED_MPS,
+        "saturated_beyond": SATURATED,
+        # shares of each AV index's AV-episodes, averaged over the seeds
+        "pooled_by_av": pooled(seeds, args.n_avs),
+        "seeds": seeds,
+        "wall_s": round(time.perf_counter() - start, 1),
+    }
+    name = "planner_failures.json" if args.n_avs == 1 else f"planner_failures_{args.n_avs}av.json"
+    results = Path(args.results) if args.results else RESULTS / name
+    results.write_text(jsonio.dumps(report, indent=2) + "\n")
+    for av, row in enumerate(report["pooled_by_av"]):
+        print(f"AV {av}: " + ", ".join(f"{k} {v:.3f}" for k, v in row.items()))
+    print(f"wrote {results}")
+
+
+if __name__ == "__main__":
+    main()

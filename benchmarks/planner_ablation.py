@@ -110,11 +110,18 @@ CONFIGURATIONS = (
      "planner-barrier-obs",
      {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss-barrier", "shield_penalty": 0.05,
       "shield_store": "both", "observation": "planner-v1", "actor_preactivation_penalty": 1e-3}),
+    ("planner-barrier-obs-preact-followers", "the barrier, planner-v1 and penalty row with the leader also "
+     "learning from its followers' transitions, each with its own reward (the follower stops behind stopped "
+     "cars about twice as often as the leader: planner_failures)", "planner-barrier-obs-preact",
+     {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss-barrier", "shield_penalty": 0.05,
+      "shield_store": "both", "observation": "planner-v1", "actor_preactivation_penalty": 1e-3,
+      "learn_from_followers": True}),
     ("planner-shield-followers", "the leader also learns from its followers' transitions, each with its own reward",
      "planner-shield-both", {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss",
                              "shield_penalty": 0.05, "shield_store": "both", "learn_from_followers": True}),
 )  # fmt: skip
-NEEDS_FOLLOWERS = {"planner-shield-followers"}  # rows that mean something with 2 AVs or more
+# rows that mean something with 2 AVs or more
+NEEDS_FOLLOWERS = {"planner-shield-followers", "planner-barrier-obs-preact-followers"}
 # the rules every row is read against: the strong rule reference, and the same driver
 # under this project's full safety layer
 REFERENCES = (STRONG_RULE, "safety:idm-mobil@desired_speed_kmh=120")

@@ -31,6 +31,7 @@ import math
 import os
 import time
 from collections.abc import Callable
+from dataclasses import fields
 from pathlib import Path
 
 for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
@@ -39,6 +40,7 @@ for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 import numpy as np  # noqa: E402
 
 from report import header  # noqa: E402
+from safeplan.agents.ddpg import DDPGConfig  # noqa: E402
 from safeplan.agents.policies import STRONG_RULE, make_policy  # noqa: E402
 from safeplan.agents.policy import Policy  # noqa: E402
 from safeplan.experiments import jsonio  # noqa: E402
@@ -58,8 +60,11 @@ from safeplan.sim import SCENARIO_NAMES  # noqa: E402
 RESULTS = Path(__file__).parent / "results" / "planner_target.json"
 SCENARIO, N_CVS, BLOCK = "mixed", 2, 50
 COLLISION_MARGIN = 0.005
+# every setting of the safety layer at its default: none, and no comfort limit (a limit
+# without a layer is refused)
+NO_SAFETY_LAYER = {f.name: f.default for f in fields(DDPGConfig) if f.name.startswith("shield")}
 # (name, preset overrides): the recommended configuration, and it without its safety layer
-CONFIGURATIONS = (("planner", {}), ("planner-no-safety-layer", {"shield": "none"}))
+CONFIGURATIONS = (("planner", {}), ("planner-no-safety-layer", NO_SAFETY_LAYER))
 SUMMARY = ("success_rate", "collision_rate", "off_road_rate", "arrival_rate", "time_of_arrival",
            "jerk", "interventions")  # fmt: skip
 

@@ -85,7 +85,8 @@ def trained_config(folder: Path, seed: int) -> dict:
     a finished folder is reused as it is, so this says what it holds."""
     resolved = json.loads((folder / f"seed_{seed}" / "config.json").read_text())["ddpg"]
     keys = ("action_head", "observation", "shield", "shield_penalty", "shield_store",
-            "learn_from_followers", "shield_jerk_mps3", "shield_release_mps3")  # fmt: skip
+            "learn_from_followers", "shield_jerk_mps3", "shield_release_mps3",
+            "shield_jerk_deployed_only", "actor_preactivation_penalty", "gamma")  # fmt: skip
     return {k: resolved[k] for k in keys if k in resolved}  # a field newer than the run: absent
 
 

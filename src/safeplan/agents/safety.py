@@ -45,7 +45,9 @@ acceleration now, and back toward coasting by at most ``command_release_mps3 * d
 (0: as fast as the other way). A brake released as slowly as it is applied keeps the
 car braking for seconds after the reason is gone, so the release has a rate of its
 own. The checks above act on the limited command and their braking is never limited.
-The limit is not a safety check: it does not count as an intervention.
+The limit is not a safety check: it does not count as an intervention. A learner
+may have it in deployment only (``ddpg.shield_jerk_deployed_only``, read by
+``shield_layer``).
 """
 
 from __future__ import annotations

@@ -59,10 +59,23 @@ def with_comfort(jerk_mps3: float, release_mps3: float) -> Callable[[str], Shiel
     def deploy(seed_folder: str) -> ShieldedPolicy:
         policy = make_policy(seed_folder)
         if not isinstance(policy, ShieldedPolicy):
-            raise SystemExit(f"--candidate-comfort: {seed_folder} has no safety layer to limit")
+            raise SystemExit(f"{seed_folder}: no safety layer to set a comfort limit on")
         return policy.with_layer(command_jerk_mps3=jerk_mps3, command_release_mps3=release_mps3)
 
     return deploy
+
+
+def parse_comfort(parser: argparse.ArgumentParser, option: str, text: str | None) -> tuple | None:
+    """``J,R`` -> (J, R) in m/s^3, None if not given; anything else is a usage error."""
+    if not text:
+        return None
+    try:
+        comfort = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        comfort = ()
+    if len(comfort) != 2:
+        parser.error(f"{option}: give J,R in m/s^3, got {text!r}")
+    return comfort
 
 
 def read_run(
@@ -98,14 +111,7 @@ def main() -> None:
     )
     parser.add_argument("--results", help="where the result goes (default: see above)")
     args = parser.parse_args()
-    comfort = None
-    if args.candidate_comfort:
-        try:
-            comfort = tuple(float(x) for x in args.candidate_comfort.split(","))
-        except ValueError:
-            comfort = ()
-        if len(comfort) != 2:
-            parser.error(f"--candidate-comfort: give J,R in m/s^3, got {args.candidate_comfort!r}")
+    comfort = parse_comfort(parser, "--candidate-comfort", args.candidate_comfort)
     folders = {"candidate": Path(args.candidate), "against": Path(args.against)}
     for role, folder in folders.items():
         if seed_folders(str(folder)) is None or not (folder / "train.json").is_file():

@@ -15,7 +15,10 @@ by its index (with leader-follower sharing, AV 0 is the first leader chosen and 
 drives behind it at the start).
 
     python benchmarks/planner_failures.py --run FOLDER [--n-avs 1] [--episodes 1000]
-        [--results FILE]
+        [--comfort J,R] [--results FILE]
+
+``--comfort J,R`` deploys each seed with the layer's comfort limit
+(``ddpg.shield_jerk_deployed_only``), as ``planner_check.py --candidate-comfort`` does.
 
 Writes benchmarks/results/planner_failures.json (planner_failures_2av.json with
 --n-avs 2), or ``--results``.
@@ -33,6 +36,7 @@ for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import numpy as np  # noqa: E402
 
+from planner_check import parse_comfort, with_comfort  # noqa: E402
 from planner_saturation import SATURATED, preactivations  # noqa: E402
 from report import header  # noqa: E402
 from safeplan.agents.policies import make_policy  # noqa: E402
@@ -88,9 +92,10 @@ def shares(counts: dict[str, int], total: int) -> dict[str, float]:
     return {name: count / total for name, count in counts.items()}
 
 
-def seed_failures(seed_folder: Path, episodes: int, n_avs: int) -> dict:
-    """Each AV index's AV-episodes by outcome, as shares of its episodes."""
-    policy = LastState(make_policy(str(seed_folder)), episodes, n_avs)
+def seed_failures(seed_folder: Path, episodes: int, n_avs: int, deploy=make_policy) -> dict:
+    """Each AV index's AV-episodes by outcome, as shares of its episodes, the seed's
+    policy as ``deploy`` builds it from its folder."""
+    policy = LastState(deploy(str(seed_folder)), episodes, n_avs)
     outcomes = run_policy(policy, SCENARIO, episodes, VALIDATION_SEED, on_step=policy.on_step,
                           n_avs=n_avs, n_cvs=N_CVS)  # fmt: skip
     collided = outcomes.collided.astype(bool)
@@ -123,13 +128,20 @@ def main() -> None:
     parser.add_argument("--run", required=True, help="a multi-seed DDPG run folder")
     parser.add_argument("--n-avs", type=int, choices=(1, 2), default=1)
     parser.add_argument("--episodes", type=int, default=1000)
+    parser.add_argument(
+        "--comfort",
+        metavar="J,R",
+        help="deploy with the layer's comfort limit J m/s^3, releasing at R (a shielded run)",
+    )
     parser.add_argument("--results", help="where the result goes (default: see above)")
     args = parser.parse_args()
     folders = seed_folders(args.run)
     if folders is None:
         parser.error(f"--run {args.run}: not a multi-seed run folder")
+    comfort = parse_comfort(parser, "--comfort", args.comfort)
+    deploy = with_comfort(*comfort) if comfort else make_policy
     start = time.perf_counter()
-    seeds = [seed_failures(folder, args.episodes, args.n_avs) for folder in folders]
+    seeds = [seed_failures(folder, args.episodes, args.n_avs, deploy) for folder in folders]
     report = {
         **header("planner_failures"),
         "validation": {
@@ -139,6 +151,9 @@ def main() -> None:
             "episodes": args.episodes,
             "first_seed": VALIDATION_SEED,
         },
+        "deployed_comfort_mps3": None
+        if comfort is None
+        else {"jerk": comfort[0], "release": comfort[1]},
         "stopped_below_mps": STOPPED_MPS,
         "saturated_beyond": SATURATED,
         # shares of each AV index's AV-episodes, averaged over the seeds

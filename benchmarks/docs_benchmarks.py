@@ -220,6 +220,11 @@ def planner_failures(d: dict) -> list[str]:
              f"{v['n_avs']} AV, {v['n_cvs']} CVs; shares of each AV's episodes, averaged over "
              f"{len(d['seeds'])} seeds; stopped: below {d['stopped_below_mps']} m/s at the end, "
              f"at full brake: acceleration pre-activation below -{d['saturated_beyond']}"]  # fmt: skip
+    comfort = d.get("deployed_comfort_mps3")
+    if comfort:
+        lines.append(
+            f"- deployed with the comfort limit {comfort['jerk']:g} m/s^3 (release {comfort['release']:g})"
+        )
     for av, row in enumerate(d["pooled_by_av"]):
         lines.append(f"- AV {av}: success {f(row['success'], 3)}, collision {f(row['collision'], 3)}, "
                      f"off-road {f(row['off_road'], 3)}, stopped {f(row['stopped'], 3)} (behind a stopped "

@@ -98,10 +98,23 @@ def learning_curve(d: dict) -> list[str]:
     return lines
 
 
+def validation(v: dict) -> str:
+    """A validation block: how many episodes of which scenario, from which seed, with how
+    many AVs and CVs."""
+    return (f"{v['episodes']} episodes of `{v['scenario']}` from seed {v['first_seed']}, "
+            f"{v['n_avs']} AV, {v['n_cvs']} CVs")  # fmt: skip
+
+
+def deployed_comfort(comfort: dict | None) -> str:
+    """A comfort limit set at deployment (``deployed_comfort_mps3``), or "" for none."""
+    if not comfort:
+        return ""
+    return f"deployed with the comfort limit {comfort['jerk']:g} m/s^3 (release {comfort['release']:g})"
+
+
 def planner_ablation(d: dict) -> list[str]:
     v = d["validation"]
-    lines = [f"- validation: {v['episodes']} episodes of `{v['scenario']}` from seed {v['first_seed']}, "
-             f"{v['n_avs']} AV, {v['n_cvs']} CVs; pooled over the seeds' episodes, 95% intervals"]  # fmt: skip
+    lines = [f"- validation: {validation(v)}; pooled over the seeds' episodes, 95% intervals"]  # fmt: skip
     for r in d["rows"]:
         p = r["pooled"]
         against = f" (against {r['against']})" if r["against"] else ""
@@ -164,8 +177,7 @@ def planner_target(d: dict) -> list[str]:
 
 def planner_jerk(d: dict) -> list[str]:
     v = d["validation"]
-    lines = [f"- validation: {v['episodes']} episodes of `{v['scenario']}` from seed {v['first_seed']}, "
-             f"{v['n_avs']} AV, {v['n_cvs']} CVs, the {v['seeds']} actors of {d['policies']} pooled"]  # fmt: skip
+    lines = [f"- validation: {validation(v)}, the {v['seeds']} actors of {d['policies']} pooled"]  # fmt: skip
     for r in d["rows"]:
         limit = (
             "the actor's own command"
@@ -189,8 +201,7 @@ def planner_jerk(d: dict) -> list[str]:
 
 def planner_check(d: dict) -> list[str]:
     v = d["validation"]
-    lines = [f"- validation: {v['episodes']} episodes of `{v['scenario']}` from seed {v['first_seed']}, "
-             f"{v['n_avs']} AV, {v['n_cvs']} CVs, every seed on the same episodes"]  # fmt: skip
+    lines = [f"- validation: {validation(v)}, every seed on the same episodes"]  # fmt: skip
 
     def tests(against: dict) -> str:
         return ", ".join(f"{k} {cell(t)}" for k, t in against.items())
@@ -198,11 +209,7 @@ def planner_check(d: dict) -> list[str]:
     for role in ("candidate", "against"):
         run, m = d[role], d[role]["validation"]
         comfort = run.get("deployed_comfort_mps3")
-        deployed = (
-            f", deployed with the comfort limit {comfort['jerk']:g} m/s^3 (release {comfort['release']:g})"
-            if comfort
-            else ""
-        )
+        deployed = f", {deployed_comfort(comfort)}" if comfort else ""
         lines.append(f"- {role} `{run['folder']}` ({len(run['seeds'])} seeds, {run['ddpg']}{deployed}): success "
                      f"{cell(m['success_rate'])}, by seed {' '.join(f(x, 2) for x in run['success_by_seed'])}; "
                      f"collision {f(m['collision_rate']['value'], 3)}, arrival {f(m['time_of_arrival']['value'])} s, "
@@ -216,15 +223,11 @@ def planner_check(d: dict) -> list[str]:
 
 def planner_failures(d: dict) -> list[str]:
     v = d["validation"]
-    lines = [f"- validation: {v['episodes']} episodes of `{v['scenario']}` from seed {v['first_seed']}, "
-             f"{v['n_avs']} AV, {v['n_cvs']} CVs; shares of each AV's episodes, averaged over "
+    lines = [f"- validation: {validation(v)}; shares of each AV's episodes, averaged over "
              f"{len(d['seeds'])} seeds; stopped: below {d['stopped_below_mps']} m/s at the end, "
              f"at full brake: acceleration pre-activation below -{d['saturated_beyond']}"]  # fmt: skip
-    comfort = d.get("deployed_comfort_mps3")
-    if comfort:
-        lines.append(
-            f"- deployed with the comfort limit {comfort['jerk']:g} m/s^3 (release {comfort['release']:g})"
-        )
+    if d.get("deployed_comfort_mps3"):
+        lines.append(f"- {deployed_comfort(d['deployed_comfort_mps3'])}")
     for av, row in enumerate(d["pooled_by_av"]):
         lines.append(f"- AV {av}: success {f(row['success'], 3)}, collision {f(row['collision'], 3)}, "
                      f"off-road {f(row['off_road'], 3)}, stopped {f(row['stopped'], 3)} (behind a stopped "

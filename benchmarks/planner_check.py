@@ -53,33 +53,37 @@ def seeds_of(folder: Path) -> list[int]:
     return json.loads((folder / "train.json").read_text())["seeds"]
 
 
-def with_comfort(jerk_mps3: float, release_mps3: float) -> Callable[[str], ShieldedPolicy]:
-    """Builds a seed's policy as deployed, with the layer's comfort limit set."""
+def with_comfort(comfort: dict) -> Callable[[str], ShieldedPolicy]:
+    """Builds a seed's policy as deployed, with the layer's comfort limit ``comfort``
+    (``parse_comfort``'s) set."""
 
     def deploy(seed_folder: str) -> ShieldedPolicy:
         policy = make_policy(seed_folder)
         if not isinstance(policy, ShieldedPolicy):
             raise SystemExit(f"{seed_folder}: no safety layer to set a comfort limit on")
-        return policy.with_layer(command_jerk_mps3=jerk_mps3, command_release_mps3=release_mps3)
+        return policy.with_layer(
+            command_jerk_mps3=comfort["jerk"], command_release_mps3=comfort["release"]
+        )
 
     return deploy
 
 
-def parse_comfort(parser: argparse.ArgumentParser, option: str, text: str | None) -> tuple | None:
-    """``J,R`` -> (J, R) in m/s^3, None if not given; anything else is a usage error."""
+def parse_comfort(parser: argparse.ArgumentParser, option: str, text: str | None) -> dict | None:
+    """``J,R`` -> {"jerk": J, "release": R} in m/s^3 (as the reports record it), None if
+    not given; anything else is a usage error."""
     if not text:
         return None
     try:
-        comfort = tuple(float(x) for x in text.split(","))
+        values = tuple(float(x) for x in text.split(","))
     except ValueError:
-        comfort = ()
-    if len(comfort) != 2:
+        values = ()
+    if len(values) != 2:
         parser.error(f"{option}: give J,R in m/s^3, got {text!r}")
-    return comfort
+    return {"jerk": values[0], "release": values[1]}
 
 
 def read_run(
-    folder: Path, runs: list[Outcomes], rule: Outcomes, n_avs: int, comfort: tuple | None = None
+    folder: Path, runs: list[Outcomes], rule: Outcomes, n_avs: int, comfort: dict | None = None
 ) -> dict:
     seeds, outcomes = seeds_of(folder), Outcomes.pooled(runs)
     return {
@@ -87,9 +91,7 @@ def read_run(
         "seeds": seeds,
         "ddpg": trained_config(folder, seeds[0]),
         # a comfort limit set at deployment (--candidate-comfort), none if None
-        "deployed_comfort_mps3": None
-        if comfort is None
-        else {"jerk": comfort[0], "release": comfort[1]},
+        "deployed_comfort_mps3": comfort,
         "validation": {k: v for k, v in summarize(outcomes).items() if k in SUMMARY},
         "success_by_seed": [summarize(run)["success_rate"]["value"] for run in runs],
         "against_rule": target_tests(outcomes, rule),
@@ -120,7 +122,7 @@ def main() -> None:
     rule = run_policy(STRONG_RULE, SCENARIO, args.episodes, VALIDATION_SEED, n_avs=args.n_avs,
                       n_cvs=N_CVS)  # fmt: skip
     deploy = {
-        "candidate": with_comfort(*comfort) if comfort else make_policy,
+        "candidate": with_comfort(comfort) if comfort else make_policy,
         "against": make_policy,
     }
     runs = {

@@ -139,7 +139,7 @@ def main() -> None:
     if folders is None:
         parser.error(f"--run {args.run}: not a multi-seed run folder")
     comfort = parse_comfort(parser, "--comfort", args.comfort)
-    deploy = with_comfort(*comfort) if comfort else make_policy
+    deploy = with_comfort(comfort) if comfort else make_policy
     start = time.perf_counter()
     seeds = [seed_failures(folder, args.episodes, args.n_avs, deploy) for folder in folders]
     report = {
@@ -151,9 +151,7 @@ def main() -> None:
             "episodes": args.episodes,
             "first_seed": VALIDATION_SEED,
         },
-        "deployed_comfort_mps3": None
-        if comfort is None
-        else {"jerk": comfort[0], "release": comfort[1]},
+        "deployed_comfort_mps3": comfort,
         "stopped_below_mps": STOPPED_MPS,
         "saturated_beyond": SATURATED,
         # shares of each AV index's AV-episodes, averaged over the seeds

@@ -233,7 +233,22 @@ def planner_failures(d: dict) -> list[str]:
                      f"off-road {f(row['off_road'], 3)}, stopped {f(row['stopped'], 3)} (behind a stopped "
                      f"car {f(row['stopped_behind_stopped_car'], 3)}, at full brake "
                      f"{f(row['stopped_at_full_brake'], 3)}), moving but not arrived {f(row['moving'], 3)}")  # fmt: skip
+        if "blocked_gaps_by_av" in d and d["blocked_gaps_by_av"][av]["stops"]:
+            lines.append(
+                f"  - {blocked_stops(row, d['blocked_gaps_by_av'][av], d['planner_pass_distance_m'])}"
+            )
     return lines
+
+
+def blocked_stops(row: dict, gaps: dict, pass_m: float) -> str:
+    """The stops behind a stopped car: room beside, gap and the actor's command."""
+    q, c = gaps["quantiles_m"], gaps["accel_command_quantiles"]
+    return (f"behind a stopped car: a lane beside open to the layer in "
+            f"{f(row['stopped_behind_stopped_car_side_open'], 3)}; gap to it {f(q['0.1'], 1)}, "
+            f"{f(q['0.5'], 1)}, {f(q['0.9'], 1)} m (10th, 50th, 90th percentile), "
+            f"{f(gaps['below_planner_pass_distance'], 2)} of the stops closer than the "
+            f"{f(pass_m, 1)} m the planner head's steering needs to pass; the actor's "
+            f"acceleration command {f(c['0.1'], 2)}, {f(c['0.5'], 2)}, {f(c['0.9'], 2)}")  # fmt: skip
 
 
 def generic(d: dict) -> list[str]:

@@ -6,12 +6,15 @@ stopped ones the report says whether the actor's acceleration pre-activation on 
 last state sat beyond tanh's saturation toward braking (z < -3.8, where tanh's
 slope is below 1e-3): a car held at full brake where the critic's gradient can hardly
 move it (``benchmarks/planner_saturation.py`` reads the same on first states); and
-whether a stopped car sits in its own lane within 100 m behind it (a car that would
-have to change lanes to go on) or its lane ahead is clear.
+whether a stopped car sits in its own lane within 100 m ahead of it (a car that would
+have to change lanes to go on) or its lane ahead is clear. For the stops behind a
+stopped car it also says whether a lane beside offered the gap the safety layer's
+lateral check asks for, and how far back the car stopped, against the least gap in
+which the planner head's +-3 deg of wheel can take a car around another
+(``pass_distance_m``).
 
 Each seed of the run folder is read as it is deployed (under the layer it was trained
-with, if any), and each AV
-by its index (with leader-follower sharing, AV 0 is the first leader chosen and AV 1
+with, if any), and each AV by its index (with leader-follower sharing, AV 0 is the first leader chosen and AV 1
 drives behind it at the start).
 
     python benchmarks/planner_failures.py --run FOLDER [--n-avs 1] [--episodes 1000]
@@ -27,6 +30,7 @@ Writes benchmarks/results/planner_failures.json (planner_failures_2av.json with
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import time
 from pathlib import Path
@@ -39,18 +43,36 @@ import numpy as np  # noqa: E402
 from planner_check import parse_comfort, with_comfort  # noqa: E402
 from planner_saturation import SATURATED, preactivations  # noqa: E402
 from report import header  # noqa: E402
+from safeplan.agents.networks import PLANNER_STEER_FRACTION  # noqa: E402
 from safeplan.agents.policies import make_policy  # noqa: E402
 from safeplan.agents.policy import Policy  # noqa: E402
+from safeplan.agents.safety import SafetyParams, gap_acceptable  # noqa: E402
 from safeplan.envs.observation import learner_observation  # noqa: E402
 from safeplan.experiments import jsonio  # noqa: E402
 from safeplan.experiments.evaluate import run_policy, seed_folders  # noqa: E402
 from safeplan.seeds import VALIDATION_SEED  # noqa: E402
+from safeplan.sim.params import VehicleParams  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"  # planner_failures.json, planner_failures_2av.json
 SCENARIO, N_CVS = "mixed", 2
 STOPPED_MPS = 0.5  # below this at the end of the episode, a car that never arrived is stopped
 BLOCKED_WITHIN_M = 100.0  # a stopped leader this close in the own lane blocks the lane
 ACCEL = 1  # the planner head's acceleration output (0: steer; the third is unused)
+GAP_QUANTILES = (0.1, 0.5, 0.9)
+LATERAL_CHECK = SafetyParams()  # the gap a lane beside must offer for the layer to allow a change
+
+
+VEHICLE = VehicleParams()  # the AVs' default vehicle
+
+
+def pass_distance_m(steer_deg: float, vehicle: VehicleParams = VEHICLE) -> float:
+    """How far a car driving straight must go forward to move one car width sideways
+    with its wheel at ``steer_deg`` (the kinematic bicycle's circle of radius
+    wheelbase / tan(steer)): the least gap, at any speed, in which it can steer around
+    a stopped car in its lane."""
+    radius = vehicle.wheelbase_m / math.tan(math.radians(steer_deg))
+    side = vehicle.width_m
+    return math.sqrt(2.0 * radius * side - side * side)
 
 
 class LastState(Policy):
@@ -67,6 +89,8 @@ class LastState(Policy):
         self.speed_mps = np.zeros((episodes, n_avs))
         self.accel_z = np.zeros((episodes, n_avs))
         self.blocked = np.zeros((episodes, n_avs), dtype=bool)
+        self.gap_m = np.full((episodes, n_avs), np.inf)  # to the car ahead in the own lane
+        self.side_open = np.zeros((episodes, n_avs), dtype=bool)  # a lane beside has room
         self._now: tuple[np.ndarray, ...] | None = None
 
     def reset(self, obs, env_mask=None, view=None) -> None:
@@ -78,12 +102,18 @@ class LastState(Policy):
         z = preactivations(self.learner, flat)[:, ACCEL].reshape(obs.shape[:2])
         blocked = (view.has_leader & (view.gap_m < BLOCKED_WITHIN_M)
                    & (view.leader_speed_mps < STOPPED_MPS))  # fmt: skip
-        self._now = (view.vx_mps.copy(), z, blocked)
+        gap = np.where(view.has_leader, view.gap_m, np.inf)
+        side_open = gap_acceptable(view.left, view.vx_mps, LATERAL_CHECK) | gap_acceptable(
+            view.right, view.vx_mps, LATERAL_CHECK
+        )
+        self._now = (view.vx_mps.copy(), z, blocked, gap, side_open)
         return self.deployed.act(obs, view=view)
 
     def on_step(self, active: np.ndarray, info: dict) -> None:
-        speed, z, blocked = self._now
+        speed, z, blocked, gap, side_open = self._now
         self.speed_mps = np.where(active, speed, self.speed_mps)
+        self.gap_m = np.where(active, gap, self.gap_m)
+        self.side_open = np.where(active, side_open, self.side_open)
         self.accel_z = np.where(active, z, self.accel_z)
         self.blocked = np.where(active, blocked, self.blocked)
 
@@ -110,10 +140,35 @@ def seed_failures(seed_folder: Path, episodes: int, n_avs: int, deploy=make_poli
         counts = {"success": arrived[:, av].sum(), "collision": collided[:, av].sum(),
                   "off_road": off_road[:, av].sum(), "stopped": stopped[:, av].sum(),
                   "stopped_behind_stopped_car": blocked[:, av].sum(),
+                  "stopped_behind_stopped_car_side_open": (blocked & policy.side_open)[:, av].sum(),
                   "stopped_at_full_brake": held[:, av].sum(),
                   "moving": (never & ~stopped)[:, av].sum()}  # fmt: skip
         by_av.append(shares({k: int(v) for k, v in counts.items()}, episodes))
-    return {"seed": int(seed_folder.name.removeprefix("seed_")), "by_av": by_av}
+    gaps = [policy.gap_m[:, av][blocked[:, av]].tolist() for av in range(n_avs)]
+    commands = [np.tanh(policy.accel_z[:, av][blocked[:, av]]).tolist() for av in range(n_avs)]
+    return {"seed": int(seed_folder.name.removeprefix("seed_")), "by_av": by_av,
+            "blocked_gaps_m": gaps, "blocked_accel_commands": commands}  # fmt: skip
+
+
+PLANNER_PASS_DISTANCE_M = pass_distance_m(PLANNER_STEER_FRACTION * VEHICLE.max_steer_deg)
+
+
+def blocked_gaps(seeds: list[dict], n_avs: int) -> list[dict]:
+    """Each AV index's gaps to the stopped car ahead, over every seed's stops behind
+    one: quantiles, and the share shorter than the planner head's pass distance; and
+    the quantiles of the actor's acceleration command there (tanh of its
+    pre-activation: -1 full brake, +1 full throttle, before the layer)."""
+    table = []
+    for av in range(n_avs):
+        gaps = np.array([g for s in seeds for g in s["blocked_gaps_m"][av]])
+        quantiles = {str(q): float(np.quantile(gaps, q)) for q in GAP_QUANTILES if gaps.size}
+        share = float(np.mean(gaps < PLANNER_PASS_DISTANCE_M)) if gaps.size else math.nan
+        commands = np.array([c for s in seeds for c in s["blocked_accel_commands"][av]])
+        table.append({"stops": int(gaps.size), "quantiles_m": quantiles,
+                      "below_planner_pass_distance": share,
+                      "accel_command_quantiles": {str(q): float(np.quantile(commands, q))
+                                                  for q in GAP_QUANTILES if commands.size}})  # fmt: skip
+    return table
 
 
 def pooled(seeds: list[dict], n_avs: int) -> list[dict]:
@@ -156,6 +211,10 @@ def main() -> None:
         "saturated_beyond": SATURATED,
         # shares of each AV index's AV-episodes, averaged over the seeds
         "pooled_by_av": pooled(seeds, args.n_avs),
+        # the gap to the stopped car ahead at each stop behind one, against the least gap
+        # in which the planner head's steering range can take the car around it
+        "planner_pass_distance_m": PLANNER_PASS_DISTANCE_M,
+        "blocked_gaps_by_av": blocked_gaps(seeds, args.n_avs),
         "seeds": seeds,
         "wall_s": round(time.perf_counter() - start, 1),
     }
@@ -164,6 +223,7 @@ def main() -> None:
     results.write_text(jsonio.dumps(report, indent=2) + "\n")
     for av, row in enumerate(report["pooled_by_av"]):
         print(f"AV {av}: " + ", ".join(f"{k} {v:.3f}" for k, v in row.items()))
+        print(f"  gaps behind a stopped car: {report['blocked_gaps_by_av'][av]}")
     print(f"wrote {results}")
 
 

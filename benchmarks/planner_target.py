@@ -19,6 +19,7 @@ The planner trained on ``mixed`` is also read against the rule on each of the fo
 scenarios' held-out episodes (``every_scenario``), with the same paired tests.
 
     python benchmarks/planner_target.py [--seeds 0-9] [--episodes 500] [--eval-episodes 2000]
+        [--configs planner,planner-no-safety-layer] [--out runs/planner_target]
 
 Writes benchmarks/results/planner_target.json.
 """
@@ -184,7 +185,8 @@ def main() -> None:
     parser.add_argument("--train-only", action="store_true", help="train, then stop")
     parser.add_argument(
         "--configs", default=",".join(name for name, _ in CONFIGURATIONS),
-        help="with --train-only: the configurations to train (to train them side by side)",
+        help="the configurations to train (side by side, with --train-only) or to train "
+             "and evaluate (the planner among them); the report lists them",
     )  # fmt: skip
     args = parser.parse_args()
     out, seeds = Path(args.out), parse_seeds(args.seeds)
@@ -192,13 +194,13 @@ def main() -> None:
     counts = [int(n) for n in args.n_avs.split(",")]
     chosen = args.configs.split(",")
     known = [name for name, _ in CONFIGURATIONS]
-    if not set(chosen) <= set(known) or (not args.train_only and chosen != known):
-        parser.error(f"--configs: a subset of {', '.join(known)}, with --train-only only")
+    if not set(chosen) <= set(known) or (not args.train_only and "planner" not in chosen):
+        parser.error(f"--configs: a subset of {', '.join(known)}, with planner unless --train-only")
+    configurations = [(name, overrides) for name, overrides in CONFIGURATIONS if name in chosen]
     folders = {
         (name, n): train(name, overrides, n, args, out)
         for n in counts
-        for name, overrides in CONFIGURATIONS
-        if name in chosen
+        for name, overrides in configurations
     }
     if args.train_only:
         return
@@ -208,7 +210,7 @@ def main() -> None:
             STRONG_RULE, SCENARIO, args.eval_episodes, EVAL_SEED, n_avs=n, n_cvs=N_CVS
         )
         row = {"n_avs": n, STRONG_RULE: {k: v for k, v in summarize(rule).items() if k in SUMMARY}}
-        for name, _ in CONFIGURATIONS:
+        for name, _ in configurations:
             learned = evaluate_group(folders[name, n], args.eval_episodes, n)
             row[name] = {
                 "ddpg": trained_config(folders[name, n], seeds[0]),
@@ -221,12 +223,13 @@ def main() -> None:
     met = all(
         test["holds"] for row in rows for test in row["planner"]["against_rule"].values()
     ) and all(
-        row[name]["training_failures_fall"]["holds"] for row in rows for name, _ in CONFIGURATIONS
+        row[name]["training_failures_fall"]["holds"] for row in rows for name, _ in configurations
     )
     report = {
         **header("planner_target"),
         "held_out": {"scenario": SCENARIO, "n_cvs": N_CVS, "episodes": args.eval_episodes, "first_seed": EVAL_SEED},
         "collision_margin": COLLISION_MARGIN,
+        "configurations": [name for name, _ in configurations],
         "rows": rows,
         "target_met": bool(met),
         "wall_s": round(time.perf_counter() - start, 1),
@@ -234,7 +237,7 @@ def main() -> None:
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(jsonio.dumps(report, indent=2) + "\n")
     for row in rows:
-        for name, _ in CONFIGURATIONS:
+        for name, _ in configurations:
             held = row[name]["held_out"]
             tests = " ".join(f"{k} {v['value']:+.3f} [{v['low']:+.3f}, {v['high']:+.3f}] {'ok' if v['holds'] else 'NO'}"
                              for k, v in row[name]["against_rule"].items())  # fmt: skip

@@ -199,14 +199,9 @@ PRESETS = {
     "planner": DDPGConfig(
         action_head="planner",
         noise_sigma_steer=0.005,
-        observation="planner-v1",
-        actor_preactivation_penalty=1e-3,
-        shield="rss-barrier",
+        shield="rss",
         shield_penalty=0.05,
         shield_store="both",
-        shield_jerk_mps3=2.0,
-        shield_release_mps3=10.0,
-        shield_jerk_deployed_only=True,
     ),
 }
 

@@ -116,6 +116,13 @@ CONFIGURATIONS = (
      {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss-barrier", "shield_penalty": 0.05,
       "shield_store": "both", "observation": "planner-v1", "actor_preactivation_penalty": 1e-3,
       "learn_from_followers": True}),
+    ("planner-barrier-obs-preact-low-speed-steer", "the barrier, planner-v1 and penalty row with the steering "
+     "range widening below 10 m/s (tan(range) = tan(3 deg) (10 m/s / v)^2, up to 45 deg): a car behind a stopped "
+     "one can steer around it in a few metres at walking pace, where 3 deg needs 13.8 m (planner_failures)",
+     "planner-barrier-obs-preact",
+     {"action_head": "planner-low-speed-steer", "noise_sigma_steer": 0.005, "shield": "rss-barrier",
+      "shield_penalty": 0.05, "shield_store": "both", "observation": "planner-v1",
+      "actor_preactivation_penalty": 1e-3}),
     ("planner-shield-followers", "the leader also learns from its followers' transitions, each with its own reward",
      "planner-shield-both", {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss",
                              "shield_penalty": 0.05, "shield_store": "both", "learn_from_followers": True}),

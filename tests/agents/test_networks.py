@@ -46,7 +46,9 @@ def test_critic_backward_matches_autograd(n_q):
     _assert_close(_grads(critic), auto)
 
 
-@pytest.mark.parametrize("squash", ["driving", "planner", "lane-keeping", "symmetric"])
+@pytest.mark.parametrize(
+    "squash", ["driving", "planner", "planner-low-speed-steer", "lane-keeping", "symmetric"]
+)
 def test_actor_loss_gradient_through_the_critic_matches_autograd(squash):
     actor = Actor(_generators(), OBS, hidden=(16, 12), act_dim=ACT, squash=squash)
     critic = Critic(_generators(), OBS, ACT, hidden=(16, 12), n_q=2)
@@ -65,7 +67,7 @@ def test_actor_loss_gradient_through_the_critic_matches_autograd(squash):
     assert all(p.grad is None for p in critic.parameters())  # the actor's loss leaves them
 
 
-@pytest.mark.parametrize("squash", ["driving", "planner"])
+@pytest.mark.parametrize("squash", ["driving", "planner", "planner-low-speed-steer"])
 def test_the_preactivation_penalty_gradient_matches_autograd(squash):
     """DDPG's actor loss with ``actor_preactivation_penalty``: -mean Q + c mean |z|^2."""
     penalty = 0.3
@@ -129,3 +131,31 @@ def test_the_lane_keeping_head_steers_as_the_controller_before_it_has_learned():
     assert (action[:, [0, 2, 3], 0] < 0).all()  # left of the centre or heading left: right
     assert (action[:, 1, 0] > 0).all()  # right of it by more than the heading says: left
     assert torch.count_nonzero(action[..., 1:]) == 0  # no pedals
+
+
+def test_the_low_speed_planner_head_widens_its_steering_range_below_10_mps_only():
+    import math
+
+    from safeplan.agents.policy import EGO_INDEX
+    from safeplan.envs.observation import SPEED_SCALE_MPS
+
+    speeds_mps = torch.tensor([30.0, 10.0, 5.0, 1.0, 0.0])
+    obs = torch.zeros(SEEDS, len(speeds_mps), 14)
+    obs[..., EGO_INDEX["speed"]] = speeds_mps / SPEED_SCALE_MPS
+    heads = {
+        squash: Actor(_generators(), 14, hidden=(8, 8), squash=squash)
+        for squash in ("planner", "planner-low-speed-steer")
+    }
+    for actor in heads.values():
+        with torch.no_grad():  # full left lock and full throttle
+            actor.out.weight.zero_()
+            actor.out.bias.copy_(torch.tensor([50.0, 50.0, 0.0]))
+    plain, wide = (heads[name](obs) for name in ("planner", "planner-low-speed-steer"))
+    torch.testing.assert_close(wide[..., 1:], plain[..., 1:])  # the pedals are the planner's
+    wheel_deg = wide[0, :, 0] * 45.0
+    torch.testing.assert_close(wheel_deg[:2], plain[0, :2, 0] * 45.0)  # 3 deg from 10 m/s up
+    torch.testing.assert_close(wheel_deg[:2], torch.full((2,), 3.0))
+    # at 5 m/s the lateral acceleration at full lock is 3 deg's at 10 m/s
+    expected = math.degrees(math.atan(4.0 * math.tan(math.radians(3.0))))
+    assert wheel_deg[2].item() == pytest.approx(expected, rel=1e-5)
+    torch.testing.assert_close(wheel_deg[3:], torch.full((2,), 45.0))  # walking pace: full lock

@@ -52,6 +52,8 @@ def test_a_row_that_saw_nothing_passes_its_input_through_and_outliers_are_clippe
 def test_normalize_obs_is_refused_with_the_lane_keeping_head_and_must_be_a_bool():
     with pytest.raises(ConfigError, match="lane-keeping"):
         preset("default", normalize_obs=True, action_head="lane-keeping")
+    with pytest.raises(ConfigError, match="planner-low-speed-steer head reads raw"):
+        preset("default", normalize_obs=True, action_head="planner-low-speed-steer")
     with pytest.raises(ConfigError, match="normalize_obs"):
         preset("default", normalize_obs="yes")
 

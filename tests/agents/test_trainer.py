@@ -228,7 +228,7 @@ def test_a_damaged_or_foreign_checkpoint_is_refused(tmp_path):
         load_checkpoint(tiny_trainer(env_steps=25), folder)
 
 
-@pytest.mark.parametrize("head", ["planner", "lane-keeping"])
+@pytest.mark.parametrize("head", ["planner", "planner-low-speed-steer", "lane-keeping"])
 def test_followers_drive_with_the_leaders_action_head(head):
     trainer = tiny_trainer("leader-follower", ddpg={"action_head": head})
     obs = trainer.obs  # every AV holds the leader's initial actor

@@ -60,9 +60,10 @@ class DDPGConfig:
     td3: bool = False  # twin critics, delayed actor, target smoothing
     # the actor's head on the env's [steer, throttle, brake]: "driving" (the paper's:
     # tanh steer over +-45 deg, sigmoid throttle and brake), "planner" (steer over
-    # +-3 deg, one signed acceleration onto throttle and brake) or "lane-keeping" (the
-    # lane-keeping controller toward a target line up to 1.5 lanes either side, and the
-    # planner's acceleration); networks.py
+    # +-3 deg, one signed acceleration onto throttle and brake), "planner-low-speed-steer"
+    # (the same, its steering range widening below 10 m/s up to 45 deg) or "lane-keeping"
+    # (the lane-keeping controller toward a target line up to 1.5 lanes either side, and
+    # the planner's acceleration); networks.py
     action_head: str = "driving"
     # the safety layer between the actor and the car, in training and deployment:
     # "none", "rss" or "rss-barrier" (rss with control-barrier caps that keep the car
@@ -149,10 +150,10 @@ class DDPGConfig:
         check_range(
             "ddpg", "actor_preactivation_penalty", self.actor_preactivation_penalty, 0.0, 10.0
         )
-        if self.normalize_obs and self.action_head == "lane-keeping":
+        if self.normalize_obs and self.action_head in ("lane-keeping", "planner-low-speed-steer"):
             raise ConfigError(
-                "ddpg.normalize_obs: the lane-keeping head reads the raw lateral offset "
-                "and heading from its input; use it with normalize_obs false"
+                f"ddpg.normalize_obs: the {self.action_head} head reads raw features (speed, "
+                "lateral offset, heading) from its input; use it with normalize_obs false"
             )
         if self.noise not in ("ou", "gaussian"):
             raise ConfigError(f"ddpg.noise: must be ou or gaussian, got {self.noise!r}")
@@ -369,7 +370,7 @@ class SeedBatchedDDPG:
             # in units of each output's own range (the planner's steer spans +-3 deg, not 45)
             span = 0.5 * (self.action_high - self.action_low)
             noise = (cfg.target_noise * noise).clamp(-cfg.target_noise_clip, cfg.target_noise_clip)
-            if self.squash in ("planner", "lane-keeping"):
+            if self.squash in ("planner", "planner-low-speed-steer", "lane-keeping"):
                 noise = noise * span
             next_action = torch.maximum(
                 torch.minimum(next_action + noise, self.action_high), self.action_low

@@ -29,18 +29,26 @@ import torch
 from torch import nn
 
 from safeplan.agents.policy import EGO_INDEX, OFFSET_GAIN_RAD_PER_M, lane_keeping_steer
+from safeplan.envs.observation import SPEED_SCALE_MPS
 from safeplan.sim.params import VehicleParams
 from safeplan.sim.step import ACTION_HIGH, ACTION_LOW
 
 FINAL_INIT = 3e-3
 # heads onto the env's [steer, throttle, brake]
-DRIVING_SQUASHES = ("driving", "planner", "lane-keeping")
+DRIVING_SQUASHES = ("driving", "planner", "planner-low-speed-steer", "lane-keeping")
+PLANNER_SQUASHES = ("planner", "planner-low-speed-steer")  # steer and one signed acceleration
 SQUASHES = (*DRIVING_SQUASHES, "symmetric")
 # the planner head's steering range: +-3 deg of wheel (the paper's +-45 deg box scaled by
 # 1/15). At 30 m/s, 1.4 deg already reaches the mu g yaw-rate bound, so +-45 deg leaves
 # nearly all of the actor's output range past it; 3 deg keeps lane changes possible at
 # 10 m/s (docs/decisions.md)
 PLANNER_STEER_FRACTION = 3.0 / 45.0
+# "planner-low-speed-steer": the same +-3 deg from WIDE_STEER_BELOW_MPS up; below it the
+# range widens so that the path's lateral acceleration at full lock stays what 3 deg
+# gives at that speed (tan(range) = tan(3 deg) (v_c / v)^2, up to the full 45 deg from
+# about 2.3 m/s down). A car behind a stopped one can then steer around it in a few
+# metres at walking pace, where 3 deg needs 13.8 m at any speed (docs/decisions.md)
+WIDE_STEER_BELOW_MPS = 10.0
 # "lane-keeping": the lane-keeping controller (agents.policy.lane_keeping_steer, read
 # from the observation's offset and heading) steering toward a target line the actor
 # sets, up to LANE_TARGET_LANES lanes either side of the lane centre: tanh(z0) = 1 is
@@ -59,6 +67,15 @@ LANE_TARGET_STEER = (
 )  # steer per unit of tanh(z0): the controller's gain times the target offset
 
 
+def planner_steer_fraction(obs: torch.Tensor) -> torch.Tensor:
+    """(..., 1) the low-speed planner head's steering range for each observation, as a
+    fraction of the vehicle's 45 deg, from the observation's own speed."""
+    speed_mps = obs[..., EGO_INDEX["speed"] : EGO_INDEX["speed"] + 1] * SPEED_SCALE_MPS
+    widening = (WIDE_STEER_BELOW_MPS / speed_mps.clamp(min=1e-3)) ** 2
+    tan_range = (math.tan(math.radians(3.0)) * widening.clamp(min=1.0)).clamp(max=1.0)
+    return torch.atan(tan_range) / math.radians(DEFAULT_VEHICLE.max_steer_deg)
+
+
 def lane_keeping_from_obs(obs: torch.Tensor) -> torch.Tensor:
     """(..., 1) the lane-keeping controller's steer for each observation."""
     offset_m = obs[..., EGO_INDEX["lat_offset"] : EGO_INDEX["lat_offset"] + 1] * (
@@ -73,7 +90,8 @@ def action_bounds(squash: str, act_dim: int) -> tuple[torch.Tensor, torch.Tensor
     if squash in DRIVING_SQUASHES:
         low = torch.tensor(ACTION_LOW, dtype=torch.float32)
         high = torch.tensor(ACTION_HIGH, dtype=torch.float32)
-        if squash == "planner":  # (lane-keeping's steer spans the box: the controller's part)
+        # (lane-keeping's steer spans the box, as the low-speed planner head's does)
+        if squash == "planner":
             low[0], high[0] = -PLANNER_STEER_FRACTION, PLANNER_STEER_FRACTION
         return low, high
     return -torch.ones(act_dim), torch.ones(act_dim)
@@ -120,8 +138,8 @@ class _Pass:
     x2: torch.Tensor
     out: torch.Tensor
     z: torch.Tensor | None = None  # the actor output layer's pre-activation, before its squash
-    # the lane-keeping head's tanh(z0): its steer less the controller's part would lose
-    # it to rounding where tanh saturates
+    # the lane-keeping and low-speed planner heads' tanh(z0): their steer less the
+    # controller's part, or over its range, would lose it to rounding where tanh saturates
     steer_tanh: torch.Tensor | None = None
 
 
@@ -164,6 +182,10 @@ class Actor(nn.Module):
             return torch.cat([target + lane_keeping_from_obs(obs), planner[..., 1:]], dim=-1)
         if self.squash == "planner":
             return self._squash_planner(z)
+        if self.squash == "planner-low-speed-steer":
+            planner = self._squash_planner(z)
+            widened = planner[..., :1] * (planner_steer_fraction(obs) / PLANNER_STEER_FRACTION)
+            return torch.cat([widened, planner[..., 1:]], dim=-1)
         return torch.cat([torch.tanh(z[..., :1]), torch.sigmoid(z[..., 1:])], dim=-1)
 
     @staticmethod
@@ -181,7 +203,8 @@ class Actor(nn.Module):
         h1 = torch.relu(self.l1(obs))
         h2 = torch.relu(self.l2(h1))
         z = self.out(h2)
-        steer_tanh = torch.tanh(z[..., :1]) if self.squash == "lane-keeping" else None
+        keeps_tanh = self.squash in ("lane-keeping", "planner-low-speed-steer")
+        steer_tanh = torch.tanh(z[..., :1]) if keeps_tanh else None
         return _Pass(obs, h1, h2, self._squash(z, obs), z, steer_tanh)
 
     @torch.no_grad()
@@ -193,8 +216,12 @@ class Actor(nn.Module):
         a = cache.out
         if self.squash == "symmetric":
             d_z = d_action * (1 - a * a)
-        elif self.squash in ("planner", "lane-keeping"):
-            scale = PLANNER_STEER_FRACTION if self.squash == "planner" else LANE_TARGET_STEER
+        elif self.squash in (*PLANNER_SQUASHES, "lane-keeping"):
+            scale = {"planner": PLANNER_STEER_FRACTION, "lane-keeping": LANE_TARGET_STEER}.get(
+                self.squash
+            )
+            if scale is None:  # the low-speed head's range, per observation
+                scale = planner_steer_fraction(cache.x0)
             # tanh(z0) (the lane-keeping head's controller part has no weights)
             steer_t = a[..., :1] / scale if cache.steer_tanh is None else cache.steer_tanh
             accel_t = a[..., 1:2] - a[..., 2:3]  # tanh(z1): throttle - brake

@@ -14,8 +14,8 @@ which the planner head's +-3 deg of wheel can take a car around another
 (``pass_distance_m``).
 
 Each seed of the run folder is read as it is deployed (under the layer it was trained
-with, if any), and each AV by its index (with leader-follower sharing, AV 0 is the first leader chosen and AV 1
-drives behind it at the start).
+with, if any), and each AV by its index (with leader-follower sharing, AV 0 is the
+first leader chosen and AV 1 drives behind it at the start).
 
     python benchmarks/planner_failures.py --run FOLDER [--n-avs 1] [--episodes 1000]
         [--comfort J,R] [--results FILE]
@@ -60,8 +60,6 @@ BLOCKED_WITHIN_M = 100.0  # a stopped leader this close in the own lane blocks t
 ACCEL = 1  # the planner head's acceleration output (0: steer; the third is unused)
 GAP_QUANTILES = (0.1, 0.5, 0.9)
 LATERAL_CHECK = SafetyParams()  # the gap a lane beside must offer for the layer to allow a change
-
-
 VEHICLE = VehicleParams()  # the AVs' default vehicle
 
 
@@ -73,6 +71,9 @@ def pass_distance_m(steer_deg: float, vehicle: VehicleParams = VEHICLE) -> float
     radius = vehicle.wheelbase_m / math.tan(math.radians(steer_deg))
     side = vehicle.width_m
     return math.sqrt(2.0 * radius * side - side * side)
+
+
+PLANNER_PASS_DISTANCE_M = pass_distance_m(PLANNER_STEER_FRACTION * VEHICLE.max_steer_deg)
 
 
 class LastState(Policy):
@@ -150,7 +151,9 @@ def seed_failures(seed_folder: Path, episodes: int, n_avs: int, deploy=make_poli
             "blocked_gaps_m": gaps, "blocked_accel_commands": commands}  # fmt: skip
 
 
-PLANNER_PASS_DISTANCE_M = pass_distance_m(PLANNER_STEER_FRACTION * VEHICLE.max_steer_deg)
+def quantiles(values: np.ndarray) -> dict[str, float]:
+    """GAP_QUANTILES of ``values`` (none of an empty array)."""
+    return {str(q): float(np.quantile(values, q)) for q in GAP_QUANTILES} if values.size else {}
 
 
 def blocked_gaps(seeds: list[dict], n_avs: int) -> list[dict]:
@@ -161,13 +164,11 @@ def blocked_gaps(seeds: list[dict], n_avs: int) -> list[dict]:
     table = []
     for av in range(n_avs):
         gaps = np.array([g for s in seeds for g in s["blocked_gaps_m"][av]])
-        quantiles = {str(q): float(np.quantile(gaps, q)) for q in GAP_QUANTILES if gaps.size}
-        share = float(np.mean(gaps < PLANNER_PASS_DISTANCE_M)) if gaps.size else math.nan
         commands = np.array([c for s in seeds for c in s["blocked_accel_commands"][av]])
-        table.append({"stops": int(gaps.size), "quantiles_m": quantiles,
+        share = float(np.mean(gaps < PLANNER_PASS_DISTANCE_M)) if gaps.size else math.nan
+        table.append({"stops": int(gaps.size), "quantiles_m": quantiles(gaps),
                       "below_planner_pass_distance": share,
-                      "accel_command_quantiles": {str(q): float(np.quantile(commands, q))
-                                                  for q in GAP_QUANTILES if commands.size}})  # fmt: skip
+                      "accel_command_quantiles": quantiles(commands)})  # fmt: skip
     return table
 
 

@@ -123,6 +123,12 @@ CONFIGURATIONS = (
      {"action_head": "planner-low-speed-steer", "noise_sigma_steer": 0.005, "shield": "rss-barrier",
       "shield_penalty": 0.05, "shield_store": "both", "observation": "planner-v1",
       "actor_preactivation_penalty": 1e-3}),
+    *((f"planner-barrier-obs-preact-low-speed-steer-{deg}", f"the low-speed steering row with its range "
+       f"widening no further than {deg} deg (45 deg turns a slow car off the road)",
+       "planner-barrier-obs-preact",
+       {"action_head": "planner-low-speed-steer", "low_speed_steer_max_deg": float(deg), "noise_sigma_steer": 0.005,
+        "shield": "rss-barrier", "shield_penalty": 0.05, "shield_store": "both", "observation": "planner-v1",
+        "actor_preactivation_penalty": 1e-3}) for deg in (10, 20)),
     ("planner-shield-followers", "the leader also learns from its followers' transitions, each with its own reward",
      "planner-shield-both", {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss",
                              "shield_penalty": 0.05, "shield_store": "both", "learn_from_followers": True}),

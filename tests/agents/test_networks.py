@@ -159,3 +159,17 @@ def test_the_low_speed_planner_head_widens_its_steering_range_below_10_mps_only(
     expected = math.degrees(math.atan(4.0 * math.tan(math.radians(3.0))))
     assert wheel_deg[2].item() == pytest.approx(expected, rel=1e-5)
     torch.testing.assert_close(wheel_deg[3:], torch.full((2,), 45.0))  # walking pace: full lock
+
+
+def test_the_low_speed_planner_head_widens_no_further_than_its_widest_range():
+    from safeplan.agents.policy import EGO_INDEX
+
+    obs = torch.zeros(SEEDS, 2, 14)  # standing still: the widest range
+    actor = Actor(_generators(), 14, hidden=(8, 8), squash="planner-low-speed-steer",
+                  low_speed_steer_max_deg=12.0)  # fmt: skip
+    with torch.no_grad():
+        actor.out.weight.zero_()
+        actor.out.bias.copy_(torch.tensor([50.0, 0.0, 0.0]))
+    torch.testing.assert_close(actor(obs)[..., 0] * 45.0, torch.full((SEEDS, 2), 12.0))
+    obs[..., EGO_INDEX["speed"]] = 0.5  # 20 m/s: the planner's 3 deg
+    torch.testing.assert_close(actor(obs)[..., 0] * 45.0, torch.full((SEEDS, 2), 3.0))

@@ -54,6 +54,10 @@ def test_normalize_obs_is_refused_with_the_lane_keeping_head_and_must_be_a_bool(
         preset("default", normalize_obs=True, action_head="lane-keeping")
     with pytest.raises(ConfigError, match="planner-low-speed-steer head reads raw"):
         preset("default", normalize_obs=True, action_head="planner-low-speed-steer")
+    with pytest.raises(ConfigError, match="only the planner-low-speed-steer head widens"):
+        preset("planner", low_speed_steer_max_deg=12.0)
+    with pytest.raises(ConfigError, match="low_speed_steer_max_deg"):
+        preset("default", action_head="planner-low-speed-steer", low_speed_steer_max_deg=60.0)
     with pytest.raises(ConfigError, match="normalize_obs"):
         preset("default", normalize_obs="yes")
 

@@ -65,6 +65,8 @@ class DDPGConfig:
     # (the lane-keeping controller toward a target line up to 1.5 lanes either side, and
     # the planner's acceleration); networks.py
     action_head: str = "driving"
+    # the planner-low-speed-steer head's widest steering range [deg], reached at low speed
+    low_speed_steer_max_deg: float = 45.0
     # the safety layer between the actor and the car, in training and deployment:
     # "none", "rss" or "rss-barrier" (rss with control-barrier caps that keep the car
     # from crossing the RSS distance and the speed limit at all; agents/safety.py); the
@@ -150,6 +152,10 @@ class DDPGConfig:
         check_range(
             "ddpg", "actor_preactivation_penalty", self.actor_preactivation_penalty, 0.0, 10.0
         )
+        check_range("ddpg", "low_speed_steer_max_deg", self.low_speed_steer_max_deg, 3.0, 45.0)
+        if self.low_speed_steer_max_deg != 45.0 and self.action_head != "planner-low-speed-steer":
+            raise ConfigError("ddpg.low_speed_steer_max_deg: only the planner-low-speed-steer "
+                              f"head widens its steering, not {self.action_head!r}")  # fmt: skip
         if self.normalize_obs and self.action_head in ("lane-keeping", "planner-low-speed-steer"):
             raise ConfigError(
                 f"ddpg.normalize_obs: the {self.action_head} head reads raw features (speed, "
@@ -239,7 +245,9 @@ class SeedBatchedDDPG:
         self.obs_dim, self.act_dim, self.squash = int(obs_dim), int(act_dim), squash
         self.action_low, self.action_high = action_bounds(squash, self.act_dim)
         init = [torch.Generator().manual_seed(int(s)) for s in self.seeds]
-        self.actor = Actor(init, obs_dim, config.hidden, self.act_dim, squash)
+        self.actor = Actor(
+            init, obs_dim, config.hidden, self.act_dim, squash, config.low_speed_steer_max_deg
+        )
         n_q = 2 if config.td3 else 1
         self.critic = Critic(init, obs_dim, self.act_dim, config.hidden, n_q=n_q)
         self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)

@@ -45,9 +45,10 @@ SQUASHES = (*DRIVING_SQUASHES, "symmetric")
 PLANNER_STEER_FRACTION = 3.0 / 45.0
 # "planner-low-speed-steer": the same +-3 deg from WIDE_STEER_BELOW_MPS up; below it the
 # range widens so that the path's lateral acceleration at full lock stays what 3 deg
-# gives at that speed (tan(range) = tan(3 deg) (v_c / v)^2, up to the full 45 deg from
-# about 2.3 m/s down). A car behind a stopped one can then steer around it in a few
-# metres at walking pace, where 3 deg needs 13.8 m at any speed (docs/decisions.md)
+# gives at that speed (tan(range) = tan(3 deg) (v_c / v)^2), up to a widest range
+# (``ddpg.low_speed_steer_max_deg``; 45 deg, the vehicle's, from about 2.3 m/s down).
+# A car behind a stopped one can then steer around it in a few metres at walking
+# pace, where 3 deg needs 13.8 m at any speed (docs/decisions.md)
 WIDE_STEER_BELOW_MPS = 10.0
 # "lane-keeping": the lane-keeping controller (agents.policy.lane_keeping_steer, read
 # from the observation's offset and heading) steering toward a target line the actor
@@ -67,12 +68,13 @@ LANE_TARGET_STEER = (
 )  # steer per unit of tanh(z0): the controller's gain times the target offset
 
 
-def planner_steer_fraction(obs: torch.Tensor) -> torch.Tensor:
+def planner_steer_fraction(obs: torch.Tensor, widest_deg: float) -> torch.Tensor:
     """(..., 1) the low-speed planner head's steering range for each observation, as a
     fraction of the vehicle's 45 deg, from the observation's own speed."""
     speed_mps = obs[..., EGO_INDEX["speed"] : EGO_INDEX["speed"] + 1] * SPEED_SCALE_MPS
     widening = (WIDE_STEER_BELOW_MPS / speed_mps.clamp(min=1e-3)) ** 2
-    tan_range = (math.tan(math.radians(3.0)) * widening.clamp(min=1.0)).clamp(max=1.0)
+    tan_range = math.tan(math.radians(3.0)) * widening.clamp(min=1.0)
+    tan_range = tan_range.clamp(max=math.tan(math.radians(widest_deg)))
     return torch.atan(tan_range) / math.radians(DEFAULT_VEHICLE.max_steer_deg)
 
 
@@ -160,12 +162,14 @@ class Actor(nn.Module):
         hidden: tuple[int, int] = (400, 300),
         act_dim: int = 3,
         squash: str = "driving",
+        low_speed_steer_max_deg: float = 45.0,  # the planner-low-speed-steer head's widest
     ):
         super().__init__()
         if squash not in SQUASHES or (squash in DRIVING_SQUASHES and act_dim != 3):
             raise ValueError(f"actor: squash {squash!r} with {act_dim} actions")
         h1, h2 = hidden
         self.squash = squash
+        self.widest_steer_deg = float(low_speed_steer_max_deg)
         self.l1 = SeedLinear(generators, obs_dim, h1)
         self.l2 = SeedLinear(generators, h1, h2)
         self.out = SeedLinear(generators, h2, act_dim, bound=FINAL_INIT)
@@ -184,7 +188,8 @@ class Actor(nn.Module):
             return self._squash_planner(z)
         if self.squash == "planner-low-speed-steer":
             planner = self._squash_planner(z)
-            widened = planner[..., :1] * (planner_steer_fraction(obs) / PLANNER_STEER_FRACTION)
+            fraction = planner_steer_fraction(obs, self.widest_steer_deg)
+            widened = planner[..., :1] * (fraction / PLANNER_STEER_FRACTION)
             return torch.cat([widened, planner[..., 1:]], dim=-1)
         return torch.cat([torch.tanh(z[..., :1]), torch.sigmoid(z[..., 1:])], dim=-1)
 
@@ -221,7 +226,7 @@ class Actor(nn.Module):
                 self.squash
             )
             if scale is None:  # the low-speed head's range, per observation
-                scale = planner_steer_fraction(cache.x0)
+                scale = planner_steer_fraction(cache.x0, self.widest_steer_deg)
             # tanh(z0) (the lane-keeping head's controller part has no weights)
             steer_t = a[..., :1] / scale if cache.steer_tanh is None else cache.steer_tanh
             accel_t = a[..., 1:2] - a[..., 2:3]  # tanh(z1): throttle - brake

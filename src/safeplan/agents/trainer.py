@@ -155,7 +155,12 @@ class Followers:
         n_rows = layout.n_seeds * layout.m * layout.n_avs
         gens = [torch.Generator().manual_seed(0) for _ in range(n_rows)]  # overwritten below
         self.actor = Actor(
-            gens, learner.obs_dim, learner.config.hidden, learner.act_dim, learner.squash
+            gens,
+            learner.obs_dim,
+            learner.config.hidden,
+            learner.act_dim,
+            learner.squash,
+            learner.config.low_speed_steer_max_deg,
         ).requires_grad_(False)  # the leader's network: its head too
         # the observation statistics each AV received with the parameters (normalize_obs)
         self.obs_norm = (

@@ -228,6 +228,13 @@ def test_a_damaged_or_foreign_checkpoint_is_refused(tmp_path):
         load_checkpoint(tiny_trainer(env_steps=25), folder)
 
 
+def test_the_low_speed_heads_widest_range_reaches_the_learner_and_its_followers():
+    ddpg = {"action_head": "planner-low-speed-steer", "low_speed_steer_max_deg": 12.0}
+    trainer = tiny_trainer("leader-follower", ddpg=ddpg)
+    assert trainer.learner.actor.widest_steer_deg == 12.0
+    assert trainer.followers.actor.widest_steer_deg == 12.0
+
+
 @pytest.mark.parametrize("head", ["planner", "planner-low-speed-steer", "lane-keeping"])
 def test_followers_drive_with_the_leaders_action_head(head):
     trainer = tiny_trainer("leader-follower", ddpg={"action_head": head})

@@ -21,7 +21,13 @@ import numpy as np
 import torch
 
 from safeplan.agents.cpu import flushed_denormals
-from safeplan.agents.networks import DRIVING_SQUASHES, Actor, Critic, action_bounds
+from safeplan.agents.networks import (
+    DRIVING_SQUASHES,
+    PLANNER_SQUASHES,
+    Actor,
+    Critic,
+    action_bounds,
+)
 from safeplan.agents.normalization import RunningNormalizer
 from safeplan.agents.safety import SHIELD_FORMS
 from safeplan.envs.observation import OBSERVATIONS
@@ -378,7 +384,7 @@ class SeedBatchedDDPG:
             # in units of each output's own range (the planner's steer spans +-3 deg, not 45)
             span = 0.5 * (self.action_high - self.action_low)
             noise = (cfg.target_noise * noise).clamp(-cfg.target_noise_clip, cfg.target_noise_clip)
-            if self.squash in ("planner", "planner-low-speed-steer", "lane-keeping"):
+            if self.squash in (*PLANNER_SQUASHES, "lane-keeping"):
                 noise = noise * span
             next_action = torch.maximum(
                 torch.minimum(next_action + noise, self.action_high), self.action_low

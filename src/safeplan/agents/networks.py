@@ -222,10 +222,11 @@ class Actor(nn.Module):
         if self.squash == "symmetric":
             d_z = d_action * (1 - a * a)
         elif self.squash in (*PLANNER_SQUASHES, "lane-keeping"):
-            scale = {"planner": PLANNER_STEER_FRACTION, "lane-keeping": LANE_TARGET_STEER}.get(
-                self.squash
-            )
-            if scale is None:  # the low-speed head's range, per observation
+            if self.squash == "planner":
+                scale = PLANNER_STEER_FRACTION
+            elif self.squash == "lane-keeping":
+                scale = LANE_TARGET_STEER
+            else:  # the low-speed head's range, per observation
                 scale = planner_steer_fraction(cache.x0, self.widest_steer_deg)
             # tanh(z0) (the lane-keeping head's controller part has no weights)
             steer_t = a[..., :1] / scale if cache.steer_tanh is None else cache.steer_tanh

@@ -43,7 +43,7 @@ import numpy as np  # noqa: E402
 from planner_check import parse_comfort, with_comfort  # noqa: E402
 from planner_saturation import SATURATED, preactivations  # noqa: E402
 from report import header  # noqa: E402
-from safeplan.agents.networks import PLANNER_STEER_FRACTION  # noqa: E402
+from safeplan.agents.networks import PLANNER_STEER_DEG  # noqa: E402
 from safeplan.agents.policies import make_policy  # noqa: E402
 from safeplan.agents.policy import Policy  # noqa: E402
 from safeplan.agents.safety import SafetyParams, gap_acceptable  # noqa: E402
@@ -73,7 +73,7 @@ def pass_distance_m(steer_deg: float, vehicle: VehicleParams = VEHICLE) -> float
     return math.sqrt(2.0 * radius * side - side * side)
 
 
-PLANNER_PASS_DISTANCE_M = pass_distance_m(PLANNER_STEER_FRACTION * VEHICLE.max_steer_deg)
+PLANNER_PASS_DISTANCE_M = pass_distance_m(PLANNER_STEER_DEG)
 
 
 class LastState(Policy):

@@ -24,6 +24,7 @@ from safeplan.agents.cpu import flushed_denormals
 from safeplan.agents.networks import (
     DRIVING_SQUASHES,
     PLANNER_SQUASHES,
+    READS_OBSERVATION,
     Actor,
     Critic,
     action_bounds,
@@ -162,7 +163,7 @@ class DDPGConfig:
         if self.low_speed_steer_max_deg != 45.0 and self.action_head != "planner-low-speed-steer":
             raise ConfigError("ddpg.low_speed_steer_max_deg: only the planner-low-speed-steer "
                               f"head widens its steering, not {self.action_head!r}")  # fmt: skip
-        if self.normalize_obs and self.action_head in ("lane-keeping", "planner-low-speed-steer"):
+        if self.normalize_obs and self.action_head in READS_OBSERVATION:
             raise ConfigError(
                 f"ddpg.normalize_obs: the {self.action_head} head reads raw features (speed, "
                 "lateral offset, heading) from its input; use it with normalize_obs false"
@@ -251,9 +252,7 @@ class SeedBatchedDDPG:
         self.obs_dim, self.act_dim, self.squash = int(obs_dim), int(act_dim), squash
         self.action_low, self.action_high = action_bounds(squash, self.act_dim)
         init = [torch.Generator().manual_seed(int(s)) for s in self.seeds]
-        self.actor = Actor(
-            init, obs_dim, config.hidden, self.act_dim, squash, config.low_speed_steer_max_deg
-        )
+        self.actor = self.new_actor(init)
         n_q = 2 if config.td3 else 1
         self.critic = Critic(init, obs_dim, self.act_dim, config.hidden, n_q=n_q)
         self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
@@ -270,6 +269,12 @@ class SeedBatchedDDPG:
         self.smoothing = [torch.Generator().manual_seed(int(s) + 7_919) for s in self.seeds]
         self.updates = 0
         self.obs_norm = RunningNormalizer(self.num_seeds, obs_dim) if config.normalize_obs else None
+
+    def new_actor(self, generators: list[torch.Generator]) -> Actor:
+        """An actor of this learner's shape and head, one row per generator."""
+        cfg = self.config
+        return Actor(generators, self.obs_dim, cfg.hidden, self.act_dim, self.squash,
+                     cfg.low_speed_steer_max_deg)  # fmt: skip
 
     @property
     def num_seeds(self) -> int:

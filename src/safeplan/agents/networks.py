@@ -38,11 +38,15 @@ FINAL_INIT = 3e-3
 DRIVING_SQUASHES = ("driving", "planner", "planner-low-speed-steer", "lane-keeping")
 PLANNER_SQUASHES = ("planner", "planner-low-speed-steer")  # steer and one signed acceleration
 SQUASHES = (*DRIVING_SQUASHES, "symmetric")
+# heads whose steer is read off the raw observation as well as the actor's output: they
+# need raw inputs (no normalize_obs), and their backward keeps tanh(z0)
+READS_OBSERVATION = ("lane-keeping", "planner-low-speed-steer")
 # the planner head's steering range: +-3 deg of wheel (the paper's +-45 deg box scaled by
 # 1/15). At 30 m/s, 1.4 deg already reaches the mu g yaw-rate bound, so +-45 deg leaves
 # nearly all of the actor's output range past it; 3 deg keeps lane changes possible at
 # 10 m/s (docs/decisions.md)
-PLANNER_STEER_FRACTION = 3.0 / 45.0
+PLANNER_STEER_DEG = 3.0
+PLANNER_STEER_FRACTION = PLANNER_STEER_DEG / 45.0
 # "planner-low-speed-steer": the same +-3 deg from WIDE_STEER_BELOW_MPS up; below it the
 # range widens so that the path's lateral acceleration at full lock stays what 3 deg
 # gives at that speed (tan(range) = tan(3 deg) (v_c / v)^2), up to a widest range
@@ -73,7 +77,7 @@ def planner_steer_fraction(obs: torch.Tensor, widest_deg: float) -> torch.Tensor
     fraction of the vehicle's 45 deg, from the observation's own speed."""
     speed_mps = obs[..., EGO_INDEX["speed"] : EGO_INDEX["speed"] + 1] * SPEED_SCALE_MPS
     widening = (WIDE_STEER_BELOW_MPS / speed_mps.clamp(min=1e-3)) ** 2
-    tan_range = math.tan(math.radians(3.0)) * widening.clamp(min=1.0)
+    tan_range = math.tan(math.radians(PLANNER_STEER_DEG)) * widening.clamp(min=1.0)
     tan_range = tan_range.clamp(max=math.tan(math.radians(widest_deg)))
     return torch.atan(tan_range) / math.radians(DEFAULT_VEHICLE.max_steer_deg)
 
@@ -208,8 +212,7 @@ class Actor(nn.Module):
         h1 = torch.relu(self.l1(obs))
         h2 = torch.relu(self.l2(h1))
         z = self.out(h2)
-        keeps_tanh = self.squash in ("lane-keeping", "planner-low-speed-steer")
-        steer_tanh = torch.tanh(z[..., :1]) if keeps_tanh else None
+        steer_tanh = torch.tanh(z[..., :1]) if self.squash in READS_OBSERVATION else None
         return _Pass(obs, h1, h2, self._squash(z, obs), z, steer_tanh)
 
     @torch.no_grad()

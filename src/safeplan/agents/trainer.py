@@ -51,7 +51,6 @@ import torch
 
 from safeplan.agents.cpu import MAX_THREADS, configure_cpu
 from safeplan.agents.ddpg import DDPGConfig, SeedBatchedDDPG
-from safeplan.agents.networks import Actor
 from safeplan.agents.noise import GaussianNoise, OUNoise
 from safeplan.agents.normalization import RunningNormalizer
 from safeplan.agents.replay import SeedReplay
@@ -154,14 +153,8 @@ class Followers:
         self.layout, self.every = layout, share_every_steps
         n_rows = layout.n_seeds * layout.m * layout.n_avs
         gens = [torch.Generator().manual_seed(0) for _ in range(n_rows)]  # overwritten below
-        self.actor = Actor(
-            gens,
-            learner.obs_dim,
-            learner.config.hidden,
-            learner.act_dim,
-            learner.squash,
-            learner.config.low_speed_steer_max_deg,
-        ).requires_grad_(False)  # the leader's network: its head too
+        # the leader's network: its head too
+        self.actor = learner.new_actor(gens).requires_grad_(False)
         # the observation statistics each AV received with the parameters (normalize_obs)
         self.obs_norm = (
             None if learner.obs_norm is None else RunningNormalizer(n_rows, learner.obs_dim)

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 
+from safeplan.agents.ddpg import PRESETS
 from safeplan.agents.long2018 import load_long2018
 from safeplan.agents.policies import STRONG_RULE
 from safeplan.errors import ConfigError
@@ -521,7 +522,8 @@ def test_the_planner_rows_train_beside_the_paper_rows_without_entering_the_claim
     train = json.loads((out / "runs" / "planner_1av" / "train.json").read_text())
     assert train["preset"] == "planner" and train["mode"] == "cooperative"
     config = json.loads((out / "runs" / "planner_1av" / "seed_0" / "config.json").read_text())
-    assert config["ddpg"]["shield"] == "rss" and config["ddpg"]["hidden"] == [400, 300]
+    assert config["ddpg"]["shield"] == PRESETS["planner"].shield == "rss-barrier"
+    assert config["ddpg"]["hidden"] == [400, 300]
     table = (out / "evaluation.md").read_text()
     assert "planner (--preset planner, cooperative), 1 AV, pooled over 2 seeds" in table
     assert "| shield |" in table  # the planner is deployed with its layer

@@ -2,9 +2,12 @@
 renders them with no training."""
 
 import json
+from dataclasses import asdict
 from pathlib import Path
 
+from safeplan.agents.ddpg import PRESETS
 from safeplan.cli import main
+from safeplan.experiments import jsonio
 
 SHIPPED = Path(__file__).resolve().parents[2] / "results" / "paper" / "runs"
 
@@ -15,7 +18,8 @@ def test_the_shipped_planner_is_ten_exported_actors_of_the_preset_per_av_count()
         assert len(seeds) == 10, run
         for actor in seeds:
             config = json.loads((actor.parent / "config.json").read_text())
-            assert config["preset"] == "planner" and config["ddpg"]["shield"] == "rss"
+            assert config["preset"] == "planner"
+            assert config["ddpg"] == json.loads(jsonio.dumps(asdict(PRESETS["planner"])))
 
 
 def test_the_shipped_planner_evaluates_and_renders_from_the_repository(tmp_path, capsys):

@@ -213,9 +213,14 @@ PRESETS = {
     "planner": DDPGConfig(
         action_head="planner",
         noise_sigma_steer=0.005,
-        shield="rss",
+        observation="planner-v1",
+        actor_preactivation_penalty=1e-3,
+        shield="rss-barrier",
         shield_penalty=0.05,
         shield_store="both",
+        shield_jerk_mps3=2.0,
+        shield_release_mps3=10.0,
+        shield_jerk_deployed_only=True,
     ),
 }
 

@@ -53,6 +53,7 @@ from safeplan.experiments.evaluate import (  # noqa: E402
     seed_folders,
     summarize,
 )
+from safeplan.experiments.pool import process_pool  # noqa: E402
 from safeplan.experiments.report import blocks, failures, read_progress  # noqa: E402
 from safeplan.experiments.train import TrainSpec, parse_seeds, run_training  # noqa: E402
 from safeplan.seeds import EVAL_SEED  # noqa: E402
@@ -175,6 +176,24 @@ def every_scenario(folder: Path, episodes: int, n_avs: int) -> dict:
     return table
 
 
+def evaluate_row(n: int, configurations: list, folders: dict, args) -> dict:
+    """The rule and every configuration on the held-out episodes with ``n`` AVs, and the
+    planner on every scenario."""
+    seeds = parse_seeds(args.seeds)
+    rule = run_policy(STRONG_RULE, SCENARIO, args.eval_episodes, EVAL_SEED, n_avs=n, n_cvs=N_CVS)
+    row = {"n_avs": n, STRONG_RULE: {k: v for k, v in summarize(rule).items() if k in SUMMARY}}
+    for name, _ in configurations:
+        learned = evaluate_group(folders[name, n], args.eval_episodes, n)
+        row[name] = {
+            "ddpg": trained_config(folders[name, n], seeds[0]),
+            "held_out": {k: v for k, v in summarize(learned).items() if k in SUMMARY},
+            "against_rule": target_tests(learned, rule),
+            "training_failures_fall": failures_fall(folders[name, n], seeds, n),
+        }
+    row["every_scenario"] = every_scenario(folders["planner", n], args.eval_episodes, n)
+    return row
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", default="0-9")
@@ -189,7 +208,7 @@ def main() -> None:
              "and evaluate (the planner among them); the report lists them",
     )  # fmt: skip
     args = parser.parse_args()
-    out, seeds = Path(args.out), parse_seeds(args.seeds)
+    out = Path(args.out)
     start = time.perf_counter()
     counts = [int(n) for n in args.n_avs.split(",")]
     chosen = args.configs.split(",")
@@ -204,22 +223,9 @@ def main() -> None:
     }
     if args.train_only:
         return
-    rows = []
-    for n in counts:
-        rule = run_policy(
-            STRONG_RULE, SCENARIO, args.eval_episodes, EVAL_SEED, n_avs=n, n_cvs=N_CVS
-        )
-        row = {"n_avs": n, STRONG_RULE: {k: v for k, v in summarize(rule).items() if k in SUMMARY}}
-        for name, _ in configurations:
-            learned = evaluate_group(folders[name, n], args.eval_episodes, n)
-            row[name] = {
-                "ddpg": trained_config(folders[name, n], seeds[0]),
-                "held_out": {k: v for k, v in summarize(learned).items() if k in SUMMARY},
-                "against_rule": target_tests(learned, rule),
-                "training_failures_fall": failures_fall(folders[name, n], seeds, n),
-            }
-        row["every_scenario"] = every_scenario(folders["planner", n], args.eval_episodes, n)
-        rows.append(row)
+    with process_pool(len(counts)) as pool:  # one AV count per process; each is seeded
+        rows = list(pool.map(evaluate_row, counts, [configurations] * len(counts),
+                             [folders] * len(counts), [args] * len(counts)))  # fmt: skip
     met = all(
         test["holds"] for row in rows for test in row["planner"]["against_rule"].values()
     ) and all(

@@ -279,6 +279,21 @@ SUMMARIES = {
 }  # fmt: skip
 
 
+# read over results/paper/runs/planner_* while it held the earlier preset's shipped actors
+EARLIER_PRESET_FILES = frozenset(
+    f"{stem}.json"
+    for stem in (
+        "planner_jerk", "planner_jerk_2av", "planner_saturation", "planner_check", "planner_check_2av",
+        "planner_check_preact", "planner_check_preact_2av", "planner_check_preact_comfort1-5",
+        "planner_check_preact_comfort2-10", "planner_check_preact_comfort2-10_2av",
+    )
+)  # fmt: skip
+EARLIER_PRESET_NOTE = (
+    "Its `results/paper/runs/planner_*` were the earlier `planner` preset's actors (`shield=rss`, the "
+    "env's observation, no pre-activation penalty); run again, the command reads the current preset's."
+)
+
+
 def section(path: Path) -> list[str]:
     data = json.loads(path.read_text())
     family = next((k for k in SUMMARIES if path.stem.startswith(k)), None)
@@ -295,7 +310,8 @@ def section(path: Path) -> list[str]:
         f"## {title} (`{path.name}`)",
         "",
         f"Measured {date} on {machine_of(data)}. Command: `{command}`."
-        + (f" Peer: {peer}." if peer else ""),
+        + (f" Peer: {peer}." if peer else "")
+        + (f" {EARLIER_PRESET_NOTE}" if path.name in EARLIER_PRESET_FILES else ""),
         "",
         *body,
         "",

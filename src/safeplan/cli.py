@@ -380,7 +380,11 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--episodes", type=int, help="training episodes per seed (default: 500)")
     tr.add_argument("--seed", type=int, help="one seed in [0, 99] (default: 0)")
     tr.add_argument("--seeds", help="several seeds trained at once: A-B or A,B,C")
-    tr.add_argument("--preset", help="default (the default) or paper")
+    tr.add_argument(
+        "--preset",
+        help="default (the default), paper (its learning rate and batch) or planner (the learned "
+        "planner: its actor head and the safety layer in the loop)",
+    )
     tr.add_argument(
         "--td3", action="store_true", help="TD3: twin critics, delayed actor, smoothing"
     )

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 
 from safeplan.sim import (
@@ -565,8 +565,16 @@ def assert_velocity_follows_course(state: SimState, which: np.ndarray, when: str
     assert not bad.any(), f"{when}: velocity off its course at {np.argwhere(bad)[:3].tolist()}"
 
 
+# a cut-in CV slowed below LC_MIN_SPEED_MPS mid-change, its lane change held
+HELD_CUT_IN = Episode(
+    name="mixed", n_cvs=(1, 5), n_avs=1, seed=284, gap=None, speed=0.0, road_m=886.0,
+    cv_model="ovm", substeps=1, steps=60, bias=(0.0, 0.0, 0.0), noise=0.0, noise_seed=0,
+)  # fmt: skip
+
+
 @settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(episodes())
+@example(HELD_CUT_IN)
 def test_velocity_follows_speed_and_course(ep: Episode):
     sim = ep.simulator()
     for k, action in enumerate(ep.actions()):

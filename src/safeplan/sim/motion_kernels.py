@@ -147,6 +147,9 @@ def substep(
             if changing:
                 if vx[e, v] < LC_MIN_SPEED_MPS:
                     lc_start_s[e, v] = lc_start_s[e, v] + h  # hold it: nearly at rest
+                    # held, it moves along the road only: no lateral speed, heading along x
+                    s.vy_mps[e, v] = 0.0
+                    heading[e, v] = course[e, v] = 0.0
                 else:
                     _change_lane(s, e, v, t_end[e])
                     heading[e, v] = course[e, v] = math.atan2(s.vy_mps[e, v], vx[e, v])

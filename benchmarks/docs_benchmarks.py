@@ -279,19 +279,27 @@ SUMMARIES = {
 }  # fmt: skip
 
 
-# read over results/paper/runs/planner_* while it held the earlier preset's shipped actors
-EARLIER_PRESET_FILES = frozenset(
-    f"{stem}.json"
-    for stem in (
+# files read over results/paper/runs/planner_* while it held an earlier preset's
+# shipped actors: running their commands again reads the current preset's
+RSS_PRESET_NOTE = (
+    "Its `results/paper/runs/planner_*` were an earlier `planner` preset's actors (`shield=rss`, the "
+    "env's observation, no pre-activation penalty); run again, the command reads the current preset's."
+)
+PLANNER_HEAD_PRESET_NOTE = (
+    "Its `results/paper/runs/planner_*` were an earlier `planner` preset's actors (`action_head=planner`, "
+    "steer over +-3 deg; otherwise the current preset); run again, the command reads the current preset's."
+)
+EARLIER_PRESET_NOTES = {
+    **{f"{stem}.json": RSS_PRESET_NOTE for stem in (
         "planner_jerk", "planner_jerk_2av", "planner_saturation", "planner_check", "planner_check_2av",
         "planner_check_preact", "planner_check_preact_2av", "planner_check_preact_comfort1-5",
         "planner_check_preact_comfort2-10", "planner_check_preact_comfort2-10_2av",
-    )
-)  # fmt: skip
-EARLIER_PRESET_NOTE = (
-    "Its `results/paper/runs/planner_*` were the earlier `planner` preset's actors (`shield=rss`, the "
-    "env's observation, no pre-activation penalty); run again, the command reads the current preset's."
-)
+    )},
+    **{f"{stem}.json": PLANNER_HEAD_PRESET_NOTE for stem in (
+        "planner_check_followers_2av", "planner_check_penalty001", "planner_check_penalty001_2av",
+        "planner_check_screen_lane-keeping",
+    )},
+}  # fmt: skip
 
 
 def section(path: Path) -> list[str]:
@@ -311,7 +319,7 @@ def section(path: Path) -> list[str]:
         "",
         f"Measured {date} on {machine_of(data)}. Command: `{command}`."
         + (f" Peer: {peer}." if peer else "")
-        + (f" {EARLIER_PRESET_NOTE}" if path.name in EARLIER_PRESET_FILES else ""),
+        + (f" {EARLIER_PRESET_NOTES[path.name]}" if path.name in EARLIER_PRESET_NOTES else ""),
         "",
         *body,
         "",

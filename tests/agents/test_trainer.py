@@ -243,3 +243,23 @@ def test_followers_drive_with_the_leaders_action_head(head):
     ours = trainer.learner.act(trainer.layout.to_slots(obs))
     np.testing.assert_allclose(theirs, trainer.layout.from_slots(ours), rtol=1e-6, atol=1e-7)
     assert np.abs(theirs[..., 0]).max() < 0.5  # not the paper's +-45 deg tanh
+
+
+def test_a_lane_keeping_actor_past_full_lock_still_acts_inside_the_box():
+    # the head's steer is its target line's plus the lane-keeping controller's: a target
+    # far left on a car right of its lane centre, heading right, passes full lock
+    from safeplan.agents.policies import LearnedPolicy
+    from safeplan.agents.policy import EGO_INDEX
+
+    trainer = tiny_trainer("leader-follower", ddpg={"action_head": "lane-keeping"})
+    with torch.no_grad():
+        for actor in (trainer.learner.actor, trainer.followers.actor):
+            actor.out.bias[..., 0] = 10.0  # tanh(z0) = 1: the target 1.5 lanes left
+    obs = trainer.obs.copy()
+    obs[..., EGO_INDEX["lat_offset"]] = -2.0  # a lane right of the centre
+    obs[..., EGO_INDEX["heading"]] = -0.3  # of pi: heading right
+    raw = trainer.learner.act(trainer.layout.to_slots(obs))
+    assert raw[..., 0].max() > 1.0  # the case: the actor's own steer is past the box
+    assert np.abs(trainer.followers.act(obs)).max() <= 1.0
+    deployed = LearnedPolicy(trainer.learner, seed_slot=0)
+    assert np.abs(deployed.act(obs[:1])).max() <= 1.0

@@ -211,7 +211,10 @@ class Followers:
         rows = obs.reshape(e * a, 1, d)
         if self.obs_norm is not None:
             rows = self.obs_norm.apply(rows)
-        return self.actor(torch.as_tensor(rows, dtype=torch.float32)).numpy().reshape(e, a, 3)
+        actions = self.actor(torch.as_tensor(rows, dtype=torch.float32)).numpy().reshape(e, a, 3)
+        # in the env's box, as the leader's explored actions are: the lane-keeping head's
+        # steer is its target plus the controller's, which can pass full lock
+        return np.clip(actions, ACTION_LOW, ACTION_HIGH)
 
     def advance(self, restarted: np.ndarray) -> None:
         self.episode_step += 1

@@ -146,6 +146,13 @@ def planner_saturation(d: dict) -> list[str]:
     return lines
 
 
+def paired(test: dict) -> str:
+    """A paired difference with its interval; none where one side never arrived."""
+    if test["value"] is None:
+        return "none (no arrivals to pair)"
+    return f"{f(test['value'], 3)} [{f(test['low'], 3)}, {f(test['high'], 3)}]"
+
+
 def planner_target(d: dict) -> list[str]:
     h = d["held_out"]
     lines = [f"- held out: {h['episodes']} episodes of `{h['scenario']}` from seed {h['first_seed']}, "
@@ -158,8 +165,8 @@ def planner_target(d: dict) -> list[str]:
         for name in (k for k in row if k.startswith("planner")):
             entry, tests = row[name], row[name]["against_rule"]
             held = entry["held_out"]
-            verdict = ", ".join(f"{k} {f(t['value'], 3)} [{f(t['low'], 3)}, {f(t['high'], 3)}] "
-                                f"{'holds' if t['holds'] else 'fails'}" for k, t in tests.items())  # fmt: skip
+            verdict = ", ".join(f"{k} {paired(t)} {'holds' if t['holds'] else 'fails'}"
+                                for k, t in tests.items())  # fmt: skip
             fall = entry["training_failures_fall"]
             lines.append(f"- {row['n_avs']} AV, `{name}`: success {cell(held['success_rate'])}, collision "
                          f"{cell(held['collision_rate'])}, off-road {cell(held['off_road_rate'])}; against the "
@@ -297,7 +304,7 @@ EARLIER_PRESET_NOTES = {
     )},
     **{f"{stem}.json": PLANNER_HEAD_PRESET_NOTE for stem in (
         "planner_check_followers_2av", "planner_check_penalty001", "planner_check_penalty001_2av",
-        "planner_check_screen_lane-keeping",
+        "planner_check_screen_lane-keeping", "planner_check_lane-keeping", "planner_check_lane-keeping_2av",
     )},
 }  # fmt: skip
 

@@ -33,6 +33,7 @@ import os
 import time
 from collections.abc import Callable
 from dataclasses import fields
+from functools import partial
 from pathlib import Path
 
 for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
@@ -224,8 +225,8 @@ def main() -> None:
     if args.train_only:
         return
     with process_pool(len(counts)) as pool:  # one AV count per process; each is seeded
-        rows = list(pool.map(evaluate_row, counts, [configurations] * len(counts),
-                             [folders] * len(counts), [args] * len(counts)))  # fmt: skip
+        one_count = partial(evaluate_row, configurations=configurations, folders=folders, args=args)
+        rows = list(pool.map(one_count, counts))
     met = all(
         test["holds"] for row in rows for test in row["planner"]["against_rule"].values()
     ) and all(

@@ -211,7 +211,7 @@ PRESETS = {
     # the learned planner (docs/training.md, "The planner's pieces"): each piece kept
     # for what it measured in benchmarks/planner_ablation.py
     "planner": DDPGConfig(
-        action_head="planner",
+        action_head="lane-keeping",
         noise_sigma_steer=0.005,
         observation="planner-v1",
         actor_preactivation_penalty=1e-3,

@@ -209,7 +209,8 @@ PRESETS = {
     # tuned to learn here: the common DDPG settings (actor 1e-4, critic 1e-3, tau 0.005)
     "default": DDPGConfig(),
     # the learned planner (docs/training.md, "The planner's pieces"): each piece kept
-    # for what it measured in benchmarks/planner_ablation.py
+    # for what it measured on validation episodes (benchmarks/planner_ablation.py and,
+    # against the preset before it, benchmarks/planner_check.py)
     "planner": DDPGConfig(
         action_head="lane-keeping",
         noise_sigma_steer=0.005,

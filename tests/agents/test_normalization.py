@@ -64,7 +64,8 @@ def test_normalize_obs_is_refused_with_the_lane_keeping_head_and_must_be_a_bool(
 
 def normalised_trainer(sharing: str = "leader-follower") -> Trainer:
     env = EnvConfig.make("sudden-slowdown", n_avs=2, n_cvs=2)
-    config = preset("planner", normalize_obs=True, **TINY)
+    # the planner preset with the +-3 deg head: its lane-keeping head reads raw inputs
+    config = preset("planner", action_head="planner", normalize_obs=True, **TINY)
     trainer = Trainer(env, [0, 1], config, envs_per_seed=2, sharing=sharing,
                       share_every_steps=5, env_steps=40)  # fmt: skip
     trainer.run()

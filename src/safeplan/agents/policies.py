@@ -38,9 +38,9 @@ from safeplan.agents.policy import (
 from safeplan.agents.rule_based import IDMMobil, RSSShield, StagedBraking
 from safeplan.agents.safety import ShieldedPolicy, shield_layer
 from safeplan.envs.observation import SPEED_SCALE_MPS, learner_observation
+from safeplan.envs.spaces import in_box
 from safeplan.errors import ConfigError
 from safeplan.sim.params import VehicleParams
-from safeplan.sim.step import ACTION_HIGH, ACTION_LOW
 
 
 class NoOpPolicy(Policy):
@@ -136,12 +136,6 @@ class LearnedPolicy(Policy):
         flat = obs.reshape(1, -1, obs.shape[-1])
         stacked = np.repeat(flat, self.learner.num_seeds, axis=0)
         return in_box(self.learner.act(stacked)[self.slot].reshape(*obs.shape[:-1], 3))
-
-
-def in_box(action: np.ndarray) -> np.ndarray:
-    """A learned action in the env's box: the lane-keeping head's steer is its target
-    plus the controller's, which can pass full lock (training clips the same way)."""
-    return np.clip(action, ACTION_LOW, ACTION_HIGH)
 
 
 def _registry() -> dict:

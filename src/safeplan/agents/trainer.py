@@ -57,6 +57,7 @@ from safeplan.agents.replay import SeedReplay
 from safeplan.agents.safety import CHECKS, shield_layer
 from safeplan.envs import BatchedEmergencyEnv, EnvConfig
 from safeplan.envs.observation import learner_obs_dim, learner_observation
+from safeplan.envs.spaces import in_box
 from safeplan.errors import ConfigError
 from safeplan.seeds import AGENT_SEED_STRIDE, ENV_SEED_STRIDE
 from safeplan.sim.params import check_range, whole
@@ -212,9 +213,7 @@ class Followers:
         if self.obs_norm is not None:
             rows = self.obs_norm.apply(rows)
         actions = self.actor(torch.as_tensor(rows, dtype=torch.float32)).numpy().reshape(e, a, 3)
-        # in the env's box, as the leader's explored actions are: the lane-keeping head's
-        # steer is its target plus the controller's, which can pass full lock
-        return np.clip(actions, ACTION_LOW, ACTION_HIGH)
+        return in_box(actions)  # as the leader's explored actions are
 
     def advance(self, restarted: np.ndarray) -> None:
         self.episode_step += 1
@@ -453,7 +452,7 @@ class Trainer:
             every = np.broadcast_to(RETIRED_ACTION, self.action_shape).copy()
             every[self.live] = explored
             explored = every
-        action = lay.from_slots(np.clip(explored, ACTION_LOW, ACTION_HIGH))
+        action = lay.from_slots(in_box(explored))
         if self.followers is not None:
             lead = self.followers.is_leader()[..., None]
             action = np.where(lead, action, self.followers.act(self.obs))

@@ -22,6 +22,13 @@ def action_space() -> spaces.Box:
     return spaces.Box(ACTION_LOW, ACTION_HIGH, dtype=np.float32)
 
 
+def in_box(action: np.ndarray) -> np.ndarray:
+    """``action`` clipped into the simulator's box: where a learner's action leaves the
+    actor (exploration noise on it; the lane-keeping head's steer is its target's plus
+    the controller's, which can pass full lock)."""
+    return np.clip(action, SIM_ACTION_LOW, SIM_ACTION_HIGH)
+
+
 def checked_action(action, shape: tuple[int, ...]) -> np.ndarray:
     """``action`` as a float64 array of ``shape`` (..., 3) inside the action box.
 

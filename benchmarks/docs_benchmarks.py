@@ -148,9 +148,7 @@ def planner_saturation(d: dict) -> list[str]:
 
 def paired(test: dict) -> str:
     """A paired difference with its interval; none where one side never arrived."""
-    if test["value"] is None:
-        return "none (no arrivals to pair)"
-    return f"{f(test['value'], 3)} [{f(test['low'], 3)}, {f(test['high'], 3)}]"
+    return "none (no arrivals to pair)" if test["value"] is None else cell(test)
 
 
 def planner_target(d: dict) -> list[str]:
@@ -288,13 +286,16 @@ SUMMARIES = {
 
 # files read over results/paper/runs/planner_* while it held an earlier preset's
 # shipped actors: running their commands again reads the current preset's
-RSS_PRESET_NOTE = (
-    "Its `results/paper/runs/planner_*` were an earlier `planner` preset's actors (`shield=rss`, the "
-    "env's observation, no pre-activation penalty); run again, the command reads the current preset's."
+def earlier_preset_note(preset: str) -> str:
+    return (f"Its `results/paper/runs/planner_*` were an earlier `planner` preset's actors ({preset}); "
+            "run again, the command reads the current preset's.")  # fmt: skip
+
+
+RSS_PRESET_NOTE = earlier_preset_note(
+    "`shield=rss`, the env's observation, no pre-activation penalty"
 )
-PLANNER_HEAD_PRESET_NOTE = (
-    "Its `results/paper/runs/planner_*` were an earlier `planner` preset's actors (`action_head=planner`, "
-    "steer over +-3 deg; otherwise the current preset); run again, the command reads the current preset's."
+PLANNER_HEAD_PRESET_NOTE = earlier_preset_note(
+    "`action_head=planner`, steer over +-3 deg; otherwise the current preset"
 )
 EARLIER_PRESET_NOTES = {
     **{f"{stem}.json": RSS_PRESET_NOTE for stem in (

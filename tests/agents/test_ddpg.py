@@ -180,3 +180,71 @@ def test_exploration_decays_to_its_floor_and_stays_constant_by_default():
     assert DDPGConfig().noise_factor(np.array([0, 10_000])).tolist() == [1.0, 1.0]
     with pytest.raises(ConfigError, match="noise_decay_episodes"):
         DDPGConfig(noise_decay_episodes=-1)
+
+
+def test_lane_search_is_refused_without_the_lane_keeping_head():
+    with pytest.raises(ConfigError, match=r"lane_search_weight: .*not 'planner'"):
+        preset("planner", action_head="planner", lane_search_weight=1.0)
+    with pytest.raises(ConfigError, match="lane_search_weight"):
+        preset("planner", lane_search_weight=-1.0)
+
+
+def _lane_search_learner(weight: float) -> tuple[SeedBatchedDDPG, torch.Tensor]:
+    cfg = preset("planner", lane_search_weight=weight, **SMALL)
+    learner = SeedBatchedDDPG(cfg, OBS, seeds=[3, 5], squash="lane-keeping")
+    with torch.no_grad():  # aims spread over the lanes, and a critic that tells them apart
+        learner.actor.out.weight[..., 0].mul_(3000.0)
+        learner.critic.l2.weight[:, -3:, :].mul_(30.0)
+    obs = torch.as_tensor(np.random.default_rng(1).random((2, 64, OBS), dtype=np.float32))
+    return learner, obs
+
+
+def test_the_lane_search_pulls_toward_the_best_other_lane_and_matches_autograd():
+    """The term's gradient, against autograd on weight * mean_b (aim - lane)^2, where
+    lane is the best-rated other lane's centre wherever it beats the actor's action
+    (found here by its own loop over the samples)."""
+    from safeplan.agents.networks import LANE_TARGET_LANES, LANE_TARGET_STEER
+
+    weight = 0.7
+    learner, obs = _lane_search_learner(weight)
+    actor, critic = learner.actor, learner.critic
+    with torch.no_grad():
+        actor_pass = actor.forward_cached(obs)
+        q_own, critic_pass = critic.forward_cached(obs, actor_pass.out, twins=1)
+        d_z, pulled = learner._lane_search_gradient(actor_pass, critic_pass, q_own[0])
+    aim = LANE_TARGET_LANES * actor_pass.steer_tanh[..., 0]
+    q_at = {}  # each lane centre's Q, with the actor's pedals, as the car would execute it
+    for lane in (-1.0, 0.0, 1.0):
+        proposal = actor_pass.out.clone()
+        proposal[..., 0] += LANE_TARGET_STEER * (lane - aim) / LANE_TARGET_LANES
+        q_at[lane] = critic(obs, proposal.clamp(-1.0, 1.0))[0]
+    want = aim.clone()
+    for s in range(2):
+        for b in range(64):
+            best_q = q_own[0, s, b]
+            for lane, q in q_at.items():
+                if abs(aim[s, b] - lane) > 0.5 and q[s, b] > best_q:  # another lane, rated higher
+                    best_q, want[s, b] = q[s, b], lane
+    assert torch.equal(pulled.bool(), want != aim)
+    assert 0 < int(pulled.sum()) < pulled.numel()  # some samples pulled, some not
+    z = actor_pass.z.clone().requires_grad_(True)
+    loss = weight * ((LANE_TARGET_LANES * torch.tanh(z[..., 0]) - want) ** 2).mean(dim=-1)
+    loss.sum().backward()
+    torch.testing.assert_close(d_z, z.grad, rtol=1e-5, atol=1e-7)
+
+
+def test_a_critic_that_rates_every_action_alike_pulls_nothing():
+    learner, obs = _lane_search_learner(1.0)
+    with torch.no_grad():
+        learner.critic.out.weight.zero_()  # Q = its bias whatever the action
+        actor_pass = learner.actor.forward_cached(obs)
+        q_own, critic_pass = learner.critic.forward_cached(obs, actor_pass.out, twins=1)
+        d_z, pulled = learner._lane_search_gradient(actor_pass, critic_pass, q_own[0])
+    assert not pulled.any() and not d_z.any()
+
+
+def test_an_update_with_lane_search_reports_the_share_pulled():
+    learner, _ = _lane_search_learner(1.0)
+    losses = learner.update(random_batch(np.random.default_rng(2), 2, 16))
+    assert losses["lane_pulled"].shape == (2,)
+    assert ((0.0 <= losses["lane_pulled"]) & (losses["lane_pulled"] <= 1.0)).all()

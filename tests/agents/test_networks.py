@@ -173,3 +173,12 @@ def test_the_low_speed_planner_head_widens_no_further_than_its_widest_range():
     torch.testing.assert_close(actor(obs)[..., 0] * 45.0, torch.full((SEEDS, 2), 12.0))
     obs[..., EGO_INDEX["speed"]] = 0.5  # 20 m/s: the planner's 3 deg
     torch.testing.assert_close(actor(obs)[..., 0] * 45.0, torch.full((SEEDS, 2), 3.0))
+
+
+@pytest.mark.parametrize("n_q", [1, 2])
+def test_a_requery_of_the_critic_equals_its_forward_at_those_actions(n_q):
+    critic = Critic(_generators(), OBS, ACT, hidden=(16, 12), n_q=n_q)
+    obs, action = _inputs()
+    _, cache = critic.forward_cached(obs, action)
+    other = torch.rand(action.shape, generator=torch.Generator().manual_seed(5))
+    torch.testing.assert_close(critic.requery(cache, other), critic(obs, other), rtol=0, atol=0)

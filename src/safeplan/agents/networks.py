@@ -284,10 +284,26 @@ class Critic(nn.Module):
         if twins > 1:
             obs, action = obs.repeat(twins, 1, 1), action.repeat(twins, 1, 1)
         h1 = torch.relu(torch.baddbmm(self.l1.bias[:rows], obs, self.l1.weight[:rows]))
+        x1, h2, q = self._after_first_layer(h1, action)
+        return q.view(twins, seeds, batch), _Pass(obs, x1, h2, q)
+
+    def _after_first_layer(self, h1: torch.Tensor, action: torch.Tensor):
+        """(x1, h2, q) of the critics' rows of ``h1`` (rows, B, h1) at ``action``."""
+        rows = h1.shape[0]
         x1 = torch.cat([h1, action], dim=-1)
         h2 = torch.relu(torch.baddbmm(self.l2.bias[:rows], x1, self.l2.weight[:rows]))
         q = torch.baddbmm(self.out.bias[:rows], h2, self.out.weight[:rows])
-        return q.view(twins, seeds, batch), _Pass(obs, x1, h2, q)
+        return x1, h2, q
+
+    @torch.no_grad()
+    def requery(self, cache: _Pass, action: torch.Tensor) -> torch.Tensor:
+        """Q (twins, S, B) of the critics of ``cache`` at other actions (S, B, act_dim)
+        for the same observations: the first layer, which reads the observation alone,
+        is taken from the cache."""
+        rows, seeds, batch = cache.out.shape[0], action.shape[0], action.shape[1]
+        h1 = cache.x1[..., : cache.x1.shape[-1] - self.act_dim]
+        q = self._after_first_layer(h1, action.repeat(rows // seeds, 1, 1))[2]
+        return q.view(rows // seeds, seeds, batch)
 
     @torch.no_grad()
     def backward(self, cache: _Pass, d_q: torch.Tensor) -> None:

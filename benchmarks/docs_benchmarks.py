@@ -240,19 +240,28 @@ def planner_failures(d: dict) -> list[str]:
                      f"{f(row['stopped_at_full_brake'], 3)}), moving but not arrived {f(row['moving'], 3)}")  # fmt: skip
         if "blocked_gaps_by_av" in d and d["blocked_gaps_by_av"][av]["stops"]:
             lines.append(
-                f"  - {blocked_stops(row, d['blocked_gaps_by_av'][av], d['planner_pass_distance_m'])}"
+                f"  - {blocked_stops(row, d['blocked_gaps_by_av'][av], *pass_geometry(d))}"
             )
     return lines
 
 
-def blocked_stops(row: dict, gaps: dict, pass_m: float) -> str:
+def pass_geometry(d: dict) -> tuple[float, str]:
+    """(pass distance [m], whose steering) of a planner_failures file: its run's head
+    at its widest, or, in a file written before it said so, the planner head's 3 deg."""
+    if "pass_distance_m" not in d:
+        return d["planner_pass_distance_m"], "the planner head's +-3 deg"
+    return d["pass_distance_m"], f"the {d['action_head']} head's {f(d['pass_steer_deg'])} deg"
+
+
+def blocked_stops(row: dict, gaps: dict, pass_m: float, steering: str) -> str:
     """The stops behind a stopped car: room beside, gap and the actor's command."""
     q, c = gaps["quantiles_m"], gaps["accel_command_quantiles"]
+    below = gaps.get("below_pass_distance", gaps.get("below_planner_pass_distance"))
     return (f"behind a stopped car: a lane beside open to the layer in "
             f"{f(row['stopped_behind_stopped_car_side_open'], 3)}; gap to it {f(q['0.1'], 1)}, "
             f"{f(q['0.5'], 1)}, {f(q['0.9'], 1)} m (10th, 50th, 90th percentile), "
-            f"{f(gaps['below_planner_pass_distance'], 2)} of the stops closer than the "
-            f"{f(pass_m, 1)} m the planner head's steering needs to pass; the actor's "
+            f"{f(below, 2)} of the stops closer than the {f(pass_m, 1)} m {steering} "
+            f"of wheel need to pass; the actor's "
             f"acceleration command {f(c['0.1'], 2)}, {f(c['0.5'], 2)}, {f(c['0.9'], 2)}")  # fmt: skip
 
 

@@ -10,8 +10,9 @@ whether a stopped car sits in its own lane within 100 m ahead of it (a car that 
 have to change lanes to go on) or its lane ahead is clear. For the stops behind a
 stopped car it also says whether a lane beside offered the gap the safety layer's
 lateral check asks for, and how far back the car stopped, against the least gap in
-which the planner head's +-3 deg of wheel can take a car around another
-(``pass_distance_m``).
+which the run's action head can take a car around another at its widest steering
+(``pass_distance_m``: 13.8 m for the planner head's +-3 deg of wheel, 2.6 m for the
+45 deg the lane-keeping controller may command).
 
 Each seed of the run folder is read as it is deployed (under the layer it was trained
 with, if any), and each AV by its index (with leader-follower sharing, AV 0 is the
@@ -30,6 +31,7 @@ Writes benchmarks/results/planner_failures.json (planner_failures_2av.json with
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import time
@@ -73,7 +75,15 @@ def pass_distance_m(steer_deg: float, vehicle: VehicleParams = VEHICLE) -> float
     return math.sqrt(2.0 * radius * side - side * side)
 
 
-PLANNER_PASS_DISTANCE_M = pass_distance_m(PLANNER_STEER_DEG)
+def widest_steer_deg(ddpg: dict, vehicle: VehicleParams = VEHICLE) -> float:
+    """The widest wheel angle [deg] a run's action head (its config's ``ddpg``) commands:
+    the planner head's 3 deg, the low-speed head's widest range, or the vehicle's."""
+    head = ddpg.get("action_head", "driving")
+    if head == "planner":
+        return PLANNER_STEER_DEG
+    if head == "planner-low-speed-steer":
+        return float(ddpg.get("low_speed_steer_max_deg", vehicle.max_steer_deg))
+    return vehicle.max_steer_deg
 
 
 class LastState(Policy):
@@ -156,18 +166,18 @@ def quantiles(values: np.ndarray) -> dict[str, float]:
     return {str(q): float(np.quantile(values, q)) for q in GAP_QUANTILES} if values.size else {}
 
 
-def blocked_gaps(seeds: list[dict], n_avs: int) -> list[dict]:
+def blocked_gaps(seeds: list[dict], n_avs: int, pass_m: float) -> list[dict]:
     """Each AV index's gaps to the stopped car ahead, over every seed's stops behind
-    one: quantiles, and the share shorter than the planner head's pass distance; and
+    one: quantiles, and the share shorter than the head's pass distance ``pass_m``; and
     the quantiles of the actor's acceleration command there (tanh of its
     pre-activation: -1 full brake, +1 full throttle, before the layer)."""
     table = []
     for av in range(n_avs):
         gaps = np.array([g for s in seeds for g in s["blocked_gaps_m"][av]])
         commands = np.array([c for s in seeds for c in s["blocked_accel_commands"][av]])
-        share = float(np.mean(gaps < PLANNER_PASS_DISTANCE_M)) if gaps.size else math.nan
+        share = float(np.mean(gaps < pass_m)) if gaps.size else math.nan
         table.append({"stops": int(gaps.size), "quantiles_m": quantiles(gaps),
-                      "below_planner_pass_distance": share,
+                      "below_pass_distance": share,
                       "accel_command_quantiles": quantiles(commands)})  # fmt: skip
     return table
 
@@ -196,6 +206,9 @@ def main() -> None:
         parser.error(f"--run {args.run}: not a multi-seed run folder")
     comfort = parse_comfort(parser, "--comfort", args.comfort)
     deploy = with_comfort(comfort) if comfort else make_policy
+    ddpg = json.loads((Path(folders[0]) / "config.json").read_text())["ddpg"]
+    steer_deg = widest_steer_deg(ddpg)
+    pass_m = pass_distance_m(steer_deg)
     start = time.perf_counter()
     seeds = [seed_failures(folder, args.episodes, args.n_avs, deploy) for folder in folders]
     report = {
@@ -213,9 +226,11 @@ def main() -> None:
         # shares of each AV index's AV-episodes, averaged over the seeds
         "pooled_by_av": pooled(seeds, args.n_avs),
         # the gap to the stopped car ahead at each stop behind one, against the least gap
-        # in which the planner head's steering range can take the car around it
-        "planner_pass_distance_m": PLANNER_PASS_DISTANCE_M,
-        "blocked_gaps_by_av": blocked_gaps(seeds, args.n_avs),
+        # in which the run's head, at its widest steering, can take the car around it
+        "action_head": ddpg.get("action_head", "driving"),
+        "pass_steer_deg": steer_deg,
+        "pass_distance_m": pass_m,
+        "blocked_gaps_by_av": blocked_gaps(seeds, args.n_avs, pass_m),
         "seeds": seeds,
         "wall_s": round(time.perf_counter() - start, 1),
     }

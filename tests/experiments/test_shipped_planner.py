@@ -2,12 +2,10 @@
 renders them with no training."""
 
 import json
-from dataclasses import asdict
 from pathlib import Path
 
-from safeplan.agents.ddpg import PRESETS
+from safeplan.agents.ddpg import PRESETS, DDPGConfig
 from safeplan.cli import main
-from safeplan.experiments import jsonio
 
 SHIPPED = Path(__file__).resolve().parents[2] / "results" / "paper" / "runs"
 
@@ -19,7 +17,10 @@ def test_the_shipped_planner_is_ten_exported_actors_of_the_preset_per_av_count()
         for actor in seeds:
             config = json.loads((actor.parent / "config.json").read_text())
             assert config["preset"] == "planner"
-            assert config["ddpg"] == json.loads(jsonio.dumps(asdict(PRESETS["planner"])))
+            # as the checkpoint loader reads it: a setting newer than the export is at
+            # its default, and the settings must then be the preset's
+            settings = {k: tuple(v) if k == "hidden" else v for k, v in config["ddpg"].items()}
+            assert DDPGConfig(**settings) == PRESETS["planner"]
 
 
 def test_the_shipped_planner_evaluates_and_renders_from_the_repository(tmp_path, capsys):

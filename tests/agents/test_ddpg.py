@@ -189,8 +189,10 @@ def test_lane_search_is_refused_without_the_lane_keeping_head():
         preset("planner", lane_search_weight=-1.0)
 
 
-def _lane_search_learner(weight: float) -> tuple[SeedBatchedDDPG, torch.Tensor]:
-    cfg = preset("planner", lane_search_weight=weight, **SMALL)
+def _lane_search_learner(
+    weight: float, margin: float = 0.0
+) -> tuple[SeedBatchedDDPG, torch.Tensor]:
+    cfg = preset("planner", lane_search_weight=weight, lane_search_margin=margin, **SMALL)
     learner = SeedBatchedDDPG(cfg, OBS, seeds=[3, 5], squash="lane-keeping")
     with torch.no_grad():  # aims spread over the lanes, and a critic that tells them apart
         learner.actor.out.weight[..., 0].mul_(3000.0)
@@ -199,14 +201,15 @@ def _lane_search_learner(weight: float) -> tuple[SeedBatchedDDPG, torch.Tensor]:
     return learner, obs
 
 
-def test_the_lane_search_pulls_toward_the_best_other_lane_and_matches_autograd():
+def test_the_lane_search_pulls_a_car_that_stays_toward_the_better_lane_and_matches_autograd():
     """The term's gradient, against autograd on weight * mean_b (aim - lane)^2, where
-    lane is the best-rated other lane's centre wherever it beats the actor's action
-    (found here by its own loop over the samples)."""
+    lane is the better-rated centre of the lane left or right of a sample that aims at
+    its own lane, wherever it beats the actor's action by the margin (found here by its
+    own loop over the samples)."""
     from safeplan.agents.networks import LANE_TARGET_LANES, LANE_TARGET_STEER
 
-    weight = 0.7
-    learner, obs = _lane_search_learner(weight)
+    weight, margin = 0.7, 0.002
+    learner, obs = _lane_search_learner(weight, margin)
     actor, critic = learner.actor, learner.critic
     with torch.no_grad():
         actor_pass = actor.forward_cached(obs)
@@ -214,16 +217,18 @@ def test_the_lane_search_pulls_toward_the_best_other_lane_and_matches_autograd()
         d_z, pulled = learner._lane_search_gradient(actor_pass, critic_pass, q_own[0])
     aim = LANE_TARGET_LANES * actor_pass.steer_tanh[..., 0]
     q_at = {}  # each lane centre's Q, with the actor's pedals, as the car would execute it
-    for lane in (-1.0, 0.0, 1.0):
+    for lane in (-1.0, 1.0):
         proposal = actor_pass.out.clone()
         proposal[..., 0] += LANE_TARGET_STEER * (lane - aim) / LANE_TARGET_LANES
         q_at[lane] = critic(obs, proposal.clamp(-1.0, 1.0))[0]
     want = aim.clone()
     for s in range(2):
         for b in range(64):
-            best_q = q_own[0, s, b]
+            if abs(aim[s, b]) > 0.5:
+                continue  # aims at another lane already: left alone
+            best_q = q_own[0, s, b] + margin
             for lane, q in q_at.items():
-                if abs(aim[s, b] - lane) > 0.5 and q[s, b] > best_q:  # another lane, rated higher
+                if q[s, b] > best_q:
                     best_q, want[s, b] = q[s, b], lane
     assert torch.equal(pulled.bool(), want != aim)
     assert 0 < int(pulled.sum()) < pulled.numel()  # some samples pulled, some not

@@ -115,16 +115,20 @@ class DDPGConfig:
     # penalty gives it one (the pre-tanh mean regulariser of SAC's reference code, 1e-3)
     actor_preactivation_penalty: float = 0.0
     # the lane-keeping head's actor loss also charges this times the square of how far
-    # [lanes] its target line lies from the centre of the left, own or right lane where
-    # the critic rates that centre, with the actor's acceleration, above the actor's own
-    # action and it is another lane than the one the actor aims at (0: none). The target
-    # line is one continuous output; between the lane the car waits in and the lane it
-    # could pass in, the critic's Q dips (half a lane out, the car is held by the car
-    # ahead and charged the layer's penalty), and a gradient does not cross the dip. A
-    # Q-filtered behaviour-cloning term (Nair et al., ICRA 2018, "Overcoming exploration
-    # in reinforcement learning with demonstrations"), its demonstrations the critic's
-    # own lane-level proposals
+    # [lanes] its target line lies from the centre of the left or right lane, where the
+    # actor aims at its own lane and the critic rates that centre, with the actor's
+    # acceleration, above the actor's own action by more than lane_search_margin (0:
+    # none). The target line is one continuous output; between the lane the car waits
+    # in and the lane it could pass in, the critic's Q dips (half a lane out, the car
+    # is held by the car ahead and charged the layer's penalty), and a gradient does
+    # not cross the dip. A Q-filtered behaviour-cloning term (Nair et al., ICRA 2018,
+    # "Overcoming exploration in reinforcement learning with demonstrations"), its
+    # demonstrations the critic's own lane changes
     lane_search_weight: float = 0.0
+    # [return]: what a lane change must be worth beyond the actor's own action for the
+    # term to pull, so that the critic's small errors between lanes at speed do not
+    # (waiting behind a stopped car forgoes up to about 0.1 of progress a step)
+    lane_search_margin: float = 0.5
     policy_delay: int = 2
     target_noise: float = 0.2
     target_noise_clip: float = 0.5
@@ -173,6 +177,7 @@ class DDPGConfig:
             "ddpg", "actor_preactivation_penalty", self.actor_preactivation_penalty, 0.0, 10.0
         )
         check_range("ddpg", "lane_search_weight", self.lane_search_weight, 0.0, 100.0)
+        check_range("ddpg", "lane_search_margin", self.lane_search_margin, 0.0, 1e3)
         if self.lane_search_weight > 0.0 and self.action_head != "lane-keeping":
             raise ConfigError("ddpg.lane_search_weight: proposes lane centres as target lines, "
                               f"which only the lane-keeping head sets, not {self.action_head!r}")  # fmt: skip
@@ -407,23 +412,26 @@ class SeedBatchedDDPG:
 
     def _lane_search_gradient(self, actor_pass, critic_pass, q_own: torch.Tensor):
         """(dLoss/dz (S, B, act_dim), (S, B) float: 1 where pulled) of the lane-search
-        term (``DDPGConfig.lane_search_weight``): each sample's target line is pulled
-        toward the best-rated centre of another lane, where that beats ``q_own``."""
+        term (``DDPGConfig.lane_search_weight``): where the actor aims at its own lane,
+        its target line is pulled toward the better-rated centre of the lane to its left
+        or right, where that beats ``q_own`` by ``lane_search_margin``."""
+        cfg = self.config
         tanh_z0 = actor_pass.steer_tanh  # (S, B, 1); the target line, of LANE_TARGET_LANES
         aim_lanes = LANE_TARGET_LANES * tanh_z0[..., 0]  # from the own lane's centre
-        best_q, pull_to = q_own, aim_lanes
-        for lane in (-1.0, 0.0, 1.0):  # right, own, left lane centre (left positive)
+        staying = aim_lanes.abs() <= 0.5
+        best_q, pull_to = q_own + cfg.lane_search_margin, aim_lanes
+        for lane in (-1.0, 1.0):  # the right and the left lane's centre (left positive)
             proposal = actor_pass.out.clone()
             proposal[..., 0] += LANE_TARGET_STEER * (lane / LANE_TARGET_LANES - tanh_z0[..., 0])
             proposal = torch.maximum(torch.minimum(proposal, self.action_high), self.action_low)
             q = self.critic.requery(critic_pass, proposal)[0]  # what the car would execute
-            better = (q > best_q) & ((aim_lanes - lane).abs() > 0.5)
+            better = staying & (q > best_q)
             best_q = torch.where(better, q, best_q)
             pull_to = torch.where(better, torch.full_like(pull_to, lane), pull_to)
         # d/dz0 of weight * mean_b (aim - pull_to)^2, through aim = LANES * tanh(z0)
         batch_size = q_own.shape[-1]
         slope = LANE_TARGET_LANES * (1.0 - tanh_z0[..., 0] ** 2)
-        d_z0 = (2.0 * self.config.lane_search_weight / batch_size) * (aim_lanes - pull_to) * slope
+        d_z0 = (2.0 * cfg.lane_search_weight / batch_size) * (aim_lanes - pull_to) * slope
         d_z = torch.zeros_like(actor_pass.z)
         d_z[..., 0] = d_z0
         return d_z, (pull_to != aim_lanes).to(q_own.dtype)

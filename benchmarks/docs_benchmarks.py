@@ -276,6 +276,20 @@ def generic(d: dict) -> list[str]:
     return lines or ["- (see the file: no top-level figures)"]
 
 
+def training_compare(d: dict) -> list[str]:
+    first, last = d["episodes"]
+    differ = ", ".join(f"{k} {v[0]} (against {v[1]})" for k, v in d["settings_that_differ"].items())
+    lines = [f"- candidate `{d['candidate']}` ({differ or 'the same settings'}) against `{d['against']}`, "
+             f"training episodes {first}-{last}, "
+             f"{len(d['seeds'])} seeds paired; success by seed "
+             + " ".join(f(v, 2) for v in d["success_by_seed"]["candidate"]) + " against "
+             + " ".join(f(v, 2) for v in d["success_by_seed"]["against"])]  # fmt: skip
+    for column, row in d["columns"].items():
+        lines.append(f"- {column}: {f(row['candidate'], 3)} against {f(row['against'], 3)}, "
+                     f"difference {cell(row['difference'])}")  # fmt: skip
+    return lines
+
+
 SUMMARIES = {
     "sim_throughput": ("Batched simulator throughput", "python benchmarks/sim_throughput.py", "", sim_throughput),
     "env_throughput": ("Environment throughput", "python benchmarks/env_throughput.py", "highway-env", env_throughput),
@@ -289,6 +303,7 @@ SUMMARIES = {
     "planner_check": ("A candidate planner configuration on validation episodes", "python benchmarks/planner_check.py", "the strong rule reference", planner_check),
     "planner_failures": ("How the planner's AVs fail", "python benchmarks/planner_failures.py", "", planner_failures),
     "planner_jerk": ("Where the planner's jerk comes from", "python benchmarks/planner_jerk.py", "rss-idm-mobil-120", planner_jerk),
+    "training_compare": ("A candidate's training against a reference run's", "python benchmarks/training_compare.py", "", training_compare),
     "learning_curve": ("Learning curves of the presets", "python benchmarks/learning_curve.py", "no-op", learning_curve),
 }  # fmt: skip
 
@@ -316,6 +331,12 @@ EARLIER_PRESET_NOTES = {
         "planner_check_followers_2av", "planner_check_penalty001", "planner_check_penalty001_2av",
         "planner_check_screen_lane-keeping", "planner_check_lane-keeping", "planner_check_lane-keeping_2av",
     )},
+    # a form of the code since replaced (the note says at which commit, so it can be rerun)
+    **{f"training_compare_lane-search-both-ways_{n}av.json": (
+        "Its candidate was trained at commit f8ff8ce, with the lane search's first form: from any aim, "
+        "toward whichever of the three lane centres the critic rated highest, the own lane's included, "
+        "with no margin. The current code pulls only a car that aims at its own lane (`lane_search_margin`)."
+    ) for n in (1, 2)},
 }  # fmt: skip
 
 

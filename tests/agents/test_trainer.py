@@ -46,6 +46,8 @@ def weights(trainer: Trainer) -> list[torch.Tensor]:
     ("shared", True, None), ("independent", False, None), ("leader-follower", False, None),
     ("leader-follower", False, PLANNER), ("leader-follower", False, {**PLANNER, "normalize_obs": True}),
     ("independent", True, {"normalize_obs": True}),
+    ("leader-follower", False, {"action_head": "lane-keeping", "lane_excursion_rate_per_s": 2.0,
+                                "lane_excursion_max_s": 1.0}),
 ])  # fmt: skip
 def test_resumed_run_equals_uninterrupted(tmp_path, sharing, td3, ddpg):
     whole = tiny_trainer(sharing, td3, ddpg=ddpg)
@@ -263,3 +265,39 @@ def test_a_lane_keeping_actor_past_full_lock_still_acts_inside_the_box():
     assert np.abs(trainer.followers.act(obs)).max() <= 1.0
     deployed = LearnedPolicy(trainer.learner, seed_slot=0)
     assert np.abs(deployed.act(obs[:1])).max() <= 1.0
+
+
+def test_lane_excursions_move_the_leaders_explored_steer_and_nothing_when_off():
+    lane_keeping = {"action_head": "lane-keeping"}
+    plain = tiny_trainer("leader-follower", ddpg=lane_keeping, env_steps=60)
+    held = tiny_trainer("leader-follower", ddpg={**lane_keeping, "lane_excursion_rate_per_s": 2.0},
+                        env_steps=60)  # fmt: skip
+    plain.run()
+    held.run()
+    steer_gap = np.abs(held.replay.action[..., 0] - plain.replay.action[..., 0])
+    assert steer_gap.max() > 0.1  # a held lane change: about 0.24 of steer per lane
+    with pytest.raises(ConfigError, match="lane_excursion_rate_per_s"):
+        preset("default", lane_excursion_rate_per_s=1.0)  # the paper's head sets no target line
+
+
+def test_a_lane_excursion_heads_for_a_lane_beside_and_ends_there_or_when_it_runs_out():
+    from safeplan.agents.noise import LaneExcursions
+
+    rngs = [np.random.default_rng(s) for s in (0, 1)]
+    trips = LaneExcursions((2, 3), rngs, rate_per_step=1.0, max_steps=4, steer_per_lane=0.25)
+    lane = np.array([[0, 1, 2], [0, 1, 2]])  # right edge, middle, left edge of 3 lanes
+    first = trips.steer_offsets(lane, n_lanes=3)
+    np.testing.assert_array_equal(trips.target[:, [0, 2]], 1)  # from the edges: inward
+    assert set(trips.target[:, 1].tolist()) <= {0, 2}
+    np.testing.assert_allclose(first, 0.25 * (trips.target - lane))  # left positive
+    arrived = trips.target.copy()
+    trips.steer_offsets(arrived, n_lanes=3)  # every car now in the lane it went for
+    np.testing.assert_array_equal(np.abs(trips.target - arrived), 1)  # ended; new ones from there
+    stuck = LaneExcursions((1, 1), rngs[:1], rate_per_step=1.0, max_steps=3, steer_per_lane=0.25)
+    held = [stuck.steer_offsets(np.array([[1]]), n_lanes=3)[0, 0] for _ in range(3)]
+    assert len(set(held)) == 1 and held[0] != 0  # one trip, held for max_steps
+    assert stuck.steps_left[0, 0] == 0
+    stuck.steer_offsets(np.array([[1]]), n_lanes=3)  # ran out: a new trip begins
+    assert stuck.steps_left[0, 0] == 2
+    alone = LaneExcursions((1, 1), rngs[:1], rate_per_step=1.0, max_steps=3, steer_per_lane=0.25)
+    assert alone.steer_offsets(np.array([[0]]), n_lanes=1)[0, 0] == 0.0  # one lane: no trip

@@ -129,6 +129,12 @@ class DDPGConfig:
     # term to pull, so that the critic's small errors between lanes at speed do not
     # (waiting behind a stopped car forgoes up to about 0.1 of progress a step)
     lane_search_margin: float = 0.5
+    # the lane-keeping head's exploration also holds lane changes: each AV not in one
+    # starts one at this rate [1/s] toward a lane beside it, its target line moved onto
+    # that lane's centre until it is there or lane_excursion_max_s has passed (0: none;
+    # agents/noise.py LaneExcursions)
+    lane_excursion_rate_per_s: float = 0.0
+    lane_excursion_max_s: float = 5.0
     policy_delay: int = 2
     target_noise: float = 0.2
     target_noise_clip: float = 0.5
@@ -181,6 +187,11 @@ class DDPGConfig:
         if self.lane_search_weight > 0.0 and self.action_head != "lane-keeping":
             raise ConfigError("ddpg.lane_search_weight: proposes lane centres as target lines, "
                               f"which only the lane-keeping head sets, not {self.action_head!r}")  # fmt: skip
+        check_range("ddpg", "lane_excursion_rate_per_s", self.lane_excursion_rate_per_s, 0.0, 10.0)
+        check_range("ddpg", "lane_excursion_max_s", self.lane_excursion_max_s, 0.1, 60.0)
+        if self.lane_excursion_rate_per_s > 0.0 and self.action_head != "lane-keeping":
+            raise ConfigError("ddpg.lane_excursion_rate_per_s: moves the target line the "
+                              f"lane-keeping head sets, not {self.action_head!r}")  # fmt: skip
         check_range("ddpg", "low_speed_steer_max_deg", self.low_speed_steer_max_deg, 3.0, 45.0)
         if self.low_speed_steer_max_deg != 45.0 and self.action_head != "planner-low-speed-steer":
             raise ConfigError("ddpg.low_speed_steer_max_deg: only the planner-low-speed-steer "

@@ -51,7 +51,8 @@ import torch
 
 from safeplan.agents.cpu import MAX_THREADS, configure_cpu
 from safeplan.agents.ddpg import DDPGConfig, SeedBatchedDDPG
-from safeplan.agents.noise import GaussianNoise, OUNoise
+from safeplan.agents.networks import LANE_TARGET_LANES, LANE_TARGET_STEER
+from safeplan.agents.noise import GaussianNoise, LaneExcursions, OUNoise
 from safeplan.agents.normalization import RunningNormalizer
 from safeplan.agents.replay import SeedReplay
 from safeplan.agents.safety import CHECKS, shield_layer
@@ -273,6 +274,15 @@ class Trainer:
         self.action_shape = (lay.n_slots, n_seeds * m * n_avs // lay.n_slots, 3)
         noise_cls = OUNoise if config.noise == "ou" else GaussianNoise
         self.noise = noise_cls(self.action_shape, self.learner.noise_rngs, sigma=config.noise_scale)
+        self.excursions = None
+        if config.lane_excursion_rate_per_s > 0.0:
+            dt_s = env_config.params.dt_s
+            self.excursions = LaneExcursions(
+                self.action_shape[:2], self.learner.noise_rngs,
+                rate_per_step=config.lane_excursion_rate_per_s * dt_s,
+                max_steps=round(config.lane_excursion_max_s / dt_s),
+                steer_per_lane=LANE_TARGET_STEER / LANE_TARGET_LANES,
+            )  # fmt: skip
         agent = np.broadcast_to(np.arange(n_avs), (n_seeds * m, n_avs))
         self.agent_index = lay.to_slots(agent)  # (slots, N)
         self.followers = None
@@ -353,6 +363,8 @@ class Trainer:
             return
         self.learner = self.learner.subset(rows.tolist())
         self.noise.keep(rows.tolist(), self.learner.noise_rngs)
+        if self.excursions is not None:
+            self.excursions.keep(rows.tolist(), self.learner.noise_rngs)
         self.live = np.array(slots, dtype=np.int64)
 
     def step(self) -> list[tuple[int, dict]]:
@@ -397,6 +409,8 @@ class Trainer:
             total[done_env] = 0.0
         restart_noise = lay.to_slots(np.repeat(done_env[:, None], lay.n_avs, axis=1))
         self.noise.reset(restart_noise[self.live])
+        if self.excursions is not None:
+            self.excursions.reset(restart_noise[self.live])
         if self.followers is not None:
             self.followers.advance(restarted)
             self.followers.choose_leaders(self._av_x(), restarted)
@@ -445,6 +459,10 @@ class Trainer:
             ])  # fmt: skip
         else:
             noise = self.noise.sample()
+            if self.excursions is not None:
+                view = self.env.sensor_view()
+                lane = lay.to_slots(view.lane)[self.live]
+                noise[..., 0] += self.excursions.steer_offsets(lane, view.n_lanes)
             if self.config.noise_decay_episodes:
                 noise = noise * self._noise_factor()[:, None, None]
             explored = self.learner.act(lay.to_slots(self.obs)[self.live]) + noise
@@ -507,6 +525,9 @@ class Trainer:
         arrays["obs"], arrays["episode_return"] = self.obs, self.episode_return
         if isinstance(self.noise, OUNoise):
             arrays["noise.x"] = self.noise.x
+        if self.excursions is not None:
+            arrays["excursion.target"] = self.excursions.target
+            arrays["excursion.steps_left"] = self.excursions.steps_left
         for name, total in self.term_sums.items():
             arrays[f"term.{name}"] = total
         if self.safety is not None:
@@ -563,6 +584,9 @@ class Trainer:
             self._keep_slots([int(s) for s in meta["live"]])
         if isinstance(self.noise, OUNoise):
             self.noise.x = np.array(arrays["noise.x"], dtype=np.float64)
+        if self.excursions is not None:
+            self.excursions.target = np.array(arrays["excursion.target"], dtype=np.int64)
+            self.excursions.steps_left = np.array(arrays["excursion.steps_left"], dtype=np.int64)
         self.term_sums = {k[5:]: np.array(v) for k, v in arrays.items() if k.startswith("term.")}
         if self.safety is not None:
             self.av_steps = np.array(arrays["shield.av_steps"], dtype=np.float64)

@@ -118,16 +118,14 @@ class DDPGConfig:
     # [lanes] its target line lies from the centre of the left or right lane, where the
     # actor aims at its own lane and the critic rates that centre, with the actor's
     # acceleration, above the actor's own action by more than lane_search_margin (0:
-    # none). The target line is one continuous output; between the lane the car waits
-    # in and the lane it could pass in, the critic's Q dips (half a lane out, the car
-    # is held by the car ahead and charged the layer's penalty), and a gradient does
-    # not cross the dip. A Q-filtered behaviour-cloning term (Nair et al., ICRA 2018,
-    # "Overcoming exploration in reinforcement learning with demonstrations"), its
-    # demonstrations the critic's own lane changes
+    # none): a Q-filtered behaviour-cloning term (Nair et al., ICRA 2018), its
+    # demonstrations the critic's own lane changes. Not in the preset: to the critic a
+    # one-step lane change is worth about +0.01 whether the car waits behind a stopped
+    # car or not, so the term cannot tell where to pull (docs/decisions.md)
     lane_search_weight: float = 0.0
     # [return]: what a lane change must be worth beyond the actor's own action for the
-    # term to pull, so that the critic's small errors between lanes at speed do not
-    # (waiting behind a stopped car forgoes up to about 0.1 of progress a step)
+    # term to pull (waiting behind a stopped car forgoes up to about 0.1 of progress a
+    # step)
     lane_search_margin: float = 0.5
     # the lane-keeping head's exploration also holds lane changes: each AV not in one
     # starts one at this rate [1/s] toward a lane beside it, its target line moved onto

@@ -459,12 +459,12 @@ class Trainer:
             ])  # fmt: skip
         else:
             noise = self.noise.sample()
-            if self.excursions is not None:
+            if self.config.noise_decay_episodes:
+                noise = noise * self._noise_factor()[:, None, None]
+            if self.excursions is not None:  # whole lane changes: not scaled by the decay
                 view = self.env.sensor_view()
                 lane = lay.to_slots(view.lane)[self.live]
                 noise[..., 0] += self.excursions.steer_offsets(lane, view.n_lanes)
-            if self.config.noise_decay_episodes:
-                noise = noise * self._noise_factor()[:, None, None]
             explored = self.learner.act(lay.to_slots(self.obs)[self.live]) + noise
         if len(self.live) < lay.n_slots:
             every = np.broadcast_to(RETIRED_ACTION, self.action_shape).copy()

@@ -248,8 +248,8 @@ def planner_failures(d: dict) -> list[str]:
 def pass_geometry(d: dict) -> tuple[float, str]:
     """(pass distance [m], whose steering) of a planner_failures file: its run's head
     at its widest, or, in a file written before it said so, the planner head's 3 deg."""
-    if "pass_distance_m" not in d:
-        return d["planner_pass_distance_m"], "the planner head's +-3 deg"
+    if "pass_distance_m" not in d:  # whatever head the run had
+        return d["planner_pass_distance_m"], "the planner head's +-3 deg (whatever the run's head)"
     return d["pass_distance_m"], f"the {d['action_head']} head's {f(d['pass_steer_deg'])} deg"
 
 

@@ -90,7 +90,7 @@ def trained_config(folder: Path, seed: int) -> dict:
     keys = ("action_head", "observation", "shield", "shield_penalty", "shield_store",
             "learn_from_followers", "shield_jerk_mps3", "shield_release_mps3",
             "shield_jerk_deployed_only", "actor_preactivation_penalty", "lane_search_weight",
-            "gamma")  # fmt: skip
+            "lane_excursion_rate_per_s", "noise_sigma_steer", "gamma")  # fmt: skip
     return {k: resolved[k] for k in keys if k in resolved}  # a field newer than the run: absent
 
 

@@ -276,6 +276,24 @@ def generic(d: dict) -> list[str]:
     return lines or ["- (see the file: no top-level figures)"]
 
 
+def lane_q_gaps(d: dict) -> list[str]:
+    lines = [f"- validation: {validation(d['validation'])}; states where the actor aims at its own lane; "
+             f"waiting: below {f(d['waiting_below_mps'])} m/s behind a stopped car, a lane beside open; "
+             "gap: the critic's Q at the better lane beside less at the actor's own action"]  # fmt: skip
+    for row in d["seeds"]:
+        parts = []
+        for kind in ("waiting", "other"):
+            s = row[kind]
+            if s["states"]:
+                q = s["gap_quantiles"]
+                parts.append(f"{kind} {s['states']} states, own Q {f(s['q_own_median'], 2)}, gap "
+                             f"{f(q['0.5'], 3)} / {f(q['0.99'], 3)} (median / 99th)")  # fmt: skip
+            else:
+                parts.append(f"{kind}: none")
+        lines.append(f"- seed {row['seed']}: " + "; ".join(parts))
+    return lines
+
+
 def training_compare(d: dict) -> list[str]:
     first, last = d["episodes"]
     differ = ", ".join(f"{k} {v[0]} (against {v[1]})" for k, v in d["settings_that_differ"].items())
@@ -303,6 +321,7 @@ SUMMARIES = {
     "planner_check": ("A candidate planner configuration on validation episodes", "python benchmarks/planner_check.py", "the strong rule reference", planner_check),
     "planner_failures": ("How the planner's AVs fail", "python benchmarks/planner_failures.py", "", planner_failures),
     "planner_jerk": ("Where the planner's jerk comes from", "python benchmarks/planner_jerk.py", "rss-idm-mobil-120", planner_jerk),
+    "lane_q_gaps": ("What a one-step lane change is worth to the critic", "python benchmarks/lane_q_gaps.py", "", lane_q_gaps),
     "training_compare": ("A candidate's training against a reference run's", "python benchmarks/training_compare.py", "", training_compare),
     "learning_curve": ("Learning curves of the presets", "python benchmarks/learning_curve.py", "no-op", learning_curve),
 }  # fmt: skip

@@ -30,13 +30,12 @@ for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from planner_failures import BLOCKED_WITHIN_M, LATERAL_CHECK, N_CVS, SCENARIO, STOPPED_MPS  # noqa: E402
-from report import header  # noqa: E402
+from planner_failures import N_CVS, SCENARIO, behind_stopped_car, lane_beside_open  # noqa: E402
+from report import header, validation_record  # noqa: E402
 from safeplan.agents.checkpoint import load_learner_with_layout  # noqa: E402
-from safeplan.agents.networks import LANE_TARGET_LANES, LANE_TARGET_STEER  # noqa: E402
+from safeplan.agents.networks import LANE_TARGET_LANES  # noqa: E402
 from safeplan.agents.policies import make_policy  # noqa: E402
 from safeplan.agents.policy import Policy  # noqa: E402
-from safeplan.agents.safety import gap_acceptable  # noqa: E402
 from safeplan.envs.observation import learner_observation  # noqa: E402
 from safeplan.experiments import jsonio  # noqa: E402
 from safeplan.experiments.evaluate import run_policy  # noqa: E402
@@ -65,15 +64,10 @@ class Recorder(Policy):
 
     def act(self, obs: np.ndarray, view=None) -> np.ndarray:
         taken_in = learner_observation(obs, view, self.learner.config.observation)
-        behind_stopped = (view.has_leader & (view.gap_m < BLOCKED_WITHIN_M)
-                          & (view.leader_speed_mps < STOPPED_MPS))  # fmt: skip
-        side_open = gap_acceptable(view.left, view.vx_mps, LATERAL_CHECK) | gap_acceptable(
-            view.right, view.vx_mps, LATERAL_CHECK
-        )
+        slow = view.vx_mps < WAITING_BELOW_MPS
+        waiting = behind_stopped_car(view) & lane_beside_open(view) & slow
         self.states.append(taken_in.reshape(-1, taken_in.shape[-1]).copy())
-        self.waiting.append(
-            (behind_stopped & side_open & (view.vx_mps < WAITING_BELOW_MPS)).ravel()
-        )
+        self.waiting.append(waiting.ravel())
         return self.deployed.act(obs, view=view)
 
 
@@ -84,14 +78,11 @@ def lane_change_gaps(learner, states: np.ndarray) -> tuple[np.ndarray, np.ndarra
     with torch.no_grad():
         actor_pass = learner.actor.forward_cached(obs)
         q_own, critic_pass = learner.critic.forward_cached(obs, actor_pass.out, twins=1)
-        tanh_z0 = actor_pass.steer_tanh[..., 0]
         best = torch.full_like(q_own[0], -torch.inf)
         for lane in (-1.0, 1.0):
-            proposal = actor_pass.out.clone()
-            proposal[..., 0] += LANE_TARGET_STEER * (lane / LANE_TARGET_LANES - tanh_z0)
-            proposal = proposal.clamp(-1.0, 1.0)  # the env's box, as the car executes it
+            proposal = learner.lane_proposal(actor_pass, lane)
             best = torch.maximum(best, learner.critic.requery(critic_pass, proposal)[0])
-    staying = (LANE_TARGET_LANES * tanh_z0).abs() <= 0.5
+    staying = (LANE_TARGET_LANES * actor_pass.steer_tanh[..., 0]).abs() <= 0.5
     return (best - q_own[0])[0].numpy(), q_own[0, 0].numpy(), staying[0].numpy()
 
 
@@ -130,13 +121,7 @@ def main() -> None:
              for s in parse_seeds(args.seeds)]  # fmt: skip
     report = {
         **header("lane_q_gaps"),
-        "validation": {
-            "scenario": SCENARIO,
-            "n_avs": args.n_avs,
-            "n_cvs": N_CVS,
-            "episodes": args.episodes,
-            "first_seed": VALIDATION_SEED,
-        },
+        "validation": validation_record(SCENARIO, args.n_avs, N_CVS, args.episodes),
         "waiting_below_mps": WAITING_BELOW_MPS,
         "seeds": seeds,
         "wall_s": round(time.perf_counter() - start, 1),

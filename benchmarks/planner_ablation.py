@@ -28,7 +28,7 @@ from pathlib import Path
 for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(var, "1")
 
-from report import header  # noqa: E402
+from report import header, validation_record  # noqa: E402
 from safeplan.agents.policies import STRONG_RULE  # noqa: E402
 from safeplan.experiments import jsonio  # noqa: E402
 from safeplan.experiments.evaluate import evaluate  # noqa: E402
@@ -194,8 +194,7 @@ def main() -> None:
         })  # fmt: skip
     report = {
         **header("planner_ablation"),
-        "validation": {"scenario": SCENARIO, "n_avs": args.n_avs, "n_cvs": N_CVS,
-                       "episodes": args.eval_episodes, "first_seed": VALIDATION_SEED},
+        "validation": validation_record(SCENARIO, args.n_avs, N_CVS, args.eval_episodes),
         "rows": rows,
         **{name: {k: result["policies"][name][k] for k in METRICS} for name in REFERENCES},
         "wall_s": round(time.perf_counter() - start, 1),

@@ -39,7 +39,7 @@ from planner_target import (
     target_tests,
     trained_config,
 )
-from report import header
+from report import header, validation_record
 from safeplan.agents.policies import STRONG_RULE, make_policy
 from safeplan.agents.safety import ShieldedPolicy
 from safeplan.experiments import jsonio
@@ -133,8 +133,7 @@ def main() -> None:
     outcomes = {role: Outcomes.pooled(by_seed) for role, by_seed in runs.items()}
     report = {
         **header("planner_check"),
-        "validation": {"scenario": SCENARIO, "n_avs": args.n_avs, "n_cvs": N_CVS,
-                       "episodes": args.episodes, "first_seed": VALIDATION_SEED},
+        "validation": validation_record(SCENARIO, args.n_avs, N_CVS, args.episodes),
         STRONG_RULE: {k: v for k, v in summarize(rule).items() if k in SUMMARY},
         **{role: read_run(folders[role], runs[role], rule, args.n_avs,
                           comfort if role == "candidate" else None) for role in folders},

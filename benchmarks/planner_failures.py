@@ -44,7 +44,7 @@ import numpy as np  # noqa: E402
 
 from planner_check import parse_comfort, with_comfort  # noqa: E402
 from planner_saturation import SATURATED, preactivations  # noqa: E402
-from report import header  # noqa: E402
+from report import header, validation_record  # noqa: E402
 from safeplan.agents.networks import PLANNER_STEER_DEG  # noqa: E402
 from safeplan.agents.policies import make_policy  # noqa: E402
 from safeplan.agents.policy import Policy  # noqa: E402
@@ -86,6 +86,18 @@ def widest_steer_deg(ddpg: dict, vehicle: VehicleParams = VEHICLE) -> float:
     return vehicle.max_steer_deg
 
 
+def behind_stopped_car(view) -> np.ndarray:
+    """(E, A) bool: a stopped car within BLOCKED_WITHIN_M ahead in the own lane."""
+    return view.has_leader & (view.gap_m < BLOCKED_WITHIN_M) & (view.leader_speed_mps < STOPPED_MPS)
+
+
+def lane_beside_open(view) -> np.ndarray:
+    """(E, A) bool: a lane beside offers the gap the layer's lateral check asks for."""
+    return gap_acceptable(view.left, view.vx_mps, LATERAL_CHECK) | gap_acceptable(
+        view.right, view.vx_mps, LATERAL_CHECK
+    )
+
+
 class LastState(Policy):
     """A deployed learned policy that also keeps, for each AV, its speed and its
     actor's acceleration pre-activation on the last step it drove (``run_policy``'s
@@ -111,13 +123,8 @@ class LastState(Policy):
         taken_in = learner_observation(obs, view, self.learner.config.observation)
         flat = taken_in.reshape(-1, taken_in.shape[-1])
         z = preactivations(self.learner, flat)[:, ACCEL].reshape(obs.shape[:2])
-        blocked = (view.has_leader & (view.gap_m < BLOCKED_WITHIN_M)
-                   & (view.leader_speed_mps < STOPPED_MPS))  # fmt: skip
         gap = np.where(view.has_leader, view.gap_m, np.inf)
-        side_open = gap_acceptable(view.left, view.vx_mps, LATERAL_CHECK) | gap_acceptable(
-            view.right, view.vx_mps, LATERAL_CHECK
-        )
-        self._now = (view.vx_mps.copy(), z, blocked, gap, side_open)
+        self._now = (view.vx_mps.copy(), z, behind_stopped_car(view), gap, lane_beside_open(view))
         return self.deployed.act(obs, view=view)
 
     def on_step(self, active: np.ndarray, info: dict) -> None:
@@ -213,13 +220,7 @@ def main() -> None:
     seeds = [seed_failures(folder, args.episodes, args.n_avs, deploy) for folder in folders]
     report = {
         **header("planner_failures"),
-        "validation": {
-            "scenario": SCENARIO,
-            "n_avs": args.n_avs,
-            "n_cvs": N_CVS,
-            "episodes": args.episodes,
-            "first_seed": VALIDATION_SEED,
-        },
+        "validation": validation_record(SCENARIO, args.n_avs, N_CVS, args.episodes),
         "deployed_comfort_mps3": comfort,
         "stopped_below_mps": STOPPED_MPS,
         "saturated_beyond": SATURATED,

@@ -419,6 +419,15 @@ class SeedBatchedDDPG:
             losses["actor_loss"] = -q_first[0].mean(dim=-1).numpy()
         return losses
 
+    def lane_proposal(self, actor_pass, lane: float) -> torch.Tensor:
+        """(S, B, act_dim) the lane-keeping actor's action of ``actor_pass`` with its
+        target line on the centre of the lane ``lane`` lanes to its left (negative:
+        right), its acceleration kept, in the env's box as the car would execute it."""
+        proposal = actor_pass.out.clone()
+        tanh_z0 = actor_pass.steer_tanh[..., 0]
+        proposal[..., 0] += LANE_TARGET_STEER * (lane / LANE_TARGET_LANES - tanh_z0)
+        return torch.maximum(torch.minimum(proposal, self.action_high), self.action_low)
+
     def _lane_search_gradient(self, actor_pass, critic_pass, q_own: torch.Tensor):
         """(dLoss/dz (S, B, act_dim), (S, B) float: 1 where pulled) of the lane-search
         term (``DDPGConfig.lane_search_weight``): where the actor aims at its own lane,
@@ -430,10 +439,7 @@ class SeedBatchedDDPG:
         staying = aim_lanes.abs() <= 0.5
         best_q, pull_to = q_own + cfg.lane_search_margin, aim_lanes
         for lane in (-1.0, 1.0):  # the right and the left lane's centre (left positive)
-            proposal = actor_pass.out.clone()
-            proposal[..., 0] += LANE_TARGET_STEER * (lane / LANE_TARGET_LANES - tanh_z0[..., 0])
-            proposal = torch.maximum(torch.minimum(proposal, self.action_high), self.action_low)
-            q = self.critic.requery(critic_pass, proposal)[0]  # what the car would execute
+            q = self.critic.requery(critic_pass, self.lane_proposal(actor_pass, lane))[0]
             better = staying & (q > best_q)
             best_q = torch.where(better, q, best_q)
             pull_to = torch.where(better, torch.full_like(pull_to, lane), pull_to)

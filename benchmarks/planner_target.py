@@ -32,7 +32,7 @@ import math
 import os
 import time
 from collections.abc import Callable
-from dataclasses import fields
+from dataclasses import asdict, fields
 from functools import partial
 from pathlib import Path
 
@@ -84,14 +84,12 @@ def train(name: str, overrides: dict, n_avs: int, args, out: Path) -> Path:
 
 
 def trained_config(folder: Path, seed: int) -> dict:
-    """The DDPG settings a run folder was trained with (its seed's ``config.json``):
-    a finished folder is reused as it is, so this says what it holds."""
+    """The DDPG settings a run folder was trained with (its seed's ``config.json``) that
+    differ from ``DDPGConfig()``'s: a finished folder is reused as it is, so this says
+    what it holds, and a setting added later needs no list to be kept up to date."""
     resolved = json.loads((folder / f"seed_{seed}" / "config.json").read_text())["ddpg"]
-    keys = ("action_head", "observation", "shield", "shield_penalty", "shield_store",
-            "learn_from_followers", "shield_jerk_mps3", "shield_release_mps3",
-            "shield_jerk_deployed_only", "actor_preactivation_penalty", "lane_search_weight",
-            "lane_excursion_rate_per_s", "noise_sigma_steer", "gamma")  # fmt: skip
-    return {k: resolved[k] for k in keys if k in resolved}  # a field newer than the run: absent
+    defaults = json.loads(json.dumps(asdict(DDPGConfig())))  # tuples read back as lists
+    return {k: v for k, v in resolved.items() if k not in defaults or v != defaults[k]}
 
 
 def per_episode(values: np.ndarray) -> np.ndarray:

@@ -4,7 +4,8 @@ success, collision, off-road and arrival, with 95% intervals (pooled over the se
 episodes, an episode one cluster), beside the strong rule reference.
 
 Each configuration is trained first (10 seeds x 500 episodes of ``mixed`` by default,
-into ``--out/NAME``; a finished run folder is reused), then evaluated.
+into ``--out/NAME``; a finished run folder is reused when the row's
+protocol and DDPG settings are what its seeds were trained with), then evaluated.
 
     python benchmarks/planner_ablation.py [--seeds 0-4] [--episodes 500] [--eval-episodes 1000]
 
@@ -21,18 +22,21 @@ Writes benchmarks/results/planner_ablation.json.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import time
+from dataclasses import fields
 from pathlib import Path
 
 for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(var, "1")
 
 from report import header, validation_record  # noqa: E402
+from safeplan.agents.ddpg import DDPGConfig  # noqa: E402
 from safeplan.agents.policies import STRONG_RULE  # noqa: E402
 from safeplan.experiments import jsonio  # noqa: E402
 from safeplan.experiments.evaluate import evaluate  # noqa: E402
-from safeplan.experiments.train import TrainSpec, parse_seeds, run_training  # noqa: E402
+from safeplan.experiments.train import TrainSpec, load_spec, parse_seeds, run_training  # noqa: E402
 from safeplan.seeds import VALIDATION_SEED  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results" / "planner_ablation.json"
@@ -45,6 +49,12 @@ METRICS = (
     "time_of_arrival",
     "jerk",
 )
+# the planner preset's settings on the +-3 deg head, before the lane-keeping head took its place
+PRESET_PLANNER_HEAD = {
+    "action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss-barrier", "shield_penalty": 0.05,
+    "shield_store": "both", "observation": "planner-v1", "actor_preactivation_penalty": 1e-3,
+    "shield_jerk_mps3": 2.0, "shield_release_mps3": 10.0, "shield_jerk_deployed_only": True,
+}  # fmt: skip
 # each row: (name, what it changes, the row it is compared against, DDPG overrides;
 # "td3" and "reward", the learner's reward weights, go to the training spec)
 CONFIGURATIONS = (
@@ -129,6 +139,16 @@ CONFIGURATIONS = (
        {"action_head": "planner-low-speed-steer", "low_speed_steer_max_deg": float(deg), "noise_sigma_steer": 0.005,
         "shield": "rss-barrier", "shield_penalty": 0.05, "shield_store": "both", "observation": "planner-v1",
         "actor_preactivation_penalty": 1e-3}) for deg in (10, 20)),
+    # the preset's later steps, each against the preset before it
+    ("preset-planner-head", "the barrier, planner-v1 and penalty row deployed with the safety layer's comfort limit "
+     "(commands build up at most 2 m/s^3 from the car's acceleration and release at most 10 m/s^3)",
+     "planner-barrier-obs-preact", {**PRESET_PLANNER_HEAD}),
+    ("preset-lane-keeping", "the lane-keeping head in place of +-3 deg: the actor sets a target line up to 1.5 "
+     "lanes either side and the rules' lane-keeping controller steers to it over +-45 deg (steering noise 0.005)",
+     "preset-planner-head", {**PRESET_PLANNER_HEAD, "action_head": "lane-keeping"}),
+    ("preset-lane-keeping-noise", "steering noise 0.05 in place of 0.005 on the lane-keeping head: a held offset "
+     "moves the car about a fifth of a lane, where 0.005 moved it 0.02 of one", "preset-lane-keeping",
+     {**PRESET_PLANNER_HEAD, "action_head": "lane-keeping", "noise_sigma_steer": 0.05}),
     ("planner-shield-followers", "the leader also learns from its followers' transitions, each with its own reward",
      "planner-shield-both", {"action_head": "planner", "noise_sigma_steer": 0.005, "shield": "rss",
                              "shield_penalty": 0.05, "shield_store": "both", "learn_from_followers": True}),
@@ -150,8 +170,38 @@ def train(name: str, overrides: dict, args, out: Path) -> Path:
     )  # fmt: skip
     folder = out / (name if args.n_avs == 1 else f"{name}_{args.n_avs}av")
     resume = (folder / "train.json").is_file()
+    if resume:
+        check_holds(folder, spec)
     run_training(folder, spec, resume=resume)
     return folder
+
+
+def protocol(spec: TrainSpec) -> dict:
+    """A training spec less its learner settings (``preset``, ``ddpg``, ``td3``)."""
+    return {k: v for k, v in spec.to_json().items() if k not in ("preset", "ddpg", "td3")}
+
+
+def check_holds(folder: Path, spec: TrainSpec) -> None:
+    """A run folder reused for a row must hold the row's training: the same protocol
+    (scenario, AVs, seeds, episodes, sharing) and the same DDPG settings, read from
+    what its seeds were trained with (``config.json``; a setting newer than the run at
+    its default), not from its ``train.json``, whose preset may have changed since."""
+    held = load_spec(folder)
+    mine, theirs = protocol(spec), protocol(held)
+    differ = [k for k in mine if mine[k] != theirs.get(k)]
+    if differ:
+        raise SystemExit(f"{folder}: holds another protocol ({differ[0]} {theirs.get(differ[0])!r}, "
+                         f"the row's {mine[differ[0]]!r}); use another --out")  # fmt: skip
+    settings = json.loads((folder / f"seed_{held.seeds[0]}" / "config.json").read_text())["ddpg"]
+    trained = DDPGConfig(**{k: tuple(v) if k == "hidden" else v for k, v in settings.items()})
+    wanted = spec.ddpg_config()
+    differ = [
+        f.name for f in fields(DDPGConfig) if getattr(trained, f.name) != getattr(wanted, f.name)
+    ]
+    if differ:
+        k = differ[0]
+        raise SystemExit(f"{folder}: was trained with ddpg.{k}={getattr(trained, k)!r}, the row wants "
+                         f"{getattr(wanted, k)!r}; use another --out")  # fmt: skip
 
 
 def main() -> None:

@@ -244,7 +244,7 @@ PRESETS = {
     # against the preset before it, benchmarks/planner_check.py)
     "planner": DDPGConfig(
         action_head="lane-keeping",
-        noise_sigma_steer=0.005,
+        noise_sigma_steer=0.05,
         observation="planner-v1",
         actor_preactivation_penalty=1e-3,
         shield="rss-barrier",

@@ -340,6 +340,9 @@ RSS_PRESET_NOTE = earlier_preset_note(
 PLANNER_HEAD_PRESET_NOTE = earlier_preset_note(
     "`action_head=planner`, steer over +-3 deg; otherwise the current preset"
 )
+LANE_KEEPING_0005_PRESET_NOTE = earlier_preset_note(
+    "`noise_sigma_steer=0.005` on the lane-keeping head; otherwise the current preset"
+)
 EARLIER_PRESET_NOTES = {
     **{f"{stem}.json": RSS_PRESET_NOTE for stem in (
         "planner_jerk", "planner_jerk_2av", "planner_saturation", "planner_check", "planner_check_2av",
@@ -349,6 +352,11 @@ EARLIER_PRESET_NOTES = {
     **{f"{stem}.json": PLANNER_HEAD_PRESET_NOTE for stem in (
         "planner_check_followers_2av", "planner_check_penalty001", "planner_check_penalty001_2av",
         "planner_check_screen_lane-keeping", "planner_check_lane-keeping", "planner_check_lane-keeping_2av",
+    )},
+    **{f"{stem}.json": LANE_KEEPING_0005_PRESET_NOTE for stem in (
+        "planner_check_lane-keeping_comfort1-5", "planner_check_lane-keeping_excursions_2av",
+        "planner_check_lane-keeping_followers_2av", "planner_check_lane-keeping_steer-noise-0.05",
+        "planner_check_lane-keeping_steer-noise-0.05_2av",
     )},
     # a form of the code since replaced (the note says at which commit, so it can be rerun)
     **{f"training_compare_lane-search-both-ways_{n}av.json": (

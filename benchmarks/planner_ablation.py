@@ -181,6 +181,16 @@ def protocol(spec: TrainSpec) -> dict:
     return {k: v for k, v in spec.to_json().items() if k not in ("preset", "ddpg", "td3")}
 
 
+def trained_settings(folder: Path, held: TrainSpec) -> DDPGConfig:
+    """What a folder's first seed was trained with; a run not finished yet has no
+    ``config.json`` and resumes with its ``train.json`` as this safeplan reads it."""
+    config = folder / f"seed_{held.seeds[0]}" / "config.json"
+    if not config.is_file():
+        return held.ddpg_config()
+    settings = json.loads(config.read_text())["ddpg"]
+    return DDPGConfig(**{k: tuple(v) if k == "hidden" else v for k, v in settings.items()})
+
+
 def check_holds(folder: Path, spec: TrainSpec) -> None:
     """A run folder reused for a row must hold the row's training: the same protocol
     (scenario, AVs, seeds, episodes, sharing) and the same DDPG settings, read from
@@ -192,8 +202,7 @@ def check_holds(folder: Path, spec: TrainSpec) -> None:
     if differ:
         raise SystemExit(f"{folder}: holds another protocol ({differ[0]} {theirs.get(differ[0])!r}, "
                          f"the row's {mine[differ[0]]!r}); use another --out")  # fmt: skip
-    settings = json.loads((folder / f"seed_{held.seeds[0]}" / "config.json").read_text())["ddpg"]
-    trained = DDPGConfig(**{k: tuple(v) if k == "hidden" else v for k, v in settings.items()})
+    trained = trained_settings(folder, held)
     wanted = spec.ddpg_config()
     differ = [
         f.name for f in fields(DDPGConfig) if getattr(trained, f.name) != getattr(wanted, f.name)

@@ -2,6 +2,7 @@
 the folder holds that row's training."""
 
 import argparse
+import json
 from pathlib import Path
 
 import pytest
@@ -36,3 +37,23 @@ def test_a_reused_folder_must_hold_the_rows_settings(tmp_path, monkeypatch):
         planner_ablation.train(
             "preset-lane-keeping", rows["preset-lane-keeping"], two_avs, tmp_path
         )
+
+
+def test_an_unfinished_folder_is_read_from_its_train_json(tmp_path, monkeypatch):
+    monkeypatch.syspath_prepend(str(BENCHMARKS))
+    import planner_ablation
+    from safeplan.experiments.train import TrainSpec
+
+    rows = {name: overrides for name, _, _, overrides in planner_ablation.CONFIGURATIONS}
+
+    def spec(row: str) -> TrainSpec:
+        return TrainSpec(n_avs=1, episodes=1, seeds=(0,), ddpg=dict(rows[row]))
+
+    folder = tmp_path / "run"
+    folder.mkdir()
+    (folder / "train.json").write_text(json.dumps(spec("preset-lane-keeping").to_json()))
+    planner_ablation.check_holds(folder, spec("preset-lane-keeping"))  # it resumes
+    with pytest.raises(
+        SystemExit, match=r"ddpg\.action_head='lane-keeping', the row wants 'planner'"
+    ):
+        planner_ablation.check_holds(folder, spec("preset-planner-head"))

@@ -33,7 +33,6 @@ import torch  # noqa: E402
 from planner_failures import N_CVS, SCENARIO, behind_stopped_car, lane_beside_open  # noqa: E402
 from report import header, validation_record  # noqa: E402
 from safeplan.agents.checkpoint import load_learner_with_layout  # noqa: E402
-from safeplan.agents.networks import LANE_TARGET_LANES  # noqa: E402
 from safeplan.agents.policies import make_policy  # noqa: E402
 from safeplan.agents.policy import Policy  # noqa: E402
 from safeplan.envs.observation import learner_observation  # noqa: E402
@@ -82,7 +81,7 @@ def lane_change_gaps(learner, states: np.ndarray) -> tuple[np.ndarray, np.ndarra
         for lane in (-1.0, 1.0):
             proposal = learner.lane_proposal(actor_pass, lane)
             best = torch.maximum(best, learner.critic.requery(critic_pass, proposal)[0])
-    staying = (LANE_TARGET_LANES * actor_pass.steer_tanh[..., 0]).abs() <= 0.5
+    _, staying = learner.lane_aim(actor_pass)
     return (best - q_own[0])[0].numpy(), q_own[0, 0].numpy(), staying[0].numpy()
 
 

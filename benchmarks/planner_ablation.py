@@ -187,8 +187,7 @@ def trained_settings(folder: Path, held: TrainSpec) -> DDPGConfig:
     config = folder / f"seed_{held.seeds[0]}" / "config.json"
     if not config.is_file():
         return held.ddpg_config()
-    settings = json.loads(config.read_text())["ddpg"]
-    return DDPGConfig(**{k: tuple(v) if k == "hidden" else v for k, v in settings.items()})
+    return DDPGConfig(**json.loads(config.read_text())["ddpg"])  # it makes hidden a tuple
 
 
 def check_holds(folder: Path, spec: TrainSpec) -> None:

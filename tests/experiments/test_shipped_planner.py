@@ -19,8 +19,7 @@ def test_the_shipped_planner_is_ten_exported_actors_of_the_preset_per_av_count()
             assert config["preset"] == "planner"
             # as the checkpoint loader reads it: a setting newer than the export is at
             # its default, and the settings must then be the preset's
-            settings = {k: tuple(v) if k == "hidden" else v for k, v in config["ddpg"].items()}
-            assert DDPGConfig(**settings) == PRESETS["planner"]
+            assert DDPGConfig(**config["ddpg"]) == PRESETS["planner"]
 
 
 def test_the_shipped_planner_evaluates_and_renders_from_the_repository(tmp_path, capsys):

@@ -229,9 +229,7 @@ def load_learner_with_layout(
         meta = json.loads(payload["meta"])
         check_observation(path, meta["config"])
         check_settings(path, meta["config"])
-        config = DDPGConfig(
-            **{k: tuple(v) if k == "hidden" else v for k, v in meta["config"].items()}
-        )
+        config = DDPGConfig(**meta["config"])  # its checks make the JSON list of hidden a tuple
         seeds = [int(s) for s in meta["seeds"]]
         if payload["version"] == 2:  # written before other action spaces existed
             meta = {**meta, "act_dim": 3, "squash": "driving"}

@@ -419,6 +419,14 @@ class SeedBatchedDDPG:
             losses["actor_loss"] = -q_first[0].mean(dim=-1).numpy()
         return losses
 
+    @staticmethod
+    def lane_aim(actor_pass) -> tuple[torch.Tensor, torch.Tensor]:
+        """((S, B) where the lane-keeping actor's target line lies, in lanes from its own
+        lane's centre, left positive; (S, B) bool: it aims at its own lane, within half
+        a lane of that centre)."""
+        aim_lanes = LANE_TARGET_LANES * actor_pass.steer_tanh[..., 0]
+        return aim_lanes, aim_lanes.abs() <= 0.5
+
     def lane_proposal(self, actor_pass, lane: float) -> torch.Tensor:
         """(S, B, act_dim) the lane-keeping actor's action of ``actor_pass`` with its
         target line on the centre of the lane ``lane`` lanes to its left (negative:
@@ -434,9 +442,7 @@ class SeedBatchedDDPG:
         its target line is pulled toward the better-rated centre of the lane to its left
         or right, where that beats ``q_own`` by ``lane_search_margin``."""
         cfg = self.config
-        tanh_z0 = actor_pass.steer_tanh  # (S, B, 1); the target line, of LANE_TARGET_LANES
-        aim_lanes = LANE_TARGET_LANES * tanh_z0[..., 0]  # from the own lane's centre
-        staying = aim_lanes.abs() <= 0.5
+        aim_lanes, staying = self.lane_aim(actor_pass)
         best_q, pull_to = q_own + cfg.lane_search_margin, aim_lanes
         for lane in (-1.0, 1.0):  # the right and the left lane's centre (left positive)
             q = self.critic.requery(critic_pass, self.lane_proposal(actor_pass, lane))[0]
@@ -445,7 +451,7 @@ class SeedBatchedDDPG:
             pull_to = torch.where(better, torch.full_like(pull_to, lane), pull_to)
         # d/dz0 of weight * mean_b (aim - pull_to)^2, through aim = LANES * tanh(z0)
         batch_size = q_own.shape[-1]
-        slope = LANE_TARGET_LANES * (1.0 - tanh_z0[..., 0] ** 2)
+        slope = LANE_TARGET_LANES * (1.0 - actor_pass.steer_tanh[..., 0] ** 2)
         d_z0 = (2.0 * cfg.lane_search_weight / batch_size) * (aim_lanes - pull_to) * slope
         d_z = torch.zeros_like(actor_pass.z)
         d_z[..., 0] = d_z0

@@ -189,6 +189,13 @@ def test_lane_search_is_refused_without_the_lane_keeping_head():
         preset("planner", lane_search_weight=-1.0)
 
 
+def test_the_smoothness_term_is_refused_without_one_signed_acceleration():
+    with pytest.raises(ConfigError, match=r"actor_smoothness_penalty: .*not 'driving'"):
+        preset("default", actor_smoothness_penalty=1.0)  # the paper's throttle and brake
+    with pytest.raises(ConfigError, match="actor_smoothness_penalty"):
+        preset("planner", actor_smoothness_penalty=-1.0)
+
+
 def _lane_search_learner(
     weight: float, margin: float = 0.0
 ) -> tuple[SeedBatchedDDPG, torch.Tensor]:

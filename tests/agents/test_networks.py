@@ -182,3 +182,33 @@ def test_a_requery_of_the_critic_equals_its_forward_at_those_actions(n_q):
     _, cache = critic.forward_cached(obs, action)
     other = torch.rand(action.shape, generator=torch.Generator().manual_seed(5))
     torch.testing.assert_close(critic.requery(cache, other), critic(obs, other), rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("squash", ["planner", "planner-low-speed-steer", "lane-keeping"])
+def test_the_smoothness_term_gradient_matches_autograd(squash):
+    """DDPG's actor loss with ``actor_smoothness_penalty``: -mean Q(s, mu(s)) + c mean
+    (t(s) - t(s'))^2 over one pass of the states and their next states."""
+    from safeplan.agents.ddpg import with_smoothness
+
+    weight = 0.7
+    actor = Actor(_generators(), OBS, hidden=(16, 12), act_dim=ACT, squash=squash)
+    critic = Critic(_generators(), OBS, ACT, hidden=(16, 12))
+    with torch.no_grad():  # the squash slopes matter
+        actor.out.weight.mul_(30.0)
+    obs, _ = _inputs()
+    next_obs = obs + 0.5 * torch.randn(obs.shape, generator=torch.Generator().manual_seed(7))
+    now, after = actor(obs), actor(next_obs)
+    change = (now[..., 1] - now[..., 2]) - (after[..., 1] - after[..., 2])
+    loss = -critic(obs, now)[0].mean(dim=-1) + weight * (change**2).mean(dim=-1)
+    loss.sum().backward()
+    auto = _grads(actor)
+    critic.zero_grad(set_to_none=True)
+    full_pass = actor.forward_cached(torch.cat([obs, next_obs], dim=1))
+    own_pass = full_pass.head(BATCH)
+    torch.testing.assert_close(own_pass.out, now.detach())
+    q_first, first_pass = critic.forward_cached(obs, own_pass.out, twins=1)
+    d_action = critic.action_gradient(first_pass, torch.full_like(q_first, -1.0 / BATCH))
+    d_action, d_z, mean_sq = with_smoothness(full_pass, d_action, None, weight)
+    actor.backward(full_pass, d_action, d_z)
+    _assert_close(_grads(actor), auto)
+    torch.testing.assert_close(mean_sq, (change.detach() ** 2).mean(dim=-1))

@@ -10,6 +10,7 @@ from safeplan.agents.checkpoint import CheckpointError
 from safeplan.agents.ddpg import preset
 from safeplan.agents.trainer import Trainer
 from safeplan.envs import EnvConfig
+from safeplan.envs.spaces import in_box
 from safeplan.errors import ConfigError
 from safeplan.experiments.train import load_checkpoint, save_checkpoint
 
@@ -48,6 +49,8 @@ def weights(trainer: Trainer) -> list[torch.Tensor]:
     ("independent", True, {"normalize_obs": True}),
     ("leader-follower", False, {"action_head": "lane-keeping", "lane_excursion_rate_per_s": 2.0,
                                 "lane_excursion_max_s": 1.0}),
+    ("leader-follower", False, {"action_head": "lane-keeping", "actor_smoothness_penalty": 1.0,
+                                "explore_followers": True, "learn_from_followers": True}),
 ])  # fmt: skip
 def test_resumed_run_equals_uninterrupted(tmp_path, sharing, td3, ddpg):
     whole = tiny_trainer(sharing, td3, ddpg=ddpg)
@@ -102,6 +105,27 @@ def test_learning_from_followers_stores_every_avs_transitions_in_the_leaders_buf
         trainer.step()
         assert trainer.replay.size.sum() - before == driving
     assert set(trainer.replay.agent[0, : trainer.replay.size[0]]) == {0, 1}
+
+
+@pytest.mark.parametrize("explore", [False, True])
+def test_followers_explore_with_the_noise_drawn_for_their_rows_only_when_asked(explore):
+    trainer = tiny_trainer("leader-follower", env_steps=1, ddpg={"explore_followers": explore})
+    trainer._exploration_noise = lambda: np.full(trainer.action_shape, 0.01)
+    action = trainer._actions()
+    follower = ~trainer.followers.is_leader()
+    own = trainer.followers.act(trainer.obs)
+    expected = in_box(own + 0.01) if explore else own
+    np.testing.assert_allclose(action[follower], expected[follower], atol=1e-7)
+    leaders = trainer.layout.from_slots(trainer.learner.act(trainer.layout.to_slots(trainer.obs)))
+    np.testing.assert_allclose(action[~follower], in_box(leaders + 0.01)[~follower], atol=1e-7)
+
+
+def test_exploring_followers_take_the_uniform_warm_up_actions_too():
+    trainer = tiny_trainer("leader-follower", td3=True, env_steps=1,
+                           ddpg={"explore_followers": True})  # fmt: skip
+    action = trainer._actions()
+    follower = ~trainer.followers.is_leader()
+    assert not np.allclose(action[follower], trainer.followers.act(trainer.obs)[follower])
 
 
 def test_followers_receive_the_leaders_actor_only_in_range_and_when_due():

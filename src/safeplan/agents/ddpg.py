@@ -37,6 +37,7 @@ from safeplan.envs.observation import OBSERVATIONS
 from safeplan.errors import ConfigError
 from safeplan.sim.params import check_choice, check_range, whole
 
+SIGNED_ACCEL_HEADS = (*PLANNER_SQUASHES, "lane-keeping")  # one acceleration, tanh(z1)
 NOISE_FLOOR = 0.1  # decayed exploration keeps a tenth of its scale
 SHIELDS = ("none", *SHIELD_FORMS)
 
@@ -102,6 +103,11 @@ class DDPGConfig:
     # leader-follower: the leader's learner also trains on its followers' transitions,
     # each with the follower's own reward (the paper stores the leader's alone)
     learn_from_followers: bool = False
+    # leader-follower: the followers' actions carry exploration noise too, drawn as the
+    # leader's are (the paper's followers drive the parameters they received, without
+    # it); with learn_from_followers the leader's learner then sees what its actor's
+    # neighbours do from the followers' situations, not only what it does
+    explore_followers: bool = False
     # what the actor and critic take in: "paper" (the env's observation) or
     # "planner-v1" (with the lane-resolved block of envs.observation.lane_features)
     observation: str = "paper"
@@ -114,6 +120,13 @@ class DDPGConfig:
     # held from the first state) has almost no gradient left to leave it by, and the
     # penalty gives it one (the pre-tanh mean regulariser of SAC's reference code, 1e-3)
     actor_preactivation_penalty: float = 0.0
+    # the planner and lane-keeping heads' actor loss also charges this times the mean
+    # square of how much the signed acceleration command (tanh(z1): -1 full brake, +1
+    # full throttle) changes from a state to the next state the buffer holds: the
+    # temporal term of CAPS (Mysore et al., ICRA 2021, "Regularizing action policies for
+    # smooth control"), so that the actor's own command is smooth where the comfort
+    # limit would otherwise clip it (0: none)
+    actor_smoothness_penalty: float = 0.0
     # the lane-keeping head's actor loss also charges this times the square of how far
     # [lanes] its target line lies from the centre of the left or right lane, where the
     # actor aims at its own lane and the critic rates that centre, with the actor's
@@ -180,6 +193,11 @@ class DDPGConfig:
         check_range(
             "ddpg", "actor_preactivation_penalty", self.actor_preactivation_penalty, 0.0, 10.0
         )
+        check_range("ddpg", "actor_smoothness_penalty", self.actor_smoothness_penalty, 0.0, 1e3)
+        if self.actor_smoothness_penalty > 0.0 and self.action_head not in SIGNED_ACCEL_HEADS:
+            raise ConfigError("ddpg.actor_smoothness_penalty: smooths the one signed "
+                              f"acceleration of the {', '.join(SIGNED_ACCEL_HEADS)} heads, "
+                              f"not {self.action_head!r}'s throttle and brake")  # fmt: skip
         check_range("ddpg", "lane_search_weight", self.lane_search_weight, 0.0, 100.0)
         check_range("ddpg", "lane_search_margin", self.lane_search_margin, 0.0, 1e3)
         if self.lane_search_weight > 0.0 and self.action_head != "lane-keeping":
@@ -227,11 +245,30 @@ class DDPGConfig:
         for width in widths:
             check_range("ddpg", "hidden", width, 1, 16_384)
         object.__setattr__(self, "hidden", widths)
-        for name in ("td3", "learn_from_followers", "normalize_obs", "shield_jerk_deployed_only"):
+        for name in ("td3", "learn_from_followers", "explore_followers", "normalize_obs",
+                     "shield_jerk_deployed_only"):  # fmt: skip
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(
                     f"ddpg.{name}: must be true or false, got {getattr(self, name)!r}"
                 )
+
+
+def with_smoothness(full_pass, d_action, d_z, weight: float):
+    """The actor's gradients over a pass of B states then their B next states, the
+    smoothness term's added: ``weight * mean_b (t(s_b) - t(s'_b))^2`` with t = tanh(z1),
+    the signed acceleration. ``d_action`` and ``d_z`` (or None) are those of the rest of
+    the loss at the B states; returns (d_action, d_z) over all 2B rows and (S,) the
+    mean square change."""
+    batch_size = d_action.shape[1]
+    accel = full_pass.out[..., 1] - full_pass.out[..., 2]  # relu(t) - relu(-t) = t
+    now, after = accel[:, :batch_size], accel[:, batch_size:]
+    d_change = (2.0 * weight / batch_size) * (now - after)  # d/dt(s) of the term
+    d_smooth = torch.zeros_like(full_pass.z)
+    d_smooth[:, :batch_size, 1] = d_change * (1.0 - now * now)
+    d_smooth[:, batch_size:, 1] = -d_change * (1.0 - after * after)
+    own = torch.zeros_like(d_smooth) if d_z is None else torch.cat([d_z, torch.zeros_like(d_z)], 1)
+    d_action = torch.cat([d_action, torch.zeros_like(d_action)], dim=1)
+    return d_action, own + d_smooth, ((now - after) ** 2).mean(dim=-1)
 
 
 PRESETS = {
@@ -404,7 +441,12 @@ class SeedBatchedDDPG:
         if not cfg.td3 or self.updates % cfg.policy_delay == 0:
             # actor loss per seed: -mean_b Q_1(s, mu(s)) with the critic just updated,
             # + penalty * mean_b |z|^2 of the pre-activation (so dL/dz = 2 penalty z / B)
-            actor_pass = self.actor.forward_cached(obs)
+            # with the smoothness term, one pass over the states and their next states
+            smooth = cfg.actor_smoothness_penalty > 0.0
+            full_pass = self.actor.forward_cached(
+                torch.cat([obs, next_obs], dim=1) if smooth else obs
+            )
+            actor_pass = full_pass.head(batch_size) if smooth else full_pass
             q_first, first_pass = self.critic.forward_cached(obs, actor_pass.out, twins=1)
             d_q = torch.full_like(q_first, -1.0 / batch_size)
             penalty = cfg.actor_preactivation_penalty
@@ -413,7 +455,13 @@ class SeedBatchedDDPG:
                 d_lane, pulled = self._lane_search_gradient(actor_pass, first_pass, q_first[0])
                 d_z = d_lane if d_z is None else d_z + d_lane
                 losses["lane_pulled"] = pulled.mean(dim=-1).numpy()
-            self.actor.backward(actor_pass, self.critic.action_gradient(first_pass, d_q), d_z)
+            d_action = self.critic.action_gradient(first_pass, d_q)
+            if smooth:
+                d_action, d_z, change = with_smoothness(
+                    full_pass, d_action, d_z, cfg.actor_smoothness_penalty
+                )
+                losses["accel_change_sq"] = change.numpy()
+            self.actor.backward(full_pass, d_action, d_z)
             self.actor_opt.step()
             self._soft_update()
             losses["actor_loss"] = -q_first[0].mean(dim=-1).numpy()

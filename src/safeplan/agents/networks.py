@@ -148,6 +148,11 @@ class _Pass:
     # controller's part, or over its range, would lose it to rounding where tanh saturates
     steer_tanh: torch.Tensor | None = None
 
+    def head(self, n: int) -> _Pass:
+        """The pass of the first ``n`` rows of each seed's batch."""
+        rows = [None if t is None else t[:, :n] for t in (self.z, self.steer_tanh)]
+        return _Pass(self.x0[:, :n], self.x1[:, :n], self.x2[:, :n], self.out[:, :n], *rows)
+
 
 def _relu_backward(d: torch.Tensor, activation: torch.Tensor) -> torch.Tensor:
     """ReLU's gradient, read from its output (as autograd: zero where the input <= 0).

@@ -17,7 +17,8 @@ Sharing modes (how the AVs of one seed relate to its learners, "slots"):
 - ``leader-follower`` (the paper, III-B): in each env copy the AV in front at the
   episode's start leads. Only the leader learns (its transitions alone enter the
   buffer, its actions alone carry exploration noise; with ``learn_from_followers``
-  the followers' transitions enter the buffer too, each with its own reward). Every
+  the followers' transitions enter the buffer too, each with its own reward, and with
+  ``explore_followers`` the followers' actions carry noise too). Every
   ``share_every_steps`` decision steps of an episode (step 0 included) it sends its
   actor parameters to the followers within V2V range (80 m); followers act with the
   last parameters they received, deterministically, and have no learner of their
@@ -445,8 +446,8 @@ class Trainer:
 
     def _actions(self) -> np.ndarray:
         """(E, A, 3): uniform during the warm-up, then actor + noise (leader-follower:
-        followers act with the parameters they hold, without noise; retired seeds:
-        ``RETIRED_ACTION``)."""
+        followers act with the parameters they hold, without noise unless
+        ``explore_followers``; retired seeds: ``RETIRED_ACTION``)."""
         lay = self.layout
         if self.learner.obs_norm is not None:  # what the actor drives on, AVs in an episode
             self.learner.obs_norm.update(
@@ -457,14 +458,9 @@ class Trainer:
                 ACTION_LOW + (ACTION_HIGH - ACTION_LOW) * rng.random(self.action_shape[1:])
                 for rng in self.learner.noise_rngs
             ])  # fmt: skip
+            noise = None  # the followers explore with the same uniform actions
         else:
-            noise = self.noise.sample()
-            if self.config.noise_decay_episodes:
-                noise = noise * self._noise_factor()[:, None, None]
-            if self.excursions is not None:  # whole lane changes: not scaled by the decay
-                view = self.env.sensor_view()
-                lane = lay.to_slots(view.lane)[self.live]
-                noise[..., 0] += self.excursions.steer_offsets(lane, view.n_lanes)
+            noise = self._exploration_noise()
             explored = self.learner.act(lay.to_slots(self.obs)[self.live]) + noise
         if len(self.live) < lay.n_slots:
             every = np.broadcast_to(RETIRED_ACTION, self.action_shape).copy()
@@ -472,9 +468,30 @@ class Trainer:
             explored = every
         action = lay.from_slots(in_box(explored))
         if self.followers is not None:
-            lead = self.followers.is_leader()[..., None]
-            action = np.where(lead, action, self.followers.act(self.obs))
+            follow = self.followers.act(self.obs)
+            if self.config.explore_followers:
+                follow = action if noise is None else in_box(follow + self._env_rows(noise))
+            action = np.where(self.followers.is_leader()[..., None], action, follow)
         return action
+
+    def _exploration_noise(self) -> np.ndarray:
+        """(live slots, N, 3) this step's noise: the process's, decayed, with the lane
+        excursions' steer offsets."""
+        lay = self.layout
+        noise = self.noise.sample()
+        if self.config.noise_decay_episodes:
+            noise = noise * self._noise_factor()[:, None, None]
+        if self.excursions is not None:  # whole lane changes: not scaled by the decay
+            view = self.env.sensor_view()
+            lane = lay.to_slots(view.lane)[self.live]
+            noise[..., 0] += self.excursions.steer_offsets(lane, view.n_lanes)
+        return noise
+
+    def _env_rows(self, per_live_slot: np.ndarray) -> np.ndarray:
+        """(E, A, ...) of an array over the live slots' rows; retired slots' rows zero."""
+        every = np.zeros((self.layout.n_slots, *per_live_slot.shape[1:]), per_live_slot.dtype)
+        every[self.live] = per_live_slot
+        return self.layout.from_slots(every)
 
     def _noise_factor(self) -> np.ndarray:
         """(live slots,) noise multiplier from each slot's seed's finished episodes."""

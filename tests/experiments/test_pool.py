@@ -30,10 +30,16 @@ if __name__ == "__main__":
 def test_a_killed_runner_leaves_no_worker_behind(tmp_path):
     script, pid_file = tmp_path / "runner.py", tmp_path / "worker.pid"
     script.write_text(RUNNER)
-    runner = subprocess.Popen([sys.executable, str(script), str(pid_file)])
+    # the killed runner's resource tracker reports the pool's semaphores that SIGKILL
+    # left (5), on the runner's stderr and maybe after this test's output capture: to a
+    # file, read if the runner fails
+    stderr = tmp_path / "runner.err"
+    with open(stderr, "w") as err:
+        runner = subprocess.Popen([sys.executable, str(script), str(pid_file)], stderr=err)
     deadline = time.time() + 60
-    while not pid_file.exists() and time.time() < deadline:
+    while not pid_file.exists() and time.time() < deadline and runner.poll() is None:
         time.sleep(0.05)
+    assert pid_file.exists(), f"the runner started no worker: {stderr.read_text()}"
     worker = int(pid_file.read_text())
     assert is_alive(worker)
     os.kill(runner.pid, signal.SIGKILL)  # the runner alone, as `kill -9 PID` does

@@ -120,6 +120,18 @@ def test_followers_explore_with_the_noise_drawn_for_their_rows_only_when_asked(e
     np.testing.assert_allclose(action[~follower], in_box(leaders + 0.01)[~follower], atol=1e-7)
 
 
+def test_with_one_av_the_followers_settings_change_nothing():
+    env = EnvConfig.make("sudden-slowdown", n_avs=1, n_cvs=2)
+    runs = []
+    for flag in (False, True):
+        config = preset("default", explore_followers=flag, learn_from_followers=flag, **TINY)
+        runs.append(Trainer(env, [0, 1], config, envs_per_seed=2, sharing="leader-follower",
+                            env_steps=60))  # fmt: skip
+        runs[-1].run()
+    for a, b in zip(weights(runs[0]), weights(runs[1]), strict=True):
+        assert torch.equal(a, b)
+
+
 def test_exploring_followers_take_the_uniform_warm_up_actions_too():
     trainer = tiny_trainer("leader-follower", td3=True, env_steps=1,
                            ddpg={"explore_followers": True})  # fmt: skip

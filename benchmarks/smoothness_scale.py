@@ -29,6 +29,7 @@ import torch  # noqa: E402
 from planner_target import N_CVS, SCENARIO  # noqa: E402
 from report import header  # noqa: E402
 from safeplan.agents.checkpoint import load_learner  # noqa: E402
+from safeplan.agents.networks import signed_acceleration, signed_acceleration_gradient  # noqa: E402
 from safeplan.agents.trainer import Trainer  # noqa: E402
 from safeplan.envs import EnvConfig  # noqa: E402
 from safeplan.experiments import jsonio  # noqa: E402
@@ -59,8 +60,8 @@ def command_and_slope(learner, states: np.ndarray) -> tuple[torch.Tensor, torch.
         actor_pass = learner.actor.forward_cached(obs)
         q, critic_pass = learner.critic.forward_cached(obs, actor_pass.out, twins=1)
         d_action = learner.critic.action_gradient(critic_pass, torch.ones_like(q))
-    t = actor_pass.out[..., 1] - actor_pass.out[..., 2]
-    slope = torch.where(t > 0, d_action[..., 1], -d_action[..., 2])  # throttle or brake
+    t = signed_acceleration(actor_pass.out)
+    slope = signed_acceleration_gradient(actor_pass.out, d_action)
     return t.reshape(rows, steps), slope.reshape(rows, steps)
 
 

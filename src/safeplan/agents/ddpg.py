@@ -25,11 +25,12 @@ from safeplan.agents.networks import (
     DRIVING_SQUASHES,
     LANE_TARGET_LANES,
     LANE_TARGET_STEER,
-    PLANNER_SQUASHES,
     READS_OBSERVATION,
+    SIGNED_ACCEL_HEADS,
     Actor,
     Critic,
     action_bounds,
+    signed_acceleration,
 )
 from safeplan.agents.normalization import RunningNormalizer
 from safeplan.agents.safety import SHIELD_FORMS
@@ -37,7 +38,6 @@ from safeplan.envs.observation import OBSERVATIONS
 from safeplan.errors import ConfigError
 from safeplan.sim.params import check_choice, check_range, whole
 
-SIGNED_ACCEL_HEADS = (*PLANNER_SQUASHES, "lane-keeping")  # one acceleration, tanh(z1)
 NOISE_FLOOR = 0.1  # decayed exploration keeps a tenth of its scale
 SHIELDS = ("none", *SHIELD_FORMS)
 
@@ -260,7 +260,7 @@ def with_smoothness(full_pass, d_action, d_z, weight: float):
     the loss at the B states; returns (d_action, d_z) over all 2B rows and (S,) the
     mean square change."""
     batch_size = d_action.shape[1]
-    accel = full_pass.out[..., 1] - full_pass.out[..., 2]  # relu(t) - relu(-t) = t
+    accel = signed_acceleration(full_pass.out)
     now, after = accel[:, :batch_size], accel[:, batch_size:]
     d_change = (2.0 * weight / batch_size) * (now - after)  # d/dt(s) of the term
     d_smooth = torch.zeros_like(full_pass.z)
@@ -516,7 +516,7 @@ class SeedBatchedDDPG:
             # in units of each output's own range (the planner's steer spans +-3 deg, not 45)
             span = 0.5 * (self.action_high - self.action_low)
             noise = (cfg.target_noise * noise).clamp(-cfg.target_noise_clip, cfg.target_noise_clip)
-            if self.squash in (*PLANNER_SQUASHES, "lane-keeping"):
+            if self.squash in SIGNED_ACCEL_HEADS:
                 noise = noise * span
             next_action = torch.maximum(
                 torch.minimum(next_action + noise, self.action_high), self.action_low

@@ -37,6 +37,8 @@ FINAL_INIT = 3e-3
 # heads onto the env's [steer, throttle, brake]
 DRIVING_SQUASHES = ("driving", "planner", "planner-low-speed-steer", "lane-keeping")
 PLANNER_SQUASHES = ("planner", "planner-low-speed-steer")  # steer and one signed acceleration
+# heads whose throttle and brake are one signed acceleration t = tanh(z1)
+SIGNED_ACCEL_HEADS = (*PLANNER_SQUASHES, "lane-keeping")
 SQUASHES = (*DRIVING_SQUASHES, "symmetric")
 # heads whose steer is read off the raw observation as well as the actor's output: they
 # need raw inputs (no normalize_obs), and their backward keeps tanh(z0)
@@ -101,6 +103,18 @@ def action_bounds(squash: str, act_dim: int) -> tuple[torch.Tensor, torch.Tensor
             low[0], high[0] = -PLANNER_STEER_FRACTION, PLANNER_STEER_FRACTION
         return low, high
     return -torch.ones(act_dim), torch.ones(act_dim)
+
+
+def signed_acceleration(action: torch.Tensor) -> torch.Tensor:
+    """t = tanh(z1) of a SIGNED_ACCEL_HEADS action [steer, relu(t), relu(-t)]: throttle
+    less brake, -1 full brake to +1 full throttle (the action's last axis dropped)."""
+    return action[..., 1] - action[..., 2]
+
+
+def signed_acceleration_gradient(action: torch.Tensor, d_action: torch.Tensor) -> torch.Tensor:
+    """dL/dt from dL/d[steer, throttle, brake]: t reaches the car through the throttle
+    where it is positive, through the brake (as -t) otherwise."""
+    return torch.where(signed_acceleration(action) > 0, d_action[..., 1], -d_action[..., 2])
 
 
 class SeedLinear(nn.Module):
@@ -229,7 +243,7 @@ class Actor(nn.Module):
         a = cache.out
         if self.squash == "symmetric":
             d_z = d_action * (1 - a * a)
-        elif self.squash in (*PLANNER_SQUASHES, "lane-keeping"):
+        elif self.squash in SIGNED_ACCEL_HEADS:
             if self.squash == "planner":
                 scale = PLANNER_STEER_FRACTION
             elif self.squash == "lane-keeping":
@@ -238,8 +252,8 @@ class Actor(nn.Module):
                 scale = planner_steer_fraction(cache.x0, self.widest_steer_deg)
             # tanh(z0) (the lane-keeping head's controller part has no weights)
             steer_t = a[..., :1] / scale if cache.steer_tanh is None else cache.steer_tanh
-            accel_t = a[..., 1:2] - a[..., 2:3]  # tanh(z1): throttle - brake
-            d_accel = torch.where(accel_t > 0, d_action[..., 1:2], -d_action[..., 2:3])
+            accel_t = signed_acceleration(a)[..., None]
+            d_accel = signed_acceleration_gradient(a, d_action)[..., None]
             d_z = torch.cat([
                 d_action[..., :1] * scale * (1 - steer_t * steer_t),
                 d_accel * (1 - accel_t * accel_t),
